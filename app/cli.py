@@ -1,0 +1,205 @@
+"""Command-line entry points of the viewer: ``view`` and ``render`` sub-commands, and `run_gui`.
+
+``render`` draws off-screen and never imports Qt, so it runs without a display. Handlers return the exit
+code: 0 success, 2 bad input (one ``corrview: error: ...`` line on stderr), 130 interrupted.
+"""
+from __future__ import annotations
+
+import argparse
+import functools
+import sys
+from pathlib import Path
+
+PROG = "corrview"
+EXIT_OK, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 2, 130
+SAMPLES = Path(__file__).resolve().parents[1] / "resources" / "samples"
+SAMPLE_PAIR = ("creature_a.off", "creature_b.off")
+RENDER_MODES = ("color", "texture", "error", "flips", "mirror", "disagreement")
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``view`` and ``render`` to an argparse sub-parser group (handlers via ``set_defaults(func=...)``)."""
+    view = subparsers.add_parser(
+        "view", help="open SOURCE and TARGET in the viewer window",
+        description="Open the pair in the CorrView window; without --map it is matched on start.")
+    _add_pair_arguments(view)
+    view.set_defaults(func=_run_view)
+
+    render = subparsers.add_parser(
+        "render", help="write a PNG of the matched pair without opening a window",
+        description="Draw SOURCE and TARGET side by side off-screen (no display needed) and write FIG.png. "
+        "Without --map the pair is matched first.")
+    _add_pair_arguments(render)
+    render.add_argument("--mode", choices=RENDER_MODES, default="color",
+                        help="what to paint: color/texture transfer, error vs --gt, orientation flips, "
+                        "mirrored gt (--sym), C vs C+Q disagreement (default: color)")
+    render.add_argument("--size", type=_window_size, default=(1600, 800), metavar="WxH",
+                        help="image size in pixels (default 1600x800)")
+    render.add_argument("--features", choices=("learned", "descriptors"), default=None,
+                        help="features when matching (default: learned)")
+    render.add_argument("--no-refine", dest="refine", action="store_const", const=False, default=None,
+                        help="skip the ZoomOut refinement when matching")
+    render.add_argument("-o", "--output", required=True, metavar="FIG.png", help="output PNG file")
+    render.set_defaults(func=_run_render)
+
+
+def _add_pair_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("source", metavar="SOURCE", help="source mesh (.off .obj .ply .stl)")
+    parser.add_argument("target", metavar="TARGET", help="target mesh")
+    parser.add_argument("--map", metavar="FILE", help="correspondence file (.txt .npy .mat .map)")
+    parser.add_argument("--gt", nargs=2, metavar=("A.vts", "B.vts"), help="ground truth of source and target")
+    parser.add_argument("--sym", metavar="A.sym.vts", help="mirrored ground truth of the source")
+
+
+def _window_size(text: str) -> tuple[int, int]:
+    width, sep, height = text.lower().partition("x")
+    try:
+        size = (int(width), int(height))
+    except ValueError:
+        size = (0, 0)
+    if not sep or min(size) < 16 or max(size) > 8192:
+        raise argparse.ArgumentTypeError(f"'{text}' is not a size like 1600x800 (16 to 8192 pixels a side)")
+    return size
+
+
+def _error(message: str) -> None:
+    print(f"{PROG}: error: {' '.join(str(message).split())}", file=sys.stderr)
+
+
+def _reports_errors(handler):
+    """Bad input -> one stderr line and exit code 2; Ctrl-C or a cancelled match -> 130."""
+
+    @functools.wraps(handler)
+    def run(args: argparse.Namespace) -> int:
+        from matcher.progress import MatchCancelled
+
+        try:
+            return handler(args)
+        except (OSError, ValueError) as error:  # MeshError and CorrespondenceFileError are ValueErrors
+            if isinstance(error, OSError) and error.strerror:
+                _error(f"{error.filename}: {error.strerror}" if error.filename else error.strerror)
+            else:
+                _error(str(error) or type(error).__name__)
+            return EXIT_BAD_INPUT
+        except (KeyboardInterrupt, MatchCancelled):
+            _error("interrupted")
+            return EXIT_INTERRUPTED
+
+    return run
+
+
+def _load_pair_state(args: argparse.Namespace):
+    """PairState with the meshes, map (if given) and ground truth named on the command line."""
+    from app.state import PairState, Side
+
+    state = PairState()
+    state.load_mesh(Side.SOURCE, args.source)
+    state.load_mesh(Side.TARGET, args.target)
+    if args.map:
+        state.load_map(args.map)
+    if args.gt:
+        state.load_ground_truth(*args.gt)
+    if args.sym:
+        state.load_symmetric_ground_truth(args.sym)
+    return state
+
+
+class _StageLines:
+    """``progress(stage, fraction)`` callback printing one stderr line each time the stage changes."""
+
+    def __init__(self) -> None:
+        self.stage: str | None = None
+
+    def __call__(self, stage: str, fraction: float) -> None:
+        if stage != self.stage:
+            print(f"[{round(100 * fraction):3d}%] {stage}", file=sys.stderr, flush=True)
+            self.stage = stage
+
+
+@_reports_errors
+def _run_render(args: argparse.Namespace) -> int:
+    from app.rendering import render_pair
+    from app.state import ViewMode
+
+    output = Path(args.output)
+    if output.suffix.lower() != ".png":
+        raise ValueError(f"{output}: the figure is written as PNG, name it *.png")
+    if not output.parent.is_dir():
+        raise ValueError(f"{output}: output folder {output.parent} does not exist")
+    state = _load_pair_state(args)
+    mode = ViewMode(args.mode)
+    if mode is ViewMode.DISAGREEMENT and args.map:
+        raise ValueError("--mode disagreement compares the C-only and C+Q maps of a match: leave out --map")
+    if not state.has_map:
+        from matcher.pipeline import match
+
+        options = {name: value for name, value in (("features", args.features), ("refine", args.refine))
+                   if value is not None}
+        options["compare_c_only"] = mode is ViewMode.DISAGREEMENT
+        state.set_correspondence(match(state.source, state.target, progress=_StageLines(), **options))
+    if mode not in state.available_modes():
+        needs = {ViewMode.ERROR: "--gt A.vts B.vts", ViewMode.MIRROR: "--gt A.vts B.vts and --sym A.sym.vts"}
+        raise ValueError(f"--mode {mode.value} needs {needs.get(mode, 'a correspondence')}")
+    path = render_pair(state, output, mode, args.size)
+    from app.modes import pair_style
+
+    summary = pair_style(state, mode).summary
+    print(f"wrote {path}" + (f" ({summary})" if summary else ""))
+    return EXIT_OK
+
+
+@_reports_errors
+def _run_view(args: argparse.Namespace) -> int:
+    for path in (args.source, args.target):
+        if not Path(path).is_file():
+            raise ValueError(f"{path}: no such file")
+    return _run_window(lambda window: _open_from_args(window, args))
+
+
+def _open_from_args(window, args: argparse.Namespace) -> None:
+    from app.state import Side
+
+    window.open_mesh(Side.SOURCE, args.source)
+    window.open_mesh(Side.TARGET, args.target)
+    if args.map:
+        window.open_map(args.map)
+    if args.gt:
+        window.open_vts(Side.SOURCE, args.gt[0])
+        window.open_vts(Side.TARGET, args.gt[1])
+    if args.sym:
+        window.open_symmetric_ground_truth(args.sym)
+    if not window.state.has_map and window.state.has_pair:
+        window.start_match()
+
+
+def open_samples(window) -> None:
+    """Load the bundled sample pair (with its ground truth) and start matching it in the worker."""
+    from app.state import Side
+
+    source, target = (SAMPLES / name for name in SAMPLE_PAIR)
+    if not (source.is_file() and target.is_file()):
+        window.report_error(f"the bundled samples are missing from {SAMPLES}")
+        return
+    if window.open_mesh(Side.SOURCE, source) and window.open_mesh(Side.TARGET, target):
+        window.start_match()
+
+
+def run_gui(argv: list[str] | None = None) -> int:
+    """Open the window on the bundled sample pair, matched on start (what ``main.py`` runs without a
+    sub-command). `argv` goes to QApplication (Qt options such as -platform)."""
+    return _run_window(open_samples, argv)
+
+
+def _run_window(populate, argv: list[str] | None = None) -> int:
+    from PySide6 import QtCore, QtWidgets
+
+    from app.main_window import APPLICATION_NAME, MainWindow, install_excepthook
+
+    QtCore.QCoreApplication.setOrganizationName(APPLICATION_NAME)
+    QtCore.QCoreApplication.setApplicationName(APPLICATION_NAME)
+    application = QtWidgets.QApplication.instance() or QtWidgets.QApplication([PROG, *(argv or [])])
+    window = MainWindow()
+    install_excepthook(window)
+    window.show()
+    QtCore.QTimer.singleShot(0, lambda: populate(window))
+    return application.exec()

@@ -1,0 +1,521 @@
+"""Model of the viewer, without any Qt widget: the loaded pair, its maps, ground truth and picks.
+
+All vertex ids are in the **user numbering** of each mesh (the file's order). Maps:
+``source_to_target`` (n_S,) int64 and ``target_to_source`` (n_T,) int64. Ground truth is the list of
+template points of the ``.vts`` convention: source vertex ``gt.source_ids[k]`` matches target vertex
+``gt.target_ids[k]``; the mirrored ground truth pairs ``gt.sym_source_ids[k]`` with ``gt.target_ids[k]``.
+
+Listeners registered with `PairState.subscribe` are called with the name of what changed:
+``"source"``, ``"target"``, ``"map"``, ``"ground_truth"``, ``"picks"`` or ``"mode"``.
+"""
+from __future__ import annotations
+
+import csv
+import os
+from dataclasses import dataclass
+from enum import Enum
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from app import coloring
+
+MESH_SUFFIXES = (".off", ".obj", ".ply", ".stl")
+MAP_SUFFIXES = (".txt", ".npy", ".mat", ".map")
+GT_SUFFIX = ".vts"
+SYM_GT_SUFFIX = ".sym.vts"
+LANDMARK_SUFFIXES = (".csv", ".txt")
+
+
+class Side(str, Enum):
+    SOURCE = "source"
+    TARGET = "target"
+
+
+class ViewMode(str, Enum):
+    """What the two views show."""
+
+    COLOR = "color"                # coordinate colormap on the target, pulled back to the source
+    TEXTURE = "texture"            # checkerboard in planar UV of the target, UV pulled back to the source
+    ERROR = "error"                # per-source-vertex error against ground truth
+    FLIPS = "flips"                # source triangles whose image is orientation-reversed
+    MIRROR = "mirror"              # source vertices closer to the mirrored ground truth
+    DISAGREEMENT = "disagreement"  # distance between the C-only and the C+Q maps
+
+    @property
+    def label(self) -> str:
+        return _MODE_LABELS[self]
+
+
+_MODE_LABELS = {
+    ViewMode.COLOR: "Color transfer",
+    ViewMode.TEXTURE: "Texture transfer",
+    ViewMode.ERROR: "Error vs ground truth",
+    ViewMode.FLIPS: "Orientation flips",
+    ViewMode.MIRROR: "Mirrored ground truth",
+    ViewMode.DISAGREEMENT: "C vs C+Q disagreement",
+}
+
+
+@dataclass(frozen=True)
+class GroundTruth:
+    """Template-point ground truth: (source_ids[k], target_ids[k]) and optionally the mirrored
+    (sym_source_ids[k], target_ids[k]); all (K,) int64, user numbering."""
+
+    source_ids: np.ndarray
+    target_ids: np.ndarray
+    sym_source_ids: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class Pick:
+    """A picked vertex and its match. ``side`` is where the user clicked; the other vertex comes from
+    the map of that direction (source pick -> source_to_target, target pick -> target_to_source)."""
+
+    number: int
+    side: Side
+    source_vertex: int
+    target_vertex: int
+
+
+def file_kind(path: os.PathLike | str) -> str:
+    """'mesh', 'map', 'sym_gt', 'gt' or 'unknown' from a file name."""
+    name = Path(path).name.lower()
+    if name.endswith(SYM_GT_SUFFIX):
+        return "sym_gt"
+    if name.endswith(GT_SUFFIX):
+        return "gt"
+    suffix = Path(name).suffix
+    if suffix in MESH_SUFFIXES:
+        return "mesh"
+    if suffix in MAP_SUFFIXES:
+        return "map"
+    return "unknown"
+
+
+def find_ground_truth_files(mesh_path: os.PathLike | str) -> tuple[Path | None, Path | None]:
+    """(``<stem>.vts``, ``<stem>.sym.vts``) next to a mesh file or in the dataset layout ``../corres/``;
+    None for each one that does not exist."""
+    mesh_path = Path(mesh_path)
+    stem = mesh_path.stem
+    found: list[Path | None] = []
+    for suffix in (GT_SUFFIX, SYM_GT_SUFFIX):
+        candidates = [mesh_path.with_name(stem + suffix), mesh_path.parent.parent / "corres" / (stem + suffix)]
+        found.append(next((candidate for candidate in candidates if candidate.is_file()), None))
+    return found[0], found[1]
+
+
+def user_faces(mesh) -> np.ndarray:
+    """Triangles (m,3) int64 of the repaired, consistently oriented surface of a matcher Mesh, written with
+    user vertex ids (``mesh.input_ids[mesh.faces]``). User vertices dropped by the repair belong to none."""
+    return np.asarray(mesh.input_ids, dtype=np.int64)[np.asarray(mesh.faces, dtype=np.int64)]
+
+
+def nearest_inverse_map(p2p_ST: np.ndarray, target_points: np.ndarray) -> np.ndarray:
+    """A target->source map (n_T,) from a source->target map (n_S,): each target vertex takes the source
+    vertex whose image is nearest to it (exact preimages win); target_points (n_T,3)."""
+    from scipy.spatial import cKDTree
+
+    _, nearest = cKDTree(target_points[np.asarray(p2p_ST, dtype=np.int64)]).query(target_points, k=1)
+    return np.asarray(nearest, dtype=np.int64)
+
+
+class PairState:
+    """The loaded source/target meshes, the point maps between them, ground truth, picks and view mode."""
+
+    def __init__(self) -> None:
+        self.source = None                      # matcher.mesh.Mesh
+        self.target = None
+        self.correspondence = None              # matcher.pipeline.Correspondence, when matched here
+        self.source_to_target: np.ndarray | None = None
+        self.target_to_source: np.ndarray | None = None
+        self.c_only_source_to_target: np.ndarray | None = None
+        self.source_vts: np.ndarray | None = None
+        self.target_vts: np.ndarray | None = None
+        self.source_sym_vts: np.ndarray | None = None
+        self.picks: list[Pick] = []
+        self.view_mode = ViewMode.COLOR
+        self._listeners: list[Callable[[str], None]] = []
+        self._cache: dict[str, object] = {}
+
+    # ------------------------------------------------------------------ notifications
+
+    def subscribe(self, listener: Callable[[str], None]) -> None:
+        """Call ``listener(what_changed)`` after every change (see the module docstring)."""
+        self._listeners.append(listener)
+
+    def _changed(self, what: str) -> None:
+        for listener in list(self._listeners):
+            listener(what)
+
+    # ------------------------------------------------------------------ meshes
+
+    def set_mesh(self, side: Side, mesh) -> None:
+        """Replace one mesh; drops the maps, that side's ground truth and all picks."""
+        side = Side(side)
+        if side is Side.SOURCE:
+            self.source = mesh
+            self.source_vts = None
+            self.source_sym_vts = None
+        else:
+            self.target = mesh
+            self.target_vts = None
+        self._cache.clear()
+        self._drop_maps()
+        self.picks.clear()
+        self._changed(side.value)
+
+    def load_mesh(self, side: Side, path: os.PathLike | str):
+        """Load a mesh file onto one side (raises matcher.mesh.MeshError on a bad file); returns it."""
+        from matcher.mesh import load_mesh
+
+        mesh = load_mesh(path)
+        self.set_mesh(side, mesh)
+        return mesh
+
+    def mesh(self, side: Side):
+        return self.source if Side(side) is Side.SOURCE else self.target
+
+    def faces(self, side: Side) -> np.ndarray:
+        """Oriented triangles (m,3) of one side in user ids (see `user_faces`): what is drawn and measured."""
+        side = Side(side)
+        return self._cached(f"faces:{side.value}", lambda: user_faces(self.mesh(side)))
+
+    def vertex_count(self, side: Side) -> int | None:
+        mesh = self.mesh(side)
+        return None if mesh is None else int(len(mesh.input_vertices))
+
+    @property
+    def has_pair(self) -> bool:
+        return self.source is not None and self.target is not None
+
+    # ------------------------------------------------------------------ maps
+
+    @property
+    def has_map(self) -> bool:
+        return self.source_to_target is not None
+
+    def _drop_maps(self) -> None:
+        self.correspondence = None
+        self.source_to_target = None
+        self.target_to_source = None
+        self.c_only_source_to_target = None
+
+    def set_correspondence(self, correspondence) -> None:
+        """Adopt a matcher Correspondence (its meshes must be the loaded ones)."""
+        if correspondence.source is not self.source or correspondence.target is not self.target:
+            raise ValueError("the correspondence was computed for other meshes than the loaded pair")
+        self._set_maps(correspondence.source_to_target, correspondence.target_to_source,
+                       getattr(correspondence, "c_only_source_to_target", None))
+        self.correspondence = correspondence
+        self._changed("map")
+
+    def set_point_map(self, source_to_target: np.ndarray | None = None,
+                      target_to_source: np.ndarray | None = None) -> None:
+        """Set the maps directly; a missing direction is derived by nearest preimage."""
+        self._require_pair()
+        if source_to_target is None and target_to_source is None:
+            raise ValueError("give at least one direction of the point map")
+        if source_to_target is None:
+            source_to_target = nearest_inverse_map(target_to_source, self.source_points)
+        if target_to_source is None:
+            target_to_source = nearest_inverse_map(source_to_target, self.target_points)
+        self._set_maps(source_to_target, target_to_source, None)
+        self._changed("map")
+
+    def _set_maps(self, p2p_ST, p2p_TS, c_only) -> None:
+        n_S, n_T = self.vertex_count(Side.SOURCE), self.vertex_count(Side.TARGET)
+        p2p_ST = _checked_map(p2p_ST, n_S, n_T, "source->target")
+        p2p_TS = _checked_map(p2p_TS, n_T, n_S, "target->source")
+        c_only = None if c_only is None else _checked_map(c_only, n_S, n_T, "C-only source->target")
+        self._drop_maps()
+        self.source_to_target, self.target_to_source, self.c_only_source_to_target = p2p_ST, p2p_TS, c_only
+        self._drop_derived()
+        self.picks = [self._rematched(pick) for pick in self.picks]
+
+    def load_map(self, path: os.PathLike | str) -> None:
+        """Read a correspondence file (.txt/.npy/.mat/.map) for the loaded pair; raises
+        CorrespondenceFileError on a bad file or one that does not fit the meshes."""
+        from matcher.correspondence_io import read_correspondence
+
+        self._require_pair()
+        loaded = read_correspondence(path, source_vertices=self.vertex_count(Side.SOURCE),
+                                     target_vertices=self.vertex_count(Side.TARGET))
+        if loaded.direction == "source_to_target":
+            self.set_point_map(source_to_target=loaded.point_map)
+        else:
+            self.set_point_map(target_to_source=loaded.point_map)
+
+    def export_map(self, path: os.PathLike | str, fmt: str | None = None,
+                   direction: str = "source_to_target") -> Path:
+        """Write the current map with matcher.correspondence_io (format from the suffix unless `fmt`)."""
+        from matcher.correspondence_io import write_correspondence
+
+        if not self.has_map:
+            raise ValueError("no correspondence to export: run Match or open a map first")
+        point_map = self.source_to_target if direction == "source_to_target" else self.target_to_source
+        correspondence = self.correspondence
+        return write_correspondence(path, point_map, fmt=fmt, source=self.source, target=self.target,
+                                    C=getattr(correspondence, "C", None), Q=getattr(correspondence, "Q", None),
+                                    direction=direction)
+
+    # ------------------------------------------------------------------ ground truth
+
+    def load_vts(self, side: Side, path: os.PathLike | str) -> None:
+        """Read one side's ``.vts`` (raises CorrespondenceFileError when it does not fit that mesh)."""
+        from matcher.correspondence_io import read_vts
+
+        side = Side(side)
+        if self.mesh(side) is None:
+            raise ValueError(f"open the {side.value} mesh before its ground truth")
+        ids = read_vts(path, n_vertices=self.vertex_count(side))
+        if side is Side.SOURCE:
+            self.source_vts = ids
+        else:
+            self.target_vts = ids
+        self._after_ground_truth_change()
+
+    def load_ground_truth(self, source_vts: os.PathLike | str, target_vts: os.PathLike | str) -> None:
+        """Read the ``.vts`` pair; the pair must list the same number of template points."""
+        self.load_vts(Side.SOURCE, source_vts)
+        self.load_vts(Side.TARGET, target_vts)
+
+    def load_symmetric_ground_truth(self, path: os.PathLike | str) -> None:
+        """Read the source's ``.sym.vts`` (mirrored template) for the mirror comparison."""
+        from matcher.correspondence_io import read_vts
+
+        if self.source is None:
+            raise ValueError("open the source mesh before its mirrored ground truth")
+        self.source_sym_vts = read_vts(path, n_vertices=self.vertex_count(Side.SOURCE))
+        self._after_ground_truth_change()
+
+    def set_ground_truth(self, source_ids, target_ids, sym_source_ids=None) -> None:
+        """Set ground truth arrays (K,) directly (user ids, 0-based)."""
+        self.source_vts = np.asarray(source_ids, dtype=np.int64)
+        self.target_vts = np.asarray(target_ids, dtype=np.int64)
+        self.source_sym_vts = None if sym_source_ids is None else np.asarray(sym_source_ids, dtype=np.int64)
+        self._after_ground_truth_change()
+
+    def _after_ground_truth_change(self) -> None:
+        """Notify, then raise ValueError when the files loaded so far do not fit together."""
+        self._drop_derived()
+        self._changed("ground_truth")
+        problem = self.ground_truth_problem()
+        if problem:
+            raise ValueError(problem)
+
+    def ground_truth_problem(self) -> str | None:
+        """Why the loaded ``.vts`` files do not form a usable ground truth, or None."""
+        if self.source_vts is None or self.target_vts is None:
+            return None
+        if len(self.source_vts) != len(self.target_vts):
+            return (f"the source .vts lists {len(self.source_vts)} template points but the target .vts "
+                    f"{len(self.target_vts)}: not the same template")
+        if self.source_sym_vts is not None and len(self.source_sym_vts) != len(self.target_vts):
+            return (f"the source .sym.vts lists {len(self.source_sym_vts)} template points but the target "
+                    f".vts {len(self.target_vts)}")
+        return None
+
+    @property
+    def ground_truth(self) -> GroundTruth | None:
+        if self.source_vts is None or self.target_vts is None or self.ground_truth_problem():
+            return None
+        return GroundTruth(self.source_vts, self.target_vts, self.source_sym_vts)
+
+    # ------------------------------------------------------------------ derived geometry and measures
+
+    def _drop_derived(self) -> None:
+        for key in [key for key in self._cache if key.startswith("measure:")]:
+            del self._cache[key]
+
+    def _cached(self, key: str, compute):
+        if key not in self._cache:
+            self._cache[key] = compute()
+        return self._cache[key]
+
+    @property
+    def source_points(self) -> np.ndarray:
+        """Source vertices (n_S,3) centred and scaled to unit area (user numbering)."""
+        return self._cached("source_points", lambda: coloring.unit_area_vertices(
+            self.source.input_vertices, self.faces(Side.SOURCE)))
+
+    @property
+    def target_points(self) -> np.ndarray:
+        """Target vertices (n_T,3) centred and scaled to unit area: distances here are d / sqrt(area)."""
+        return self._cached("target_points", lambda: coloring.unit_area_vertices(
+            self.target.input_vertices, self.faces(Side.TARGET)))
+
+    def errors(self) -> coloring.MapErrors | None:
+        """Error of source_to_target against the ground truth, or None without map or ground truth."""
+        gt = self.ground_truth
+        if not self.has_map or gt is None:
+            return None
+        return self._cached("measure:errors", lambda: coloring.map_errors(
+            self.source_to_target, gt.source_ids, gt.target_ids, self.target_points))
+
+    def flips(self) -> coloring.FlipResult | None:
+        if not self.has_map:
+            return None
+        return self._cached("measure:flips", lambda: coloring.orientation_flips(
+            self.source.input_vertices, self.faces(Side.SOURCE), self.target.input_vertices,
+            self.faces(Side.TARGET), self.source_to_target))
+
+    def mirror(self) -> coloring.MirrorComparison | None:
+        gt = self.ground_truth
+        if not self.has_map or gt is None or gt.sym_source_ids is None:
+            return None
+        return self._cached("measure:mirror", lambda: coloring.mirror_comparison(
+            self.source_to_target, gt.source_ids, gt.target_ids, gt.sym_source_ids, self.target_points))
+
+    def disagreement(self) -> np.ndarray | None:
+        """Distance (n_S,) on the unit-area target between the C-only and the final (C+Q) images."""
+        if not self.has_map or self.c_only_source_to_target is None:
+            return None
+        return self._cached("measure:disagreement", lambda: coloring.map_disagreement(
+            self.c_only_source_to_target, self.source_to_target, self.target_points))
+
+    # ------------------------------------------------------------------ view mode
+
+    def available_modes(self) -> list[ViewMode]:
+        """Modes that can be shown with what is loaded now."""
+        modes = [ViewMode.COLOR, ViewMode.TEXTURE]
+        if self.has_map:
+            if self.ground_truth is not None:
+                modes.append(ViewMode.ERROR)
+            modes.append(ViewMode.FLIPS)
+            if self.ground_truth is not None and self.ground_truth.sym_source_ids is not None:
+                modes.append(ViewMode.MIRROR)
+            if self.c_only_source_to_target is not None:
+                modes.append(ViewMode.DISAGREEMENT)
+        return modes
+
+    def set_view_mode(self, mode: ViewMode) -> None:
+        mode = ViewMode(mode)
+        if mode not in self.available_modes():
+            raise ValueError(f"'{mode.label}' needs {_mode_requirement(mode)}")
+        self.view_mode = mode
+        self._changed("mode")
+
+    def effective_view_mode(self) -> ViewMode:
+        """The chosen mode, or color transfer when what it needs is no longer loaded."""
+        return self.view_mode if self.view_mode in self.available_modes() else ViewMode.COLOR
+
+    # ------------------------------------------------------------------ picks
+
+    def add_pick(self, side: Side, vertex: int) -> Pick:
+        """Record a pick of `vertex` (user id) on `side`; its partner comes from the map of that direction
+        (-1 while there is no map)."""
+        side = Side(side)
+        n = self.vertex_count(side)
+        if n is None:
+            raise ValueError(f"no {side.value} mesh loaded")
+        vertex = int(vertex)
+        if not 0 <= vertex < n:
+            raise ValueError(f"vertex {vertex} is not on the {side.value} mesh ({n} vertices)")
+        number = self.picks[-1].number + 1 if self.picks else 1
+        pick = self._rematched(Pick(number, side, vertex if side is Side.SOURCE else -1,
+                                    vertex if side is Side.TARGET else -1))
+        self.picks.append(pick)
+        self._changed("picks")
+        return pick
+
+    def _rematched(self, pick: Pick) -> Pick:
+        if pick.side is Side.SOURCE:
+            partner = -1 if self.source_to_target is None else int(self.source_to_target[pick.source_vertex])
+            return Pick(pick.number, pick.side, pick.source_vertex, partner)
+        partner = -1 if self.target_to_source is None else int(self.target_to_source[pick.target_vertex])
+        return Pick(pick.number, pick.side, partner, pick.target_vertex)
+
+    def undo_pick(self) -> Pick | None:
+        """Remove and return the last pick (None if there is none)."""
+        if not self.picks:
+            return None
+        pick = self.picks.pop()
+        self._changed("picks")
+        return pick
+
+    def clear_picks(self) -> None:
+        self.picks.clear()
+        self._changed("picks")
+
+    def pick_error(self, pick: Pick) -> float | None:
+        """Distance on the unit-area target between the pick's target vertex and the ground-truth match of
+        its source vertex; None when either is unknown."""
+        gt = self.ground_truth
+        if gt is None or pick.source_vertex < 0 or pick.target_vertex < 0:
+            return None
+        hits = np.flatnonzero(gt.source_ids == pick.source_vertex)
+        if hits.size == 0:
+            return None
+        truth = gt.target_ids[hits]
+        return float(np.linalg.norm(self.target_points[truth] - self.target_points[pick.target_vertex], axis=1).min())
+
+    def pick_description(self, pick: Pick) -> str:
+        """Multi-line text for the info panel: both ids, user coordinates, error against ground truth."""
+        lines = [f"Pick {pick.number} (clicked on the {pick.side.value})"]
+        for side, vertex in ((Side.SOURCE, pick.source_vertex), (Side.TARGET, pick.target_vertex)):
+            if vertex < 0:
+                lines.append(f"{side.value.capitalize()}: no match yet")
+                continue
+            x, y, z = self.mesh(side).input_vertices[vertex]
+            lines.append(f"{side.value.capitalize()} vertex {vertex}: ({x:.4g}, {y:.4g}, {z:.4g})")
+        error = self.pick_error(pick)
+        if error is not None:
+            lines.append(f"Error vs ground truth: {error:.4f} (x100: {100 * error:.2f})")
+        elif self.ground_truth is not None:
+            lines.append("Error vs ground truth: source vertex not in the ground truth")
+        return "\n".join(lines)
+
+    def export_landmarks(self, path: os.PathLike | str) -> Path:
+        """Write the picks as CSV (``.csv``, with a header row and coordinates) or as text (``.txt``:
+        ``source_vertex target_vertex`` per line, 0-based, ``#`` header)."""
+        path = Path(path)
+        suffix = path.suffix.lower()
+        if suffix not in LANDMARK_SUFFIXES:
+            raise ValueError(f"{path}: landmarks are written as .csv or .txt, not '{suffix or 'no extension'}'")
+        if not self.picks:
+            raise ValueError("no picks to export")
+        if suffix == ".txt":
+            lines = ["# corrview landmarks: source_vertex target_vertex (0-based user ids)"]
+            lines += [f"{pick.source_vertex} {pick.target_vertex}" for pick in self.picks]
+            path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+            return path
+        with path.open("w", newline="", encoding="utf-8") as handle:
+            writer = csv.writer(handle)
+            writer.writerow(["number", "picked_on", "source_vertex", "target_vertex", "source_x", "source_y",
+                             "source_z", "target_x", "target_y", "target_z", "error"])
+            for pick in self.picks:
+                row = [pick.number, pick.side.value, pick.source_vertex, pick.target_vertex]
+                for side, vertex in ((Side.SOURCE, pick.source_vertex), (Side.TARGET, pick.target_vertex)):
+                    row += [""] * 3 if vertex < 0 else [f"{c:.6g}" for c in self.mesh(side).input_vertices[vertex]]
+                error = self.pick_error(pick)
+                row.append("" if error is None else f"{error:.6g}")
+                writer.writerow(row)
+        return path
+
+    # ------------------------------------------------------------------ helpers
+
+    def _require_pair(self) -> None:
+        if not self.has_pair:
+            raise ValueError("open both the source and the target mesh first")
+
+
+def _mode_requirement(mode: ViewMode) -> str:
+    return {
+        ViewMode.ERROR: "a correspondence and a ground truth (.vts pair)",
+        ViewMode.FLIPS: "a correspondence",
+        ViewMode.MIRROR: "a correspondence and a mirrored ground truth (.sym.vts)",
+        ViewMode.DISAGREEMENT: "a match computed with the C-only comparison",
+    }.get(mode, "a loaded pair")
+
+
+def _checked_map(point_map, n_rows: int, n_values: int, what: str) -> np.ndarray:
+    point_map = np.asarray(point_map)
+    if point_map.shape != (n_rows,):
+        raise ValueError(f"the {what} map has shape {point_map.shape}, expected ({n_rows},)")
+    if point_map.dtype.kind not in "iu":
+        raise ValueError(f"the {what} map must hold integer vertex ids, not {point_map.dtype}")
+    if point_map.size and (point_map.min() < 0 or point_map.max() >= n_values):
+        raise ValueError(f"the {what} map points outside the {n_values}-vertex mesh")
+    return point_map.astype(np.int64)

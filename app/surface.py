@@ -1,0 +1,124 @@
+"""Drawing a styled mesh and pick markers into a pyvista plotter (no Qt: shared by the GUI views and the
+off-screen ``render`` command).
+
+Meshes are drawn in the user vertex numbering (``mesh.to_display()`` positions, ``mesh.input_faces``), so a
+picked point id is a user vertex id.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pyvista as pv
+
+from app.modes import NAN_RGB, NEUTRAL_RGB, SurfaceStyle
+from app.state import user_faces
+
+SURFACE_ACTOR = "surface"
+MARKER_ACTORS = ("picks", "pick_labels", "current_pick")
+BACKGROUND_TOP = (0.97, 0.97, 0.98)
+BACKGROUND_BOTTOM = (0.78, 0.81, 0.86)
+PICK_COLOR = "#ff1fa0"
+EARLIER_PICK_COLOR = "#ffffff"
+PICK_POINT_SIZE = 18
+EARLIER_PICK_POINT_SIZE = 12
+
+
+def mesh_polydata(mesh) -> pv.PolyData:
+    """PolyData of a matcher Mesh in its user numbering: points (n_input,3) = ``mesh.to_display()``, cells =
+    the oriented repaired triangles in user ids (`app.state.user_faces`, the faces per-face styles refer to)."""
+    return pv.PolyData.from_regular_faces(np.asarray(mesh.to_display(), dtype=np.float64), user_faces(mesh))
+
+
+def _rgb_float(rgb) -> tuple[float, float, float]:
+    return tuple(channel / 255.0 for channel in rgb)
+
+
+def _hex(rgb) -> str:
+    return "#{:02x}{:02x}{:02x}".format(*rgb)
+
+
+def prepare_plotter(plotter, anti_aliasing: str = "fxaa") -> None:
+    """Background and anti-aliasing ('fxaa' is cheap on screen; off-screen EGL only supports 'ssaa')."""
+    plotter.set_background(BACKGROUND_BOTTOM, top=BACKGROUND_TOP)
+    plotter.enable_anti_aliasing(anti_aliasing)
+
+
+def remove_scalar_bars(plotter) -> None:
+    for title in list(plotter.scalar_bars.keys()):
+        plotter.remove_scalar_bar(title, render=False)
+
+
+def draw_surface(plotter, geometry: pv.PolyData, style: SurfaceStyle, *, title_prefix: str = ""):
+    """(Re)draw `geometry` painted with `style` as the plotter's surface actor; returns the actor.
+
+    Replaces the previous surface actor and scalar bar without moving the camera or rendering.
+    """
+    remove_scalar_bars(plotter)
+    surface = pv.PolyData(geometry.points, geometry.faces)
+    options = dict(name=SURFACE_ACTOR, smooth_shading=True, specular=0.15, specular_power=20, ambient=0.12,
+                   reset_camera=False, render=False, pickable=True, show_scalar_bar=False, nan_color=_rgb_float(NAN_RGB))
+    if style.rgb is not None:
+        surface.point_data["colors"] = np.asarray(style.rgb, dtype=np.uint8)
+        options.update(scalars="colors", rgb=True)
+    elif style.uv is not None and style.texture is not None:
+        surface.active_texture_coordinates = np.asarray(style.uv, dtype=np.float32)
+        texture = pv.Texture(np.ascontiguousarray(style.texture))
+        texture.repeat = True
+        texture.interpolate = True
+        options.update(texture=texture)
+    elif style.scalars is not None:
+        data = surface.cell_data if style.per_face else surface.point_data
+        data["values"] = np.asarray(style.scalars, dtype=np.float64)
+        bar = dict(title=(title_prefix + style.title) or " ", vertical=False, position_x=0.2, position_y=0.03,
+                   width=0.6, height=0.07, color="black", title_font_size=13, label_font_size=11,
+                   fmt="%.2f", shadow=False, n_labels=5)
+        options.update(scalars="values", preference="cell" if style.per_face else "point",
+                       show_scalar_bar=True, scalar_bar_args=bar)
+        if style.categories:
+            values = [category.value for category in style.categories]
+            options.update(cmap=[_hex(category.rgb) for category in style.categories], n_colors=len(values),
+                           clim=(min(values), max(values)),
+                           annotations={category.value: category.label for category in style.categories})
+            bar.update(n_labels=0)
+        else:
+            options.update(cmap=style.cmap, clim=style.clim)
+    else:
+        options.update(color=_rgb_float(NEUTRAL_RGB))
+    return plotter.add_mesh(surface, **options)
+
+
+def draw_markers(plotter, points: np.ndarray, labels: list[str], current: np.ndarray | None) -> None:
+    """Show earlier picks (k,3) as white dots with their numbers and the current pick (3,) or None as a
+    larger colored dot; none of them is pickable. Does not render."""
+    for name in MARKER_ACTORS:
+        plotter.remove_actor(name, render=False)
+    if len(points):
+        plotter.add_mesh(pv.PolyData(np.asarray(points, dtype=np.float64)), name="picks", color=EARLIER_PICK_COLOR,
+                         point_size=EARLIER_PICK_POINT_SIZE, render_points_as_spheres=True, pickable=False,
+                         reset_camera=False, render=False, lighting=False)
+        plotter.add_point_labels(np.asarray(points, dtype=np.float64), labels, name="pick_labels", font_size=14,
+                                 point_size=1, show_points=False, shape_opacity=0.55, always_visible=True,
+                                 pickable=False, reset_camera=False, render=False, text_color="black",
+                                 shape_color="white")
+    if current is not None:
+        plotter.add_mesh(pv.PolyData(np.asarray(current, dtype=np.float64).reshape(1, 3)), name="current_pick",
+                         color=PICK_COLOR, point_size=PICK_POINT_SIZE, render_points_as_spheres=True,
+                         pickable=False, reset_camera=False, render=False, lighting=False)
+
+
+VIEW_AZIMUTH_DEGREES = 35.0
+VIEW_ELEVATION = 0.35
+
+
+def three_quarter_view(plotter) -> None:
+    """Fit the camera to the scene, y up, looking from a three-quarter angle at the broader horizontal side
+    (the side of a quadruped, the front of a standing human)."""
+    x_min, x_max, _, _, z_min, z_max = plotter.bounds
+    if x_max - x_min <= z_max - z_min:
+        facing, across = np.array([1.0, 0.0, 0.0]), np.array([0.0, 0.0, 1.0])
+    else:
+        facing, across = np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0])
+    angle = np.radians(VIEW_AZIMUTH_DEGREES)
+    direction = np.cos(angle) * facing + np.sin(angle) * across + np.array([0.0, VIEW_ELEVATION, 0.0])
+    plotter.view_vector(direction, viewup=(0.0, 1.0, 0.0))
+    plotter.reset_camera()
+    plotter.camera.zoom(1.15)

@@ -1,0 +1,197 @@
+"""One 3D view of a mesh: a pyvistaqt QtInteractor with a caption, picking, markers and file drops.
+
+Every VTK call here runs on the GUI thread. Vertex ids are user ids (the view draws ``mesh.to_display()``
+with the oriented user-numbered triangles, see `app.surface.mesh_polydata`).
+"""
+from __future__ import annotations
+
+import numpy as np
+from PySide6 import QtCore, QtGui, QtWidgets
+from pyvistaqt import QtInteractor
+
+from app import surface
+from app.modes import SurfaceStyle
+from app.state import Side, user_faces
+
+# A left click picks when the mouse moved at most this many pixels between press and release (else it rotated).
+CLICK_SLOP_PIXELS = 3
+
+
+class _DropInteractor(QtInteractor):
+    """QtInteractor whose file drops are reported through `files_dropped` instead of being read by pyvista."""
+
+    files_dropped = QtCore.Signal(list)
+
+    def dragEnterEvent(self, event: QtGui.QDragEnterEvent) -> None:  # noqa: N802 (Qt override)
+        if any(url.isLocalFile() for url in event.mimeData().urls()):
+            event.acceptProposedAction()
+        else:
+            event.ignore()
+
+    def dragMoveEvent(self, event: QtGui.QDragMoveEvent) -> None:  # noqa: N802 (Qt override)
+        event.acceptProposedAction()
+
+    def dropEvent(self, event: QtGui.QDropEvent) -> None:  # noqa: N802 (Qt override)
+        paths = [url.toLocalFile() for url in event.mimeData().urls() if url.isLocalFile()]
+        if paths:
+            event.acceptProposedAction()
+            self.files_dropped.emit(paths)
+
+
+class MeshView(QtWidgets.QFrame):
+    """Caption + 3D view of one side of the pair.
+
+    Signals: ``picked(int)`` user vertex id clicked (left click without drag, right click or 'p');
+    ``files_dropped(list[str])`` local files dropped on the view.
+    """
+
+    picked = QtCore.Signal(int)
+    files_dropped = QtCore.Signal(list)
+
+    def __init__(self, side: Side, parent: QtWidgets.QWidget | None = None) -> None:
+        super().__init__(parent)
+        self.side = Side(side)
+        self.setFrameShape(QtWidgets.QFrame.Shape.StyledPanel)
+        self.caption = QtWidgets.QLabel(self._empty_caption())
+        self.caption.setObjectName(f"{self.side.value}_caption")
+        self.caption.setContentsMargins(6, 2, 6, 2)
+        self.plotter = _DropInteractor(self)
+        self.plotter.files_dropped.connect(self.files_dropped)
+        self.plotter.setAcceptDrops(True)
+        layout = QtWidgets.QVBoxLayout(self)
+        layout.setContentsMargins(0, 0, 0, 0)
+        layout.setSpacing(0)
+        layout.addWidget(self.caption)
+        layout.addWidget(self.plotter.interactor, stretch=1)
+        surface.prepare_plotter(self.plotter)
+        self._geometry = None
+        self._faces: np.ndarray | None = None
+        self._press_position: tuple[int, int] | None = None
+        for key in ("q", "C"):   # pyvista's close and cell-picking keys would break the view
+            self.plotter.clear_events_for_key(key)
+        self.plotter.enable_point_picking(callback=self._on_vtk_pick, use_picker=True, picker="cell",
+                                          show_message=False, show_point=False, left_clicking=False,
+                                          tolerance=0.005)
+        self.plotter.iren.add_observer("LeftButtonPressEvent", self._on_left_press)
+        self.plotter.iren.add_observer("LeftButtonReleaseEvent", self._on_left_release)
+
+    # ------------------------------------------------------------------ content
+
+    def _empty_caption(self) -> str:
+        return f"<b>{self.side.value.capitalize()}</b>: drop or open a mesh"
+
+    def set_mesh(self, mesh) -> None:
+        """Show a new mesh (neutral color) and fit the camera; None empties the view. Call `render()` after."""
+        for name in (surface.SURFACE_ACTOR, *surface.MARKER_ACTORS, "side_label"):
+            self.plotter.remove_actor(name, render=False)
+        surface.remove_scalar_bars(self.plotter)
+        if mesh is None:
+            self._geometry = self._faces = None
+            self.caption.setText(self._empty_caption())
+            return
+        self._geometry = surface.mesh_polydata(mesh)
+        self._faces = user_faces(mesh)
+        self.caption.setText(f"<b>{self.side.value.capitalize()}</b>: {mesh.name} "
+                             f"({len(mesh.input_vertices)} vertices, {len(self._faces)} triangles)")
+        self.plotter.add_text(f"{self.side.value.capitalize()}: {mesh.name}", position="upper_left",
+                              font_size=8, color="#303030", name="side_label", render=False)
+        self.show_style(SurfaceStyle())
+        surface.three_quarter_view(self.plotter)
+
+    @property
+    def has_mesh(self) -> bool:
+        return self._geometry is not None
+
+    def show_style(self, style: SurfaceStyle) -> None:
+        """Repaint the mesh (call `render()` after)."""
+        if self._geometry is not None:
+            surface.draw_surface(self.plotter, self._geometry, style)
+
+    def render(self) -> None:
+        """Draw the view now (synchronously, on the GUI thread)."""
+        self.plotter.ren_win.Render()
+
+    @property
+    def display_points(self) -> np.ndarray:
+        """Drawn positions (n_input,3) of the user vertices."""
+        return np.asarray(self._geometry.points, dtype=np.float64)
+
+    @property
+    def faces(self) -> np.ndarray:
+        """Drawn triangles (m,3) in user vertex ids."""
+        return self._faces
+
+    def vertex_position(self, vertex: int) -> np.ndarray:
+        """Display position (3,) of a user vertex."""
+        return np.asarray(self._geometry.points[vertex], dtype=np.float64)
+
+    def set_markers(self, vertices: list[int], labels: list[str], current: int | None) -> None:
+        """Mark user vertices (negative ids are skipped) with their labels; `current` gets the pick color.
+        Call `render()` after."""
+        if self._geometry is None:
+            return
+        keep = [i for i, vertex in enumerate(vertices) if vertex >= 0]
+        points = self._geometry.points[[vertices[i] for i in keep]] if keep else np.zeros((0, 3))
+        current_point = None if current is None or current < 0 else self.vertex_position(current)
+        surface.draw_markers(self.plotter, points, [labels[i] for i in keep], current_point)
+
+    def marker_points(self, name: str = "current_pick") -> np.ndarray:
+        """Points (k,3) of a marker actor ('current_pick' or 'picks'); empty when absent."""
+        actor = self.plotter.actors.get(name)
+        if actor is None:
+            return np.zeros((0, 3))
+        return np.asarray(actor.mapper.dataset.points, dtype=np.float64)
+
+    def screen_position(self, vertex: int) -> QtCore.QPoint:
+        """Widget pixel position (Qt coordinates, top-left origin) at which `vertex` is drawn."""
+        renderer = self.plotter.renderer
+        renderer.SetWorldPoint(*self.vertex_position(vertex), 1.0)
+        renderer.WorldToDisplay()
+        x, y, _ = renderer.GetDisplayPoint()
+        ratio = self.plotter.interactor.devicePixelRatioF()
+        height = self.plotter.ren_win.GetSize()[1]
+        return QtCore.QPoint(round(x / ratio), round((height - 1 - y) / ratio))
+
+    def visible_vertex_near_center(self) -> int:
+        """A vertex drawn near the middle of the view and facing the camera (for tests and benchmarks)."""
+        picker = self.plotter.iren.picker
+        width, height = self.plotter.ren_win.GetSize()
+        picker.Pick(width // 2, height // 2, 0, self.plotter.renderer)
+        return self._vertex_from_picker(picker)
+
+    def screenshot(self) -> np.ndarray:
+        """Current rendering (h,w,3) uint8."""
+        self.render()
+        return np.asarray(self.plotter.screenshot(None, return_img=True))
+
+    def close_view(self) -> None:
+        self.plotter.close()
+
+    # ------------------------------------------------------------------ picking
+
+    def _on_left_press(self, _caller, _event) -> None:
+        self._press_position = tuple(self.plotter.iren.interactor.GetEventPosition())
+
+    def _on_left_release(self, _caller, _event) -> None:
+        """The caller is the interactor or its style (pyvista routes release events to the style)."""
+        start, self._press_position = self._press_position, None
+        x, y = self.plotter.iren.interactor.GetEventPosition()
+        if start is None or max(abs(x - start[0]), abs(y - start[1])) > CLICK_SLOP_PIXELS:
+            return
+        self.plotter.iren.picker.Pick(x, y, 0, self.plotter.renderer)
+
+    def _on_vtk_pick(self, _point, picker) -> None:
+        vertex = self._vertex_from_picker(picker)
+        if vertex >= 0:
+            self.picked.emit(vertex)
+
+    def _vertex_from_picker(self, picker) -> int:
+        """The corner of the picked triangle nearest to the pick position, or -1 when nothing was hit."""
+        if self._geometry is None or picker.GetCellId() < 0 or picker.GetActor() is None:
+            return -1
+        if picker.GetActor() is not self.plotter.actors.get(surface.SURFACE_ACTOR):
+            return -1
+        corners = self._faces[picker.GetCellId()]
+        hit = np.asarray(picker.GetPickPosition())
+        distances = np.linalg.norm(self._geometry.points[corners] - hit, axis=1)
+        return int(corners[int(np.argmin(distances))])

@@ -1,0 +1,53 @@
+"""Running `matcher.match` off the GUI thread: a QRunnable for QThreadPool whose signals carry progress.
+
+The worker never touches VTK or widgets; the window connects to its signals, which Qt delivers on the GUI
+thread (queued connections, since the signal object lives there).
+"""
+from __future__ import annotations
+
+import threading
+
+from PySide6 import QtCore
+
+
+class MatchSignals(QtCore.QObject):
+    """progress(stage, fraction in [0,1]); finished(Correspondence); failed(one-line message); cancelled()."""
+
+    progress = QtCore.Signal(str, float)
+    finished = QtCore.Signal(object)
+    failed = QtCore.Signal(str)
+    cancelled = QtCore.Signal()
+
+
+class MatchWorker(QtCore.QRunnable):
+    """``match(source, target, **options)`` in a pool thread; `cancel()` makes ``should_stop`` answer True."""
+
+    def __init__(self, source, target, options: dict) -> None:
+        super().__init__()
+        self.setAutoDelete(False)
+        self.source = source
+        self.target = target
+        self.options = dict(options)
+        self.signals = MatchSignals()
+        self._stop = threading.Event()
+
+    def cancel(self) -> None:
+        self._stop.set()
+
+    @property
+    def cancel_requested(self) -> bool:
+        return self._stop.is_set()
+
+    def run(self) -> None:
+        from matcher.pipeline import MatchCancelled, match
+
+        try:
+            correspondence = match(self.source, self.target, progress=self.signals.progress.emit,
+                                   should_stop=self._stop.is_set, **self.options)
+        except MatchCancelled:
+            self.signals.cancelled.emit()
+        except Exception as error:  # reported to the user as one line; the window stays usable
+            message = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+            self.signals.failed.emit(f"{type(error).__name__}: {message}")
+        else:
+            self.signals.finished.emit(correspondence)

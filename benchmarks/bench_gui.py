@@ -1,0 +1,157 @@
+"""Viewer responsiveness: app start, 5k-vertex mesh open -> first render, pick -> highlight latency.
+
+    xvfb-run -a -s "-screen 0 1280x1024x24" .venv/bin/python benchmarks/bench_gui.py
+
+(re-runs itself under xvfb-run when there is no display). Targets: start <= 3 s, open <= 1 s, pick <= 50 ms.
+Uses the bundled creature sample (5000 vertices) when present, else a 5000-vertex torus.
+"""
+from __future__ import annotations
+
+import os
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+START_TARGET_S, OPEN_TARGET_S, PICK_TARGET_S = 3.0, 1.0, 0.050
+PICK_REPEATS = 20
+
+
+def _ensure_display() -> None:
+    os.environ["QT_QPA_PLATFORM"] = "xcb"   # a QtInteractor renders black on the offscreen platform
+    if os.environ.get("DISPLAY"):
+        return
+    runner = shutil.which("xvfb-run")
+    if runner is None:
+        sys.exit("bench_gui: no X display and no xvfb-run; install Xvfb or run on a desktop")
+    os.execvp(runner, [runner, "-a", "-s", "-screen 0 1280x1024x24", sys.executable, *sys.argv])
+
+
+def _child_start(parent_clock: float) -> None:
+    """Child process: import, build and show the window, render once, report seconds since the parent's clock."""
+    from PySide6 import QtCore, QtWidgets
+
+    from app.main_window import MainWindow
+
+    application = QtWidgets.QApplication([sys.argv[0]])
+    settings = QtCore.QSettings(str(Path(tempfile.mkdtemp()) / "bench.ini"), QtCore.QSettings.Format.IniFormat)
+    window = MainWindow(settings=settings)
+    window.show()
+    application.processEvents()
+    for view in window.views.values():
+        view.plotter.ren_win.Render()
+    print(f"{time.time() - parent_clock:.3f}")
+    window.close()
+
+
+def measure_start() -> float:
+    clock = time.time()
+    result = subprocess.run([sys.executable, __file__, "--child-start", repr(clock)], capture_output=True, text=True,
+                            check=True, env=dict(os.environ, PYTHONPATH=str(ROOT)))
+    return float(result.stdout.strip().splitlines()[-1])
+
+
+def _mesh_files(folder: Path) -> tuple[Path, Path]:
+    samples = ROOT / "resources" / "samples"
+    pair = samples / "creature_a.off", samples / "creature_b.off"
+    if all(path.is_file() for path in pair):
+        return pair
+    import numpy as np
+    import trimesh
+
+    torus = trimesh.creation.torus(1.0, 0.35, major_sections=100, minor_sections=50)
+    bent = torus.vertices * [1.2, 1.0, 1.0] + [0.0, 0.0, 0.0]
+    bent[:, 2] += 0.2 * np.sin(2.0 * bent[:, 0])
+    paths = folder / "torus_a.off", folder / "torus_b.off"
+    for path, vertices in zip(paths, (torus.vertices, bent)):
+        trimesh.Trimesh(vertices, torus.faces, process=False).export(path)
+    return paths
+
+
+def measure_open_and_pick() -> tuple[float, list[float], int]:
+    import numpy as np
+    from PySide6 import QtCore, QtWidgets
+    from PySide6.QtTest import QTest
+
+    from app import coloring
+    from app.main_window import MainWindow
+    from app.state import Side
+
+    application = QtWidgets.QApplication.instance() or QtWidgets.QApplication([sys.argv[0]])
+    folder = Path(tempfile.mkdtemp())
+    settings = QtCore.QSettings(str(folder / "bench.ini"), QtCore.QSettings.Format.IniFormat)
+    window = MainWindow(settings=settings)
+    window.resize(1280, 760)
+    window.show()
+    application.processEvents()
+    source_path, target_path = _mesh_files(folder)
+
+    started = time.perf_counter()
+    window.open_mesh(Side.SOURCE, source_path)
+    application.processEvents()
+    open_seconds = time.perf_counter() - started
+    n_vertices = len(window.state.source.input_vertices)
+
+    window.open_mesh(Side.TARGET, target_path)
+    state = window.state
+    nearest = coloring.unit_area_vertices(state.target.input_vertices, state.faces(Side.TARGET))
+    from scipy.spatial import cKDTree
+
+    _, p2p = cKDTree(nearest).query(coloring.unit_area_vertices(state.source.input_vertices,
+                                                                state.faces(Side.SOURCE)))
+    state.set_point_map(source_to_target=np.asarray(p2p, dtype=np.int64))
+    application.processEvents()
+
+    view = window.views[Side.SOURCE]
+    points, faces = view.display_points, view.faces
+    to_camera = np.asarray(view.plotter.camera.position) - points
+    facing = np.einsum("ij,ij->i", coloring.vertex_normals(points, faces), to_camera) > 0
+    width, height = view.plotter.interactor.width(), view.plotter.interactor.height()
+    candidates = [vertex for vertex in np.flatnonzero(facing)[::37]
+                  if 20 < view.screen_position(vertex).x() < width - 20 and 20 < view.screen_position(vertex).y() < height - 20]
+    latencies = []
+    for vertex in candidates[:PICK_REPEATS]:
+        before = len(state.picks)
+        started = time.perf_counter()
+        QTest.mouseClick(view.plotter.interactor, QtCore.Qt.MouseButton.LeftButton,
+                         QtCore.Qt.KeyboardModifier.NoModifier, view.screen_position(int(vertex)))
+        application.processEvents()
+        if len(state.picks) > before:
+            latencies.append(time.perf_counter() - started)
+    window.close()
+    return open_seconds, latencies, n_vertices
+
+
+def _verdict(value: float, target: float) -> str:
+    return "ok" if value <= target else "SLOW"
+
+
+def main() -> int:
+    _ensure_display()
+    start = measure_start()
+    open_seconds, latencies, n_vertices = measure_open_and_pick()
+    print(f"app start (import + window + first render): {start:6.2f} s   target <= {START_TARGET_S:.0f} s   "
+          f"{_verdict(start, START_TARGET_S)}")
+    print(f"open {n_vertices}-vertex mesh -> first render: {open_seconds:6.3f} s   target <= {OPEN_TARGET_S:.0f} s   "
+          f"{_verdict(open_seconds, OPEN_TARGET_S)}")
+    if not latencies:
+        print("pick -> highlight: no click hit the mesh")
+        return 1
+    median = statistics.median(latencies)
+    print(f"pick -> highlight (median of {len(latencies)} clicks, both views redrawn): {1000 * median:6.1f} ms "
+          f"(max {1000 * max(latencies):.1f} ms)   target <= {1000 * PICK_TARGET_S:.0f} ms   "
+          f"{_verdict(median, PICK_TARGET_S)}")
+    return 0
+
+
+if __name__ == "__main__":
+    if len(sys.argv) == 3 and sys.argv[1] == "--child-start":
+        _child_start(float(sys.argv[2]))
+    else:
+        sys.exit(main())

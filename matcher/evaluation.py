@@ -1,0 +1,454 @@
+"""Benchmark protocol of the shape-matching literature (the ``evaluate`` command).
+
+For a pair (A, B) the matcher's map A->B (``Correspondence.source_to_target``, user vertex numbering)
+is scored against the dataset's ground truth: template point k pairs vertex ``A.vts[k]`` of A with
+vertex ``B.vts[k]`` of B, and its error is the geodesic distance on B between ``map[A.vts[k]]`` and
+``B.vts[k]``, divided by sqrt(total surface area of B); a pair's error is the mean over k, a
+dataset's error the mean over pairs (reported x100). Geodesics are heat-method distances on the
+mesh as stored in the file (see `matcher.geodesics`). A pair is *flipped* when its error against the
+symmetric ground truth (``A.sym.vts``, where the dataset has it) is below the direct one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import itertools
+import json
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from matcher.correspondence_io import read_vts
+from matcher.geodesics import GEODESIC_METHOD, SourceDistances, ground_truth_distances, surface_area
+from matcher.mesh import Mesh, load_mesh
+from matcher.pipeline import match
+
+PCK_THRESHOLDS = np.linspace(0.0, 0.25, 101)
+"""Error thresholds (fractions of sqrt(area of B)) of the PCK curve."""
+
+
+@dataclass(frozen=True)
+class Dataset:
+    """Where one benchmark's files are and which pairs it is tested on.
+
+    Shapes are ``<data_root>/<name>/<shape_folder>/<shape>.off``, ground truth
+    ``<data_root>/<name>/corres/<shape>.vts`` (and ``<shape>.sym.vts`` when `has_symmetry`).
+    Test pairs: the lines of `pairs_file` when set, else all ordered pairs of distinct shapes among
+    `test_shapes` (or, when that is None, all ``.off`` files of the shape folder), in sorted order.
+    """
+
+    name: str
+    shape_folder: str
+    has_symmetry: bool
+    test_shapes: tuple[str, ...] | None = None
+    pairs_file: str | None = None
+
+    def folder(self, data_root: os.PathLike | str) -> Path:
+        return Path(data_root) / self.name
+
+    def shape_path(self, data_root: os.PathLike | str, shape: str) -> Path:
+        return self.folder(data_root) / self.shape_folder / f"{shape}.off"
+
+    def vts_path(self, data_root: os.PathLike | str, shape: str, *, symmetric: bool = False) -> Path:
+        suffix = ".sym.vts" if symmetric else ".vts"
+        return self.folder(data_root) / "corres" / f"{shape}{suffix}"
+
+    def test_pairs(self, data_root: os.PathLike | str) -> list[tuple[str, str]]:
+        """The protocol's (source, target) shape names, in a fixed order."""
+        folder = self.folder(data_root)
+        if not folder.is_dir():
+            raise ValueError(f"{folder}: dataset folder not found")
+        if self.pairs_file is not None:
+            return _read_pairs_file(folder / self.pairs_file)
+        if self.test_shapes is not None:
+            shapes = list(self.test_shapes)
+        else:
+            shapes = sorted(path.stem for path in (folder / self.shape_folder).glob("*.off"))
+            if not shapes:
+                raise ValueError(f"{folder / self.shape_folder}: no .off meshes found")
+        return list(itertools.permutations(shapes, 2))
+
+
+DATASETS: dict[str, Dataset] = {
+    dataset.name: dataset
+    for dataset in (
+        Dataset("SMAL_r", "shapes_test", has_symmetry=False),
+        Dataset(
+            "FAUST_r",
+            "",
+            has_symmetry=True,
+            test_shapes=tuple(f"tr_reg_{index:03d}" for index in range(80, 100)),
+        ),
+        Dataset("TOSCA_r", "", has_symmetry=True, pairs_file="test_pairs.txt"),
+        Dataset("FAUST_a", "shapes_test", has_symmetry=False),
+        Dataset("SCAPE_a", "shapes_test", has_symmetry=False),
+    )
+}
+
+
+def get_dataset(name: str) -> Dataset:
+    """The dataset called `name` (case-insensitive); ValueError naming the known ones otherwise."""
+    for dataset in DATASETS.values():
+        if dataset.name.lower() == name.lower():
+            return dataset
+    raise ValueError(f"unknown dataset {name!r} (known: {', '.join(DATASETS)})")
+
+
+def pair_error(
+    map_AB: np.ndarray,
+    A_vts: np.ndarray,
+    B_vts: np.ndarray,
+    geodesics_B: SourceDistances,
+    area_B: float,
+) -> tuple[float, np.ndarray]:
+    """Protocol error of a point map A->B.
+
+    map_AB (n_A,) int: vertex of B matched to each vertex of A (user numbering of both meshes).
+    A_vts, B_vts (k,) int, 0-based: template point k is vertex ``A_vts[k]`` of A and ``B_vts[k]`` of B
+    (pass A's ``.sym.vts`` as `A_vts` for the error against the symmetric ground truth).
+    geodesics_B: distances on B from (at least) every vertex of `B_vts`, in file units.
+    area_B: total surface area of B in the same units.
+    Returns (mean error, per-point errors (k,) float64), both divided by sqrt(area_B).
+    """
+    map_AB = np.asarray(map_AB)
+    A_vts = np.asarray(A_vts, dtype=np.int64)
+    B_vts = np.asarray(B_vts, dtype=np.int64)
+    if map_AB.ndim != 1 or not np.issubdtype(map_AB.dtype, np.integer):
+        raise ValueError(f"pair_error: the map must be a 1-D integer array, got {map_AB.dtype} {map_AB.shape}")
+    if A_vts.ndim != 1 or A_vts.shape != B_vts.shape or len(A_vts) == 0:
+        raise ValueError(
+            f"pair_error: ground truth of A and B must list the same template points, got {A_vts.shape} and "
+            f"{B_vts.shape}"
+        )
+    if A_vts.min() < 0 or A_vts.max() >= len(map_AB):
+        raise ValueError(
+            f"pair_error: ground-truth vertex {A_vts.max()} of A is outside the map ({len(map_AB)} vertices)"
+        )
+    if not area_B > 0:
+        raise ValueError(f"pair_error: the area of B must be positive, got {area_B}")
+    per_point = geodesics_B.between(B_vts, map_AB[A_vts]) / np.sqrt(area_B)
+    return float(per_point.mean()), per_point
+
+
+@dataclass(frozen=True)
+class PairResult:
+    """Scores of one pair; errors are protocol values (not x100)."""
+
+    source: str
+    target: str
+    error: float
+    symmetric_error: float | None
+    flipped: bool | None
+    seconds: float
+
+
+@dataclass
+class EvaluationResult:
+    """Outcome of `evaluate`: per-pair scores and the pooled PCK curve (fraction of all template points
+    of all pairs whose error is at most each threshold of `pck_thresholds`)."""
+
+    dataset: str
+    pairs: list[PairResult]
+    pck_thresholds: np.ndarray
+    pck: np.ndarray
+    match_options: dict = field(default_factory=dict)
+    features_used: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+    geodesic_method: str = GEODESIC_METHOD
+
+    @property
+    def mean_error(self) -> float:
+        return float(np.mean([pair.error for pair in self.pairs]))
+
+    @property
+    def median_error(self) -> float:
+        return float(np.median([pair.error for pair in self.pairs]))
+
+    @property
+    def flipped_pairs(self) -> int | None:
+        """Number of flipped pairs, None when the dataset has no symmetric ground truth."""
+        if any(pair.flipped is None for pair in self.pairs):
+            return None
+        return sum(bool(pair.flipped) for pair in self.pairs)
+
+    @property
+    def seconds_per_pair(self) -> float:
+        return float(np.mean([pair.seconds for pair in self.pairs]))
+
+    @property
+    def pck_auc(self) -> float:
+        """Area under the PCK curve divided by the threshold range, in [0, 1]."""
+        span = self.pck_thresholds[-1] - self.pck_thresholds[0]
+        return float(np.trapezoid(self.pck, self.pck_thresholds) / span)
+
+    def summary_text(self) -> str:
+        flipped = "n/a (no symmetric ground truth)" if self.flipped_pairs is None else f"{self.flipped_pairs}"
+        return (
+            f"{self.dataset}: {len(self.pairs)} pairs | mean error x100 {100 * self.mean_error:.2f} | "
+            f"median x100 {100 * self.median_error:.2f} | flipped pairs {flipped} | "
+            f"{self.seconds_per_pair:.2f} s per pair (matching only) | features {'/'.join(self.features_used)}"
+        )
+
+    def summary_dict(self) -> dict:
+        return {
+            "dataset": self.dataset,
+            "pairs": len(self.pairs),
+            "mean_error_x100": 100 * self.mean_error,
+            "median_error_x100": 100 * self.median_error,
+            "flipped_pairs": self.flipped_pairs,
+            "seconds_per_pair": self.seconds_per_pair,
+            "geodesics": self.geodesic_method,
+            "normalisation": "geodesic distance / sqrt(total surface area of the target mesh)",
+            "match_options": self.match_options,
+            "features_used": self.features_used,
+            "warnings": self.warnings,
+            "pck_auc": self.pck_auc,
+            "pck": {"thresholds": self.pck_thresholds.tolist(), "fraction": self.pck.tolist()},
+        }
+
+    def write(self, out_dir: os.PathLike | str) -> None:
+        """Write ``per_pair.csv``, ``summary.json`` and ``pck.png`` into `out_dir` (created if needed)."""
+        out_dir = Path(out_dir)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        with open(out_dir / "per_pair.csv", "w", newline="") as stream:
+            writer = csv.writer(stream)
+            writer.writerow(["source", "target", "error_x100", "sym_error_x100", "flipped", "seconds"])
+            for pair in self.pairs:
+                writer.writerow(
+                    [
+                        pair.source,
+                        pair.target,
+                        f"{100 * pair.error:.4f}",
+                        "" if pair.symmetric_error is None else f"{100 * pair.symmetric_error:.4f}",
+                        "" if pair.flipped is None else int(pair.flipped),
+                        f"{pair.seconds:.3f}",
+                    ]
+                )
+        (out_dir / "summary.json").write_text(json.dumps(self.summary_dict(), indent=2) + "\n")
+        self._plot_pck(out_dir / "pck.png")
+
+    def _plot_pck(self, path: Path) -> None:
+        figure = Figure(figsize=(5, 4), dpi=120)
+        FigureCanvasAgg(figure)
+        axes = figure.add_subplot()
+        axes.plot(self.pck_thresholds, self.pck, linewidth=2)
+        axes.set_xlim(self.pck_thresholds[0], self.pck_thresholds[-1])
+        axes.set_ylim(0, 1)
+        axes.set_xlabel("geodesic error / sqrt(area)")
+        axes.set_ylabel("fraction of correspondences")
+        axes.set_title(
+            f"{self.dataset}: {len(self.pairs)} pairs, mean error x100 {100 * self.mean_error:.2f}", fontsize=10
+        )
+        axes.grid(alpha=0.3)
+        figure.tight_layout()
+        figure.savefig(path)
+
+
+@dataclass
+class _Shape:
+    """A benchmark shape: its mesh, ground truth (0-based, user numbering) and, once it has been a
+    target, its geodesic rows at the ground-truth vertices and its area (file units)."""
+
+    mesh: Mesh
+    vts: np.ndarray
+    sym_vts: np.ndarray | None
+    geodesics: SourceDistances | None = None
+    area: float = 0.0
+
+
+def evaluate(
+    dataset: str,
+    data_root: os.PathLike | str,
+    *,
+    pairs: int | None = None,
+    out_dir: os.PathLike | str | None = None,
+    match_options: dict | None = None,
+    progress: bool = True,
+) -> EvaluationResult:
+    """Run `matcher.pipeline.match` on the protocol pairs of `dataset` and score every map A->B.
+
+    pairs: evaluate only the first `pairs` protocol pairs (fixed order). match_options: keyword
+    options of `match` (features, recovery, refine, adapt_steps, ...). Each mesh is loaded once and
+    reused for all its pairs. progress: print a line per pair to stderr and the summary to stdout.
+    out_dir: where to write ``per_pair.csv``, ``summary.json`` and ``pck.png`` (nothing written if None).
+    """
+    spec = get_dataset(dataset)
+    pair_names = spec.test_pairs(data_root)
+    if pairs is not None:
+        if pairs < 1:
+            raise ValueError(f"the number of pairs must be at least 1, got {pairs}")
+        pair_names = pair_names[:pairs]
+    match_options = dict(match_options or {})
+    shapes: dict[str, _Shape] = {}
+    results: list[PairResult] = []
+    features_used: list[str] = []
+    match_warnings: list[str] = []
+    points_within = np.zeros(len(PCK_THRESHOLDS), dtype=np.int64)
+    n_points = 0
+    for index, (source_name, target_name) in enumerate(pair_names, start=1):
+        source = _shape(spec, data_root, source_name, shapes)
+        target = _shape(spec, data_root, target_name, shapes)
+        _prepare_target(target, target_name, progress)
+        if len(source.vts) != len(target.vts):
+            raise ValueError(
+                f"{source_name} -> {target_name}: ground truth lists {len(source.vts)} and {len(target.vts)} "
+                "template points"
+            )
+        started = time.perf_counter()
+        correspondence = match(source.mesh, target.mesh, **match_options)
+        seconds = time.perf_counter() - started
+        _append_new(features_used, [correspondence.feature_source])
+        _append_new(match_warnings, correspondence.warnings)
+        error, per_point = pair_error(
+            correspondence.source_to_target, source.vts, target.vts, target.geodesics, target.area
+        )
+        symmetric_error = flipped = None
+        if source.sym_vts is not None:
+            symmetric_error, _ = pair_error(
+                correspondence.source_to_target, source.sym_vts, target.vts, target.geodesics, target.area
+            )
+            flipped = symmetric_error < error
+        points_within += np.searchsorted(np.sort(per_point), PCK_THRESHOLDS, side="right")
+        n_points += len(per_point)
+        results.append(PairResult(source_name, target_name, error, symmetric_error, flipped, seconds))
+        if progress:
+            symmetric = ""
+            if symmetric_error is not None:
+                symmetric = f" (symmetric {100 * symmetric_error:.2f}{', FLIPPED' if flipped else ''})"
+            print(
+                f"[{index}/{len(pair_names)}] {source_name} -> {target_name}: error x100 {100 * error:.2f}"
+                f"{symmetric}, {seconds:.1f} s",
+                file=sys.stderr,
+                flush=True,
+            )
+    result = EvaluationResult(
+        dataset=spec.name,
+        pairs=results,
+        pck_thresholds=PCK_THRESHOLDS.copy(),
+        pck=points_within / n_points,
+        match_options=match_options,
+        features_used=features_used,
+        warnings=match_warnings,
+    )
+    if out_dir is not None:
+        result.write(out_dir)
+    if progress:
+        for warning in match_warnings:
+            print(f"warning: {warning}", file=sys.stderr)
+        print(result.summary_text(), flush=True)
+        if out_dir is not None:
+            print(f"results written to {out_dir}", flush=True)
+    return result
+
+
+def _append_new(collected: list[str], items: list[str]) -> None:
+    for item in items:
+        if item not in collected:
+            collected.append(item)
+
+
+def _shape(spec: Dataset, data_root: os.PathLike | str, name: str, shapes: dict[str, _Shape]) -> _Shape:
+    if name not in shapes:
+        mesh = load_mesh(spec.shape_path(data_root, name))
+        n_vertices = len(mesh.input_vertices)
+        vts = read_vts(spec.vts_path(data_root, name), n_vertices=n_vertices)
+        sym_vts = None
+        if spec.has_symmetry:
+            sym_vts = read_vts(spec.vts_path(data_root, name, symmetric=True), n_vertices=n_vertices)
+        shapes[name] = _Shape(mesh, vts, sym_vts)
+    return shapes[name]
+
+
+def _prepare_target(shape: _Shape, name: str, progress: bool) -> None:
+    if shape.geodesics is not None:
+        return
+    started = time.perf_counter()
+    vertices, faces = shape.mesh.input_vertices, shape.mesh.input_faces
+    shape.geodesics = ground_truth_distances(vertices, faces, shape.vts)
+    shape.area = surface_area(vertices, faces)
+    if progress:
+        print(
+            f"geodesics on {name} from {len(shape.geodesics.sources)} ground-truth vertices ready "
+            f"({time.perf_counter() - started:.1f} s)",
+            file=sys.stderr,
+            flush=True,
+        )
+
+
+def _read_pairs_file(path: Path) -> list[tuple[str, str]]:
+    if not path.is_file():
+        raise ValueError(f"{path}: test pairs file not found")
+    pairs = []
+    for line_number, line in enumerate(path.read_text().splitlines(), start=1):
+        names = line.split()
+        if not names:
+            continue
+        if len(names) != 2:
+            raise ValueError(f"{path}: line {line_number}: expected two shape names, got {len(names)}")
+        pairs.append((names[0], names[1]))
+    return pairs
+
+
+def _default_data_root() -> Path:
+    configured = os.environ.get("CORRVIEW_DATA")
+    return Path(configured) if configured else Path(__file__).resolve().parents[1].parent / "shared" / "data"
+
+
+def register_cli(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``evaluate`` sub-command."""
+    parser = subparsers.add_parser(
+        "evaluate",
+        help="score the matcher on a benchmark dataset (protocol of docs: mean geodesic error x100, flips)",
+        description="Run the matcher on the test pairs of a benchmark and report the mean geodesic error "
+        "(x100, normalised by sqrt(area) of the target, heat-method geodesics), the median, the flipped pairs "
+        "and the time per pair. Writes per_pair.csv, summary.json and pck.png.",
+    )
+    parser.add_argument("--dataset", required=True, help=f"one of {', '.join(DATASETS)}")
+    parser.add_argument(
+        "--data",
+        type=Path,
+        default=_default_data_root(),
+        help="folder holding the dataset folders (default: $CORRVIEW_DATA or ../shared/data)",
+    )
+    parser.add_argument("--pairs", type=int, default=None, help="evaluate only the first N protocol pairs")
+    parser.add_argument("--out", type=Path, default=None, help="output folder (default: runs/evaluate/<dataset>)")
+    parser.add_argument("--features", choices=("learned", "descriptors"), default=None)
+    parser.add_argument("--no-refine", dest="refine", action="store_false", default=None)
+    parser.add_argument("--recovery", choices=("cq", "c"), default=None)
+    parser.add_argument("--adapt", type=int, default=None, metavar="N", help="test-time adaptation steps")
+    parser.set_defaults(func=_run_cli)
+
+
+def _run_cli(args: argparse.Namespace) -> int:
+    try:
+        spec = get_dataset(args.dataset)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    if not spec.folder(args.data).is_dir():
+        print(f"error: {spec.folder(args.data)}: dataset folder not found (set --data)", file=sys.stderr)
+        return 2
+    if args.pairs is not None and args.pairs < 1:
+        print(f"error: --pairs must be at least 1, got {args.pairs}", file=sys.stderr)
+        return 2
+    options = {
+        "features": args.features,
+        "refine": args.refine,
+        "recovery": args.recovery,
+        "adapt_steps": args.adapt,
+    }
+    options = {name: value for name, value in options.items() if value is not None}
+    out_dir = args.out if args.out is not None else Path("runs") / "evaluate" / spec.name
+    try:
+        evaluate(spec.name, args.data, pairs=args.pairs, out_dir=out_dir, match_options=options)
+    except (ValueError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    return 0

@@ -1,0 +1,205 @@
+"""Learned per-vertex features: the shipped DiffusionNet weights, feature extraction, test-time adaptation.
+
+Public API (used by :mod:`matcher.pipeline`)::
+
+    load_bundled_model(path=DEFAULT_WEIGHTS, device="cpu") -> FeatureExtractor
+        Load ``<stem>.pt`` (torch state_dict), ``<stem>.json`` (the training config) and verify both
+        against ``<stem>.sha256`` (``sha256sum -c`` format). Raises WeightsUnavailable (one-line
+        message) when a file is missing, a checksum differs or the weights do not fit the config.
+    FeatureExtractor.features(vertices (n, 3), ops: SpectralOperators) -> np.ndarray (n, d) float32
+        ``vertices`` are the mesh's internal (centred, unit-area) coordinates; only XYZ-input models
+        use them. Input descriptors (WKS by default, HKS or XYZ) follow the config.
+    adapt(extractor, vertices_S, ops_S, vertices_T, ops_T, *, steps, lr=None, progress=None,
+          should_stop=None) -> (features_S (n_S, d), features_T (n_T, d)) float32
+        Test-time adaptation: ``steps`` Adam steps of the unsupervised training losses on this pair
+        with a deep copy of the model; the extractor's own weights are left unchanged.
+    save_weights(model, config, path) -> None
+        Write the three files read by load_bundled_model (used by ``train --export``).
+"""
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+import warnings
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+import torch
+
+from matcher import descriptors
+from matcher.fmap_torch import LossSettings, unsupervised_losses
+from matcher.network import DiffusionNet, OperatorTensors
+from matcher.progress import ProgressCallback, StopCallback, check_cancelled
+
+if TYPE_CHECKING:
+    from matcher.operators import SpectralOperators
+
+DEFAULT_WEIGHTS = Path(__file__).resolve().parents[1] / "resources" / "weights" / "diffusionnet_default.pt"
+INPUT_KINDS = ("wks", "hks", "xyz")
+DEFAULT_ADAPT_LR = 1e-4
+
+
+class WeightsUnavailable(RuntimeError):
+    """The bundled weights are missing, corrupt (checksum mismatch) or do not fit their config."""
+
+
+def companion_paths(path: Path) -> tuple[Path, Path]:
+    """``(<stem>.json, <stem>.sha256)`` beside the weights file ``path``."""
+    return path.with_suffix(".json"), path.with_suffix(".sha256")
+
+
+def file_sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as stream:
+        for block in iter(lambda: stream.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def build_model(config: dict) -> DiffusionNet:
+    """The DiffusionNet described by a training config (see ``configs/default.json``)."""
+    return DiffusionNet(in_channels=input_channels(config), out_channels=int(config["out_channels"]),
+                        width=int(config["width"]), n_blocks=int(config["n_blocks"]),
+                        dropout=float(config.get("dropout", 0.0)))
+
+
+def input_channels(config: dict) -> int:
+    return 3 if config["input"] == "xyz" else int(config["input_dim"])
+
+
+def input_features(config: dict, vertices: np.ndarray | None, ops: "SpectralOperators") -> np.ndarray:
+    """Network input ``(n, C_in)`` float32 for a mesh: WKS / HKS of its spectrum or its coordinates.
+
+    ``vertices`` ``(n, 3)`` internal coordinates (only read for ``input == 'xyz'``).
+    """
+    kind = config["input"]
+    if kind == "wks":
+        values = descriptors.wks(ops.evals, ops.evecs, ops.mass, n_energies=int(config["input_dim"]))
+    elif kind == "hks":
+        values = descriptors.hks(ops.evals, ops.evecs, ops.mass, n_times=int(config["input_dim"]))
+    elif kind == "xyz":
+        if vertices is None or np.shape(vertices) != (ops.n_vertices, 3):
+            raise ValueError(f"XYZ-input features need the ({ops.n_vertices}, 3) vertex array of the mesh")
+        values = vertices
+    else:
+        raise ValueError(f"unknown network input {kind!r} (use one of {', '.join(INPUT_KINDS)})")
+    return np.ascontiguousarray(values, dtype=np.float32)
+
+
+class FeatureExtractor:
+    """A trained DiffusionNet with its config: per-vertex features for any mesh.
+
+    Attributes: ``model`` (DiffusionNet, eval mode), ``config`` (dict), ``device`` (torch.device).
+    """
+
+    def __init__(self, model: DiffusionNet, config: dict, device: torch.device | str = "cpu"):
+        self.device = torch.device(device)
+        self.model = model.to(self.device).eval()
+        self.config = config
+
+    @property
+    def k_diffusion(self) -> int:
+        return int(self.config["k_diffusion"])
+
+    def prepare(self, vertices: np.ndarray | None, ops: "SpectralOperators") -> tuple[OperatorTensors, torch.Tensor]:
+        """Operator tensors and network input ``(n, C_in)`` of one mesh, on the extractor's device.
+
+        Warns (RuntimeWarning) when the mesh has fewer eigenpairs than the network was trained with.
+        """
+        if ops.evecs.shape[1] < self.k_diffusion:
+            warnings.warn(f"learned features use {ops.evecs.shape[1]} eigenpairs but the network was trained "
+                          f"with {self.k_diffusion}; features may be degraded", RuntimeWarning, stacklevel=3)
+        tensors = OperatorTensors.from_operators(ops, k_diffusion=self.k_diffusion).to(self.device)
+        inputs = torch.from_numpy(input_features(self.config, vertices, ops)).to(self.device)
+        return tensors, inputs
+
+    def features(self, vertices: np.ndarray | None, ops: "SpectralOperators") -> np.ndarray:
+        """Learned features ``(n, d)`` float32 of the mesh with internal ``vertices`` ``(n, 3)`` and ``ops``."""
+        tensors, inputs = self.prepare(vertices, ops)
+        return _evaluate(self.model, tensors, inputs)
+
+
+def _evaluate(model: DiffusionNet, tensors: OperatorTensors, inputs: torch.Tensor) -> np.ndarray:
+    model.eval()
+    with torch.no_grad():
+        return model(tensors, inputs).cpu().numpy().astype(np.float32)
+
+
+def save_weights(model: DiffusionNet, config: dict, path: Path) -> None:
+    """Write ``path`` (state_dict), ``<stem>.json`` (config) and ``<stem>.sha256`` (checksums of both)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    config_path, checksum_path = companion_paths(path)
+    state = {name: tensor.detach().cpu().contiguous() for name, tensor in model.state_dict().items()}
+    torch.save(state, path)
+    config_path.write_text(json.dumps(config, indent=2, sort_keys=True) + "\n")
+    checksum_path.write_text("".join(f"{file_sha256(item)}  {item.name}\n" for item in (path, config_path)))
+
+
+def load_bundled_model(path: Path | str = DEFAULT_WEIGHTS, device: torch.device | str = "cpu") -> FeatureExtractor:
+    """The FeatureExtractor stored at ``path`` (+ ``.json`` config + ``.sha256``), checksums verified.
+
+    Raises WeightsUnavailable with a one-line message when anything is missing or does not match.
+    """
+    path = Path(path)
+    config_path, checksum_path = companion_paths(path)
+    for needed in (path, config_path, checksum_path):
+        if not needed.is_file():
+            raise WeightsUnavailable(f"{needed}: weights file missing (train and export a model with "
+                                     f"'train ... --export', or use descriptor features)")
+    expected = _read_checksums(checksum_path)
+    for item in (path, config_path):
+        if item.name not in expected:
+            raise WeightsUnavailable(f"{checksum_path}: no checksum listed for {item.name}")
+        if file_sha256(item) != expected[item.name]:
+            raise WeightsUnavailable(f"{item}: SHA-256 checksum mismatch (file corrupt or modified)")
+    try:
+        config = json.loads(config_path.read_text())
+        model = build_model(config)
+        model.load_state_dict(torch.load(path, map_location="cpu", weights_only=True))
+    except (ValueError, KeyError, TypeError, RuntimeError, OSError) as error:
+        first_line = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+        raise WeightsUnavailable(f"{path}: weights do not fit their config ({first_line})") from None
+    return FeatureExtractor(model, config, device)
+
+
+def _read_checksums(checksum_path: Path) -> dict[str, str]:
+    """``{file name: hex digest}`` from a ``sha256sum``-style file."""
+    checksums = {}
+    for line in checksum_path.read_text().splitlines():
+        parts = line.split()
+        if len(parts) == 2 and len(parts[0]) == 64:
+            checksums[parts[1].lstrip("*")] = parts[0].lower()
+    return checksums
+
+
+def adapt(extractor: FeatureExtractor, vertices_source: np.ndarray | None, ops_source: "SpectralOperators",
+          vertices_target: np.ndarray | None, ops_target: "SpectralOperators", *, steps: int,
+          lr: float | None = None, progress: ProgressCallback | None = None,
+          should_stop: StopCallback | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Features ``(n_S, d)``, ``(n_T, d)`` float32 after ``steps`` unsupervised Adam steps on this pair.
+
+    Works on a deep copy of ``extractor.model`` (dropout off, learning rate ``lr`` or the config's
+    ``adapt_lr``), so the extractor is unchanged. ``progress("adapt", fraction)`` is reported after
+    every step; ``should_stop()`` is polled before every step (raises MatchCancelled).
+    """
+    if steps < 0:
+        raise ValueError(f"adapt steps must be >= 0, got {steps}")
+    tensors_source, inputs_source = extractor.prepare(vertices_source, ops_source)
+    tensors_target, inputs_target = extractor.prepare(vertices_target, ops_target)
+    model = copy.deepcopy(extractor.model).eval()
+    settings = LossSettings.from_config(extractor.config)
+    optimizer = torch.optim.Adam(model.parameters(), lr=float(lr if lr is not None else extractor.config.get("adapt_lr", DEFAULT_ADAPT_LR)))
+    generator = torch.Generator(device=extractor.device).manual_seed(int(extractor.config.get("seed", 0)))
+    for step in range(steps):
+        check_cancelled(should_stop, "test-time adaptation")
+        optimizer.zero_grad()
+        losses = unsupervised_losses(tensors_source, tensors_target, model(tensors_source, inputs_source),
+                                     model(tensors_target, inputs_target), settings, generator=generator)
+        losses["total"].backward()
+        optimizer.step()
+        if progress is not None:
+            progress("adapt", (step + 1) / steps)
+    return _evaluate(model, tensors_source, inputs_source), _evaluate(model, tensors_target, inputs_target)

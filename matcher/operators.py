@@ -1,0 +1,291 @@
+"""Spectral operators of a triangle mesh: everything the matcher and DiffusionNet need, computed once per mesh.
+
+All arrays use the mesh's *internal* vertex numbering (see ``matcher.mesh.Mesh``) and assume the mesh was
+normalised to unit total area, so eigenvalues are comparable between meshes.
+
+- ``stiffness`` L (n, n): cotangent Laplacian in weak form, symmetric positive semi-definite
+  (robust "tufted" Laplacian of Sharp & Crane 2020 for non-manifold meshes).
+- ``mass`` (n,): lumped (barycentric) vertex areas, summing to the surface area.
+- ``evals`` (k,), ``evecs`` (n, k): the generalized eigenpairs ``L phi = lambda M phi``, ascending,
+  M-orthonormal: ``evecs.T @ (mass[:, None] * evecs) = I``.
+- ``frames`` (n, 3, 3): per-vertex tangent frames, rows = x-axis, y-axis, normal.
+- ``grad_x``, ``grad_y`` (n, n): per-vertex gradient of a scalar field, least-squares fit over the one-ring in
+  the vertex tangent plane, expressed in the frame's x and y axes.
+- ``conn_evals`` (kc,), ``conn_evecs`` (n, kc) complex: eigenpairs of the connection Laplacian acting on tangent
+  vector fields written as complex numbers ``x + i y`` in the vertex frames (discrete Levi-Civita transport along
+  edges, cotangent weights), M-orthonormal in the Hermitian sense.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import numpy as np
+import scipy.linalg
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from matcher import cache
+
+OPERATORS_VERSION = 1
+DEFAULT_K = 128
+DEFAULT_K_CONN = 30
+
+
+@dataclass(frozen=True)
+class SpectralOperators:
+    """Per-mesh operators (see the module docstring for the meaning and shape of each field)."""
+
+    mass: np.ndarray  # (n,) float64
+    stiffness: sp.csr_matrix  # (n, n) float64, PSD
+    evals: np.ndarray  # (k,) float64
+    evecs: np.ndarray  # (n, k) float64
+    frames: np.ndarray  # (n, 3, 3) float64
+    grad_x: sp.csr_matrix  # (n, n) float64
+    grad_y: sp.csr_matrix  # (n, n) float64
+    conn_evals: np.ndarray  # (kc,) float64
+    conn_evecs: np.ndarray  # (n, kc) complex128
+    robust: bool = False
+
+    @property
+    def n_vertices(self) -> int:
+        return self.mass.shape[0]
+
+    @property
+    def k(self) -> int:
+        return self.evals.shape[0]
+
+    def spectral_coefficients(self, features: np.ndarray, k: int | None = None) -> np.ndarray:
+        """Coefficients (k, d) of scalar features (n, d) in the first k eigenfunctions: ``evecs.T @ M F``."""
+        basis = self.evecs[:, : (k or self.k)]
+        return basis.T @ (self.mass[:, None] * features)
+
+    def gradient_fields(self, features: np.ndarray) -> np.ndarray:
+        """Gradients of scalar features (n, d) as complex tangent vectors (n, d): ``grad_x F + i grad_y F``."""
+        return self.grad_x @ features + 1j * (self.grad_y @ features)
+
+    def gradient_coefficients(self, features: np.ndarray, k_conn: int | None = None) -> np.ndarray:
+        """Complex spectral coefficients (kc, d) of the gradient fields of features (n, d) in the
+        connection-Laplacian eigenbasis: ``conn_evecs^H M (grad_x F + i grad_y F)``. Input of Q."""
+        basis = self.conn_evecs[:, : (k_conn or self.conn_evecs.shape[1])]
+        return basis.conj().T @ (self.mass[:, None] * self.gradient_fields(features))
+
+
+def compute_operators(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    *,
+    k: int = DEFAULT_K,
+    k_conn: int = DEFAULT_K_CONN,
+    robust: bool = False,
+    use_cache: bool = True,
+) -> SpectralOperators:
+    """All operators of the mesh ``vertices`` (n, 3), ``faces`` (m, 3), from the disk cache when possible.
+
+    ``k`` and ``k_conn`` are clipped to ``n - 2``. ``robust`` selects the tufted Laplacian (non-manifold meshes).
+    """
+    vertices = np.ascontiguousarray(vertices, dtype=np.float64)
+    faces = np.ascontiguousarray(faces, dtype=np.int64)
+    n = vertices.shape[0]
+    k = int(min(k, n - 2))
+    k_conn = int(min(k_conn, n - 2))
+    key = cache.content_key(vertices, faces, k=k, k_conn=k_conn, robust=robust, version=OPERATORS_VERSION)
+    if use_cache:
+        stored = cache.load("operators", key)
+        if stored is not None:
+            try:
+                return _from_arrays(stored)
+            except (KeyError, ValueError):
+                pass
+    operators = _compute(vertices, faces, k, k_conn, robust)
+    if use_cache:
+        cache.store("operators", key, _to_arrays(operators))
+    return operators
+
+
+# ----------------------------------------------------------------------------------------------- computation
+
+
+def _compute(vertices, faces, k, k_conn, robust) -> SpectralOperators:
+    stiffness, mass = laplacian_and_mass(vertices, faces, robust=robust)
+    evals, evecs = generalized_eigenpairs(stiffness, mass, k)
+    frames = vertex_frames(vertices, faces)
+    edges = unique_edges(faces)
+    grad_x, grad_y = vertex_gradient_operators(vertices, edges, frames)
+    conn = connection_laplacian(vertices, edges, frames, stiffness)
+    conn_evals, conn_evecs = generalized_eigenpairs(conn, mass, k_conn)
+    return SpectralOperators(
+        mass=mass,
+        stiffness=stiffness,
+        evals=evals,
+        evecs=evecs,
+        frames=frames,
+        grad_x=grad_x,
+        grad_y=grad_y,
+        conn_evals=conn_evals,
+        conn_evecs=conn_evecs,
+        robust=robust,
+    )
+
+
+def laplacian_and_mass(vertices, faces, *, robust=False) -> tuple[sp.csr_matrix, np.ndarray]:
+    """Cotangent stiffness L (n, n), PSD, and lumped mass (n,). ``robust`` uses the tufted Laplacian."""
+    if robust:
+        import robust_laplacian
+
+        stiffness, mass_matrix = robust_laplacian.mesh_laplacian(vertices, faces)
+        mass = np.asarray(mass_matrix.diagonal(), dtype=np.float64)
+    else:
+        import potpourri3d as pp3d
+
+        stiffness = pp3d.cotan_laplacian(vertices, faces, denom_eps=1e-10)
+        mass = np.asarray(pp3d.vertex_areas(vertices, faces), dtype=np.float64)
+    stiffness = sp.csr_matrix(stiffness, dtype=np.float64)
+    stiffness = 0.5 * (stiffness + stiffness.T)
+    mass = np.maximum(mass, 1e-12 * mass.mean())
+    return stiffness.tocsr(), mass
+
+
+def generalized_eigenpairs(operator: sp.spmatrix, mass: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Smallest k eigenpairs of ``operator x = lambda diag(mass) x`` (operator real symmetric or complex
+    Hermitian, PSD) by shift-invert Lanczos. Returns (k,) ascending eigenvalues and (n, k) M-orthonormal vectors.
+    Real eigenvectors get a deterministic sign (largest-magnitude entry positive)."""
+    mass_matrix = sp.diags(mass)
+    shift = -1e-6 * float(abs(operator.diagonal()).mean() / mass.mean())
+    factor = spla.splu((operator - shift * mass_matrix).tocsc())
+    shifted_inverse = spla.LinearOperator(operator.shape, matvec=factor.solve, dtype=operator.dtype)
+    rng = np.random.default_rng(0)
+    start = rng.standard_normal(operator.shape[0]).astype(operator.dtype)
+    evals, evecs = spla.eigsh(
+        operator, k=k, M=mass_matrix, sigma=shift, which="LM", OPinv=shifted_inverse, v0=start, tol=1e-8
+    )
+    # Rayleigh-Ritz in the found subspace: exact M-orthonormality also inside degenerate eigenspaces
+    # (ARPACK's complex path does not orthogonalise them).
+    reduced_operator = evecs.conj().T @ (operator @ evecs)
+    reduced_mass = evecs.conj().T @ (mass[:, None] * evecs)
+    evals, rotation = scipy.linalg.eigh(
+        0.5 * (reduced_operator + reduced_operator.conj().T), 0.5 * (reduced_mass + reduced_mass.conj().T)
+    )
+    evals = np.maximum(evals.real, 0.0)
+    evecs = evecs @ rotation
+    if not np.iscomplexobj(evecs):
+        peak = np.abs(evecs).argmax(axis=0)
+        evecs = evecs * np.sign(evecs[peak, np.arange(k)])[None, :]
+    return evals, evecs
+
+
+def unique_edges(faces: np.ndarray) -> np.ndarray:
+    """Undirected edges (e, 2) with ``edges[:, 0] < edges[:, 1]``."""
+    directed = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    return np.unique(np.sort(directed, axis=1), axis=0)
+
+
+def vertex_frames(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Tangent frames (n, 3, 3): area-weighted vertex normal as row 2, and an orthonormal tangent basis
+    (rows 0 and 1, x-axis from the edge to the lowest-numbered neighbour projected on the tangent plane; right-handed)."""
+    corners = vertices[faces]
+    face_normals = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])  # length = 2 area
+    normals = np.zeros_like(vertices)
+    for corner in range(3):
+        np.add.at(normals, faces[:, corner], face_normals)
+    normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-30)
+    # x-axis: the edge to the lowest-numbered neighbour, projected on the tangent plane
+    edges = unique_edges(faces)
+    tails = np.concatenate([edges[:, 0], edges[:, 1]])
+    heads = np.concatenate([edges[:, 1], edges[:, 0]])
+    order = np.lexsort((heads, tails))
+    neighbour = np.arange(vertices.shape[0])
+    first_tail, first_index = np.unique(tails[order], return_index=True)
+    neighbour[first_tail] = heads[order][first_index]
+    x_axis = vertices[neighbour] - vertices
+    x_axis -= np.sum(x_axis * normals, axis=1, keepdims=True) * normals
+    norm = np.linalg.norm(x_axis, axis=1, keepdims=True)
+    fallback = np.cross(normals, np.where(np.abs(normals[:, :1]) < 0.9, [[1.0, 0, 0]], [[0, 1.0, 0]]))
+    x_axis = np.where(norm > 1e-12, x_axis / np.maximum(norm, 1e-30), fallback)
+    x_axis /= np.linalg.norm(x_axis, axis=1, keepdims=True)
+    y_axis = np.cross(normals, x_axis)
+    return np.stack([x_axis, y_axis, normals], axis=1)
+
+
+def _edge_angles(vertices, edges, frames):
+    """Angle of each directed edge in the tangent frame of its tail: returns (theta_ij, theta_ji), each (e,),
+    with theta_ij the angle of (v_j - v_i) in frame i and theta_ji that of (v_i - v_j) in frame j."""
+    i, j = edges[:, 0], edges[:, 1]
+    vector = vertices[j] - vertices[i]
+    theta_ij = np.arctan2(np.einsum("ed,ed->e", vector, frames[i, 1]), np.einsum("ed,ed->e", vector, frames[i, 0]))
+    theta_ji = np.arctan2(-np.einsum("ed,ed->e", vector, frames[j, 1]), -np.einsum("ed,ed->e", vector, frames[j, 0]))
+    return theta_ij, theta_ji
+
+
+def vertex_gradient_operators(vertices, edges, frames) -> tuple[sp.csr_matrix, sp.csr_matrix]:
+    """Sparse (n, n) operators giving the x and y components (in the vertex frames) of the gradient of a
+    scalar field at each vertex: least-squares fit ``<e_ij, g_i> ~ f_j - f_i`` over the one-ring, with the edge
+    vectors e_ij projected into the tangent plane of i (as in DiffusionNet)."""
+    n = vertices.shape[0]
+    tails = np.concatenate([edges[:, 0], edges[:, 1]])
+    heads = np.concatenate([edges[:, 1], edges[:, 0]])
+    vector = vertices[heads] - vertices[tails]
+    local = np.stack(
+        [np.einsum("ed,ed->e", vector, frames[tails, 0]), np.einsum("ed,ed->e", vector, frames[tails, 1])], axis=1
+    )  # (2e, 2) edge vectors in the tail's tangent coordinates
+    normal_matrix = np.zeros((n, 2, 2))
+    np.add.at(normal_matrix, tails, local[:, :, None] * local[:, None, :])
+    scale = np.trace(normal_matrix, axis1=1, axis2=2)[:, None, None]
+    normal_matrix += 1e-8 * scale * np.eye(2)[None] + 1e-30 * np.eye(2)[None]
+    weights = np.einsum("eab,eb->ea", np.linalg.inv(normal_matrix)[tails], local)  # (2e, 2): coefficient of f_j
+    operators = []
+    for axis in range(2):
+        off_diagonal = sp.csr_matrix((weights[:, axis], (tails, heads)), shape=(n, n))
+        diagonal = -np.asarray(off_diagonal.sum(axis=1)).ravel()
+        operators.append((off_diagonal + sp.diags(diagonal)).tocsr())
+    return operators[0], operators[1]
+
+
+def connection_laplacian(vertices, edges, frames, stiffness) -> sp.csr_matrix:
+    """Complex Hermitian PSD connection Laplacian (n, n) on vertex tangent spaces: for a field z (complex
+    coordinates in the vertex frames), ``(L z)_i = sum_j w_ij (z_i - r_ij z_j)`` where ``r_ij`` transports
+    frame j into frame i along the edge and ``w_ij`` are the (clamped positive) cotangent weights of ``stiffness``."""
+    n = vertices.shape[0]
+    i, j = edges[:, 0], edges[:, 1]
+    weights = np.maximum(-np.asarray(stiffness[i, j]).ravel(), 1e-8 * float(stiffness.diagonal().mean()))
+    theta_ij, theta_ji = _edge_angles(vertices, edges, frames)
+    transport = np.exp(1j * (theta_ij + np.pi - theta_ji))  # r_ij: frame j -> frame i
+    off = sp.csr_matrix(
+        (np.concatenate([-weights * transport, -weights * transport.conj()]), (np.concatenate([i, j]), np.concatenate([j, i]))),
+        shape=(n, n),
+    )
+    degree = np.bincount(i, weights, n) + np.bincount(j, weights, n)
+    return (off + sp.diags(degree.astype(np.complex128))).tocsr()
+
+
+# ----------------------------------------------------------------------------------------------- (de)serialise
+
+_SPARSE = ("stiffness", "grad_x", "grad_y")
+
+
+def _to_arrays(operators: SpectralOperators) -> dict[str, np.ndarray]:
+    arrays = {}
+    for field in fields(SpectralOperators):
+        value = getattr(operators, field.name)
+        if field.name in _SPARSE:
+            arrays[f"{field.name}.data"] = value.data
+            arrays[f"{field.name}.indices"] = value.indices
+            arrays[f"{field.name}.indptr"] = value.indptr
+        else:
+            arrays[field.name] = np.asarray(value)
+    return arrays
+
+
+def _from_arrays(arrays: dict[str, np.ndarray]) -> SpectralOperators:
+    n = arrays["mass"].shape[0]
+    values = {}
+    for field in fields(SpectralOperators):
+        if field.name in _SPARSE:
+            values[field.name] = sp.csr_matrix(
+                (arrays[f"{field.name}.data"], arrays[f"{field.name}.indices"], arrays[f"{field.name}.indptr"]),
+                shape=(n, n),
+            )
+        elif field.name == "robust":
+            values[field.name] = bool(arrays[field.name])
+        else:
+            values[field.name] = arrays[field.name]
+    return SpectralOperators(**values)

@@ -1,0 +1,256 @@
+"""The matcher pipeline: two meshes in, a dense correspondence out.
+
+Stages: load/validate meshes -> spectral operators (disk-cached) -> per-vertex features (learned DiffusionNet,
+or WKS descriptors) -> functional maps C and complex functional maps Q in both directions -> point maps
+(orientation-aware C+Q recovery, or C only) -> optional ZoomOut refinement -> maps in the user's numbering.
+"""
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from matcher import descriptors, fmap, pointmap
+from matcher.mesh import Mesh, load_mesh
+from matcher.operators import DEFAULT_K, DEFAULT_K_CONN, SpectralOperators, compute_operators
+from matcher.progress import MatchCancelled, ProgressCallback, StopCallback, check_cancelled
+
+__all__ = ["MatchOptions", "Correspondence", "MatchCancelled", "match", "operators_for"]
+
+
+@dataclass(frozen=True)
+class MatchOptions:
+    """Every knob of :func:`match`; pass them as keyword arguments to ``match``.
+
+    features: 'learned' (bundled DiffusionNet weights; falls back to 'descriptors' with a warning when they
+        cannot be loaded) or 'descriptors' (WKS).
+    recovery: 'cq' (orientation-aware, C and Q together) or 'c' (nearest neighbours of C only).
+    refine: run ZoomOut up to ``refine_k`` eigenfunctions.
+    adapt_steps: test-time adaptation steps of the learned features on this pair (0 = off).
+    k: Laplace-Beltrami eigenpairs computed per mesh. k_init: size of the initial C. k_conn: size of Q.
+    mu: weight of the commutativity (resolvent) regulariser of C and Q. q_weight: weight of the Q term
+        in the orientation-aware recovery.
+    compare_c_only: also compute the C-only map (``Correspondence.c_only_source_to_target``).
+    """
+
+    features: str = "learned"
+    recovery: str = "cq"
+    refine: bool = True
+    adapt_steps: int = 0
+    k: int = DEFAULT_K
+    k_init: int = 30
+    k_conn: int = 20
+    refine_k: int = DEFAULT_K
+    mu: float = 1e-3
+    q_weight: float = 1.0
+    compare_c_only: bool = False
+
+    def __post_init__(self):
+        if self.features not in ("learned", "descriptors"):
+            raise ValueError(f"features must be 'learned' or 'descriptors', not {self.features!r}")
+        if self.recovery not in ("cq", "c"):
+            raise ValueError(f"recovery must be 'cq' or 'c', not {self.recovery!r}")
+        if self.adapt_steps < 0:
+            raise ValueError(f"adapt_steps must be >= 0, not {self.adapt_steps}")
+        if not (2 <= self.k_init <= self.k and 2 <= self.k_conn and 2 <= self.refine_k):
+            raise ValueError("need 2 <= k_init <= k, k_conn >= 2 and refine_k >= 2")
+
+    @classmethod
+    def from_kwargs(cls, **options) -> "MatchOptions":
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(options) - known)
+        if unknown:
+            raise TypeError(f"unknown match option(s): {', '.join(unknown)} (known: {', '.join(sorted(known))})")
+        return cls(**options)
+
+
+@dataclass
+class Correspondence:
+    """Result of :func:`match`. Point maps use the USER's vertex numbering of both meshes (0-based).
+
+    source_to_target: (n_S_input,) int64, target vertex matched to each source vertex.
+    target_to_source: (n_T_input,) int64, source vertex matched to each target vertex.
+    c_only_source_to_target: (n_S_input,) int64 C-only map, when ``compare_c_only`` was set, else None.
+    C: (k_T, k_S) functional map C_ST (source functions -> target functions), internal eigenbases.
+    Q: (kc_T, kc_S) complex functional map Q_ST (source tangent fields -> target tangent fields).
+    timings: seconds per stage. options: the MatchOptions used. warnings: everything worth telling the user.
+    """
+
+    source: Mesh
+    target: Mesh
+    source_to_target: np.ndarray
+    target_to_source: np.ndarray
+    C: np.ndarray
+    Q: np.ndarray
+    options: MatchOptions
+    timings: dict[str, float] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
+    c_only_source_to_target: np.ndarray | None = None
+    feature_source: str = "descriptors"
+
+
+def operators_for(mesh: Mesh, k: int = DEFAULT_K, k_conn: int = DEFAULT_K_CONN) -> SpectralOperators:
+    """The (disk-cached) spectral operators of a loaded mesh, in its internal numbering. At least
+    DEFAULT_K_CONN connection eigenpairs are computed so that every caller shares one cache entry."""
+    return compute_operators(mesh.vertices, mesh.faces, k=k, k_conn=max(k_conn, DEFAULT_K_CONN), robust=mesh.non_manifold)
+
+
+def match(
+    source: Mesh | str | os.PathLike,
+    target: Mesh | str | os.PathLike,
+    *,
+    progress: ProgressCallback | None = None,
+    should_stop: StopCallback | None = None,
+    **options,
+) -> Correspondence:
+    """Densely match ``source`` to ``target`` (Mesh objects or mesh file paths).
+
+    ``progress(stage, fraction)`` is called along the way (fraction of the whole job in [0, 1]);
+    ``should_stop()`` is checked between stages and inside long loops, and a True answer raises
+    :class:`MatchCancelled`. Options: see :class:`MatchOptions`. Bad meshes raise ``MeshError``.
+    """
+    opts = MatchOptions.from_kwargs(**options)
+    report = progress or (lambda stage, fraction: None)
+    timings: dict[str, float] = {}
+    notes: list[str] = []
+
+    def stage(name: str, fraction: float) -> float:
+        check_cancelled(should_stop, name)
+        report(name, fraction)
+        return time.perf_counter()
+
+    started = stage("loading meshes", 0.0)
+    source_mesh = source if isinstance(source, Mesh) else load_mesh(Path(source))
+    target_mesh = target if isinstance(target, Mesh) else load_mesh(Path(target))
+    for mesh in (source_mesh, target_mesh):
+        notes.extend(f"{mesh.name}: {w}" for w in mesh.warnings)
+    timings["load"] = time.perf_counter() - started
+
+    started = stage("spectral operators", 0.05)
+    ops_source = operators_for(source_mesh, opts.k, opts.k_conn)
+    check_cancelled(should_stop, "spectral operators")
+    report("spectral operators", 0.25)
+    ops_target = operators_for(target_mesh, opts.k, opts.k_conn)
+    timings["operators"] = time.perf_counter() - started
+
+    started = stage("features", 0.45)
+    features_source, features_target, feature_source = _features(source_mesh, ops_source, target_mesh, ops_target, opts, notes, should_stop)
+    timings["features"] = time.perf_counter() - started
+
+    started = stage("functional maps", 0.6)
+    k_init = min(opts.k_init, ops_source.k, ops_target.k)
+    C_ST, C_TS = _functional_maps(features_source, features_target, ops_source, ops_target, k_init, opts.mu)
+    Q_ST, Q_TS = _complex_functional_maps(features_source, features_target, ops_source, ops_target, opts.k_conn, opts.mu)
+    timings["functional maps"] = time.perf_counter() - started
+
+    started = stage("point map", 0.65)
+    p2p_TS, p2p_ST = _recover(opts.recovery, C_ST, C_TS, Q_ST, Q_TS, ops_source, ops_target, opts.q_weight)
+    c_only = None
+    if opts.compare_c_only and opts.recovery != "c":
+        c_only = _recover("c", C_ST, C_TS, Q_ST, Q_TS, ops_source, ops_target, opts.q_weight)
+    timings["point map"] = time.perf_counter() - started
+
+    C_final = C_ST
+    if opts.refine:
+        started = stage("refinement", 0.7)
+        refine = lambda maps, lo, hi: pointmap.zoomout(  # noqa: E731
+            *maps, ops_source, ops_target, vertices_source=source_mesh.vertices,
+            vertices_target=target_mesh.vertices, k_start=k_init, k_end=opts.refine_k, should_stop=should_stop,
+            progress=lambda f: report("refinement", lo + (hi - lo) * f),
+        )
+        p2p_TS, p2p_ST, C_final = refine((p2p_TS, p2p_ST), 0.7, 0.98 if c_only is None else 0.84)
+        if c_only is not None:
+            c_only = refine(c_only, 0.84, 0.98)[:2]
+        timings["refinement"] = time.perf_counter() - started
+
+    report("done", 1.0)
+    timings["total"] = sum(timings.values())
+    return Correspondence(
+        source=source_mesh,
+        target=target_mesh,
+        source_to_target=to_user_numbering(p2p_ST, source_mesh, target_mesh),
+        target_to_source=to_user_numbering(p2p_TS, target_mesh, source_mesh),
+        c_only_source_to_target=None if c_only is None else to_user_numbering(c_only[1], source_mesh, target_mesh),
+        C=C_final,
+        Q=Q_ST,
+        options=opts,
+        timings=timings,
+        warnings=notes,
+        feature_source=feature_source,
+    )
+
+
+def to_user_numbering(p2p_internal: np.ndarray, from_mesh: Mesh, to_mesh: Mesh) -> np.ndarray:
+    """Convert an internal map (from_mesh.n_vertices,) of internal ids of ``to_mesh`` into a map
+    (from_mesh.n_input_vertices,) of the user's ids of ``to_mesh``; dropped (repaired-away) user vertices take the
+    match of the internal vertex that stands for them."""
+    return to_mesh.input_ids[p2p_internal[from_mesh.to_internal]].astype(np.int64)
+
+
+# --------------------------------------------------------------------------------------------- stages
+
+
+def _features(source_mesh, ops_source, target_mesh, ops_target, opts, notes, should_stop):
+    """Per-vertex features (n_S, d), (n_T, d) and the name of the source actually used."""
+    if opts.features == "learned":
+        try:
+            from matcher import learned
+
+            extractor = learned.load_bundled_model()
+        except Exception as error:  # missing torch weights, checksum mismatch, ...: tell, never silently
+            message = f"learned features unavailable ({error}); using WKS descriptors instead"
+            warnings.warn(message, RuntimeWarning, stacklevel=3)
+            notes.append(message)
+        else:
+            if opts.adapt_steps > 0:
+                features_source, features_target = learned.adapt(
+                    extractor, source_mesh.vertices, ops_source, target_mesh.vertices, ops_target,
+                    steps=opts.adapt_steps, should_stop=should_stop,
+                )
+            else:
+                features_source = extractor.features(source_mesh.vertices, ops_source)
+                features_target = extractor.features(target_mesh.vertices, ops_target)
+            return np.asarray(features_source, np.float64), np.asarray(features_target, np.float64), "learned"
+    elif opts.adapt_steps > 0:
+        notes.append("adapt_steps ignored: test-time adaptation needs learned features")
+    return (
+        descriptors.wks(ops_source.evals, ops_source.evecs, ops_source.mass),
+        descriptors.wks(ops_target.evals, ops_target.evecs, ops_target.mass),
+        "descriptors",
+    )
+
+
+def _functional_maps(features_source, features_target, ops_source, ops_target, k, mu):
+    """C_ST (k, k) and C_TS (k, k) from the features' spectral coefficients."""
+    coeffs_source = ops_source.spectral_coefficients(features_source, k)
+    coeffs_target = ops_target.spectral_coefficients(features_target, k)
+    evals_source, evals_target = ops_source.evals[:k], ops_target.evals[:k]
+    C_ST = fmap.solve_functional_map(coeffs_source, coeffs_target, evals_source, evals_target, mu=mu)
+    C_TS = fmap.solve_functional_map(coeffs_target, coeffs_source, evals_target, evals_source, mu=mu)
+    return C_ST, C_TS
+
+
+def _complex_functional_maps(features_source, features_target, ops_source, ops_target, k_conn, mu):
+    """Q_ST (kc, kc) and Q_TS from the complex spectral coefficients of the features' gradient fields."""
+    grads_source = ops_source.gradient_coefficients(features_source, k_conn)
+    grads_target = ops_target.gradient_coefficients(features_target, k_conn)
+    evals_source, evals_target = ops_source.conn_evals[:k_conn], ops_target.conn_evals[:k_conn]
+    Q_ST = fmap.solve_complex_functional_map(grads_source, grads_target, evals_source, evals_target, mu=mu)
+    Q_TS = fmap.solve_complex_functional_map(grads_target, grads_source, evals_target, evals_source, mu=mu)
+    return Q_ST, Q_TS
+
+
+def _recover(recovery, C_ST, C_TS, Q_ST, Q_TS, ops_source, ops_target, q_weight):
+    """Initial point maps (p2p_TS (n_T,), p2p_ST (n_S,))."""
+    if recovery == "cq":
+        p2p_TS = pointmap.orientation_aware_pointmap(C_ST, Q_ST, ops_source, ops_target, q_weight=q_weight)
+        p2p_ST = pointmap.orientation_aware_pointmap(C_TS, Q_TS, ops_target, ops_source, q_weight=q_weight)
+    else:
+        p2p_TS = pointmap.pointmap_from_fmap(C_ST, ops_source, ops_target)
+        p2p_ST = pointmap.pointmap_from_fmap(C_TS, ops_target, ops_source)
+    return p2p_TS, p2p_ST

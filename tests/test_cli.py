@@ -1,0 +1,176 @@
+"""End-to-end runs of the matcher's command-line sub-commands on small generated meshes."""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from matcher import cli
+from matcher.correspondence_io import read_correspondence
+
+REPO = Path(__file__).resolve().parents[1]
+FAST = ["--features", "descriptors", "--k", "30", "--quiet"]
+
+
+@pytest.fixture(scope="module")
+def meshes(tmp_path_factory) -> dict[str, Path]:
+    """Two sphere-like meshes (642 and 642 vertices, one bent), one with a space in its name, and a broken one."""
+    folder = tmp_path_factory.mktemp("meshes")
+    sphere = trimesh.creation.icosphere(subdivisions=3)
+    bumpy = sphere.copy()
+    x, y, z = bumpy.vertices.T
+    bumpy.vertices = np.column_stack([1.3 * x, y + 0.2 * x**2, 0.8 * z + 0.1 * np.sin(3 * y)])
+    paths = {"sphere": folder / "sphere.off", "bumpy": folder / "bumpy shape.off", "broken": folder / "broken.off"}
+    sphere.export(paths["sphere"])
+    bumpy.export(paths["bumpy"])
+    paths["broken"].write_text("OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 7\n")
+    return paths
+
+
+@pytest.fixture(autouse=True)
+def private_cache(tmp_path_factory, monkeypatch):
+    """Keep operator cache entries of these tests out of the user's cache."""
+    monkeypatch.setenv("CORRVIEW_CACHE", str(tmp_path_factory.getbasetemp() / "operator-cache"))
+
+
+def n_vertices(path: Path) -> int:
+    return len(trimesh.load(path, process=False).vertices)
+
+
+def run_cli(*argv) -> int:
+    return cli.main([str(arg) for arg in argv])
+
+
+def entry_point() -> list[str]:
+    """The program as a user starts it: main.py when present, else this module."""
+    if (REPO / "main.py").exists():
+        return [sys.executable, str(REPO / "main.py")]
+    return [sys.executable, "-m", "matcher.cli"]
+
+
+# ----------------------------------------------------------------------------- match
+
+
+def test_match_subprocess_bad_input_gives_one_line_and_no_traceback(meshes, tmp_path):
+    bad = subprocess.run(
+        [*entry_point(), "match", tmp_path / "missing.off", meshes["bumpy"], "-o", tmp_path / "x.txt", *FAST],
+        cwd=REPO, env={**os.environ, "PYTHONPATH": str(REPO)}, capture_output=True, text=True, timeout=120,
+    )
+    assert bad.returncode == 2
+    assert "Traceback" not in bad.stderr
+    assert bad.stderr.count("\n") == 1 and bad.stderr.startswith("corrview: error: ")
+    assert "missing.off" in bad.stderr
+    assert not (tmp_path / "x.txt").exists()
+
+
+def test_match_writes_a_readable_txt_with_header(meshes, tmp_path, capsys):
+    output = tmp_path / "sphere_to_bumpy.txt"
+    assert run_cli("match", meshes["sphere"], meshes["bumpy"], "-o", output, "--features", "descriptors",
+                   "--k", "30", "--no-refine") == 0
+    out = capsys.readouterr().out
+    assert out.startswith("matched sphere.off (642 vertices) -> bumpy shape.off (642 vertices)")
+    assert f"wrote {output}" in out
+    n_source, n_target = n_vertices(meshes["sphere"]), n_vertices(meshes["bumpy"])
+    loaded = read_correspondence(output, source_vertices=n_source, target_vertices=n_target)
+    assert loaded.source_to_target.shape == (n_source,)
+    assert loaded.header["source"] == "sphere.off"
+    assert loaded.header["target"] == "bumpy shape.off"
+    assert loaded.header["direction"] == "source_to_target"
+
+
+@pytest.mark.parametrize("name, fmt", [("out.npy", None), ("out.mat", None), ("out.bin", "map")])
+def test_match_other_formats(meshes, tmp_path, name, fmt):
+    output = tmp_path / name
+    extra = ["--format", fmt] if fmt else []
+    assert run_cli("match", meshes["bumpy"], meshes["sphere"], "-o", output, *FAST, *extra) == 0
+    loaded = read_correspondence(output, fmt=fmt, source_vertices=n_vertices(meshes["bumpy"]),
+                                 target_vertices=n_vertices(meshes["sphere"]))
+    assert len(loaded.source_to_target) == n_vertices(meshes["bumpy"])
+    if output.suffix == ".mat":
+        assert loaded.C is not None and loaded.Q is not None
+
+
+def test_match_refuses_to_overwrite_without_force(meshes, tmp_path, capsys):
+    output = tmp_path / "map.txt"
+    output.write_text("precious\n")
+    assert run_cli("match", meshes["sphere"], meshes["bumpy"], "-o", output, *FAST) == 2
+    assert "already exists (use --force" in capsys.readouterr().err
+    assert output.read_text() == "precious\n"
+    assert run_cli("match", meshes["sphere"], meshes["bumpy"], "-o", output, *FAST, "--force") == 0
+    assert len(read_correspondence(output).source_to_target) == n_vertices(meshes["sphere"])
+
+
+def test_match_bad_inputs_give_one_error_line(meshes, tmp_path, capsys):
+    cases = [
+        (meshes["sphere"], meshes["broken"], tmp_path / "a.txt", "broken.off"),
+        (meshes["sphere"], meshes["bumpy"], tmp_path / "a.csv", "cannot tell the correspondence format"),
+        (meshes["sphere"], meshes["bumpy"], tmp_path / "no" / "a.txt", "does not exist"),
+    ]
+    for source, target, output, expected in cases:
+        assert run_cli("match", source, target, "-o", output, *FAST) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and err.startswith("corrview: error: ") and expected in err, err
+
+
+# ----------------------------------------------------------------------------- batch
+
+
+def test_batch_skips_a_bad_pair_and_writes_the_others(meshes, tmp_path, capsys):
+    folder = meshes["sphere"].parent
+    pairs = folder / "pairs.txt"
+    pairs.write_text(
+        "# source target\n"
+        "sphere.off 'bumpy shape.off'\n"
+        "\n"
+        "sphere.off missing.off\n"
+        f'"bumpy shape.off" {meshes["sphere"]}\n'
+    )
+    out_dir = tmp_path / "maps"
+    assert run_cli("batch", pairs, "-o", out_dir, *FAST) == 1
+    err = capsys.readouterr().err
+    assert "line 4" in err and "missing.off" in err and "Traceback" not in err
+    forward, backward = out_dir / "sphere__bumpy shape.txt", out_dir / "bumpy shape__sphere.txt"
+    assert sorted(p.name for p in out_dir.iterdir()) == sorted([forward.name, backward.name])
+    assert len(read_correspondence(forward).source_to_target) == n_vertices(meshes["sphere"])
+    assert len(read_correspondence(backward).source_to_target) == n_vertices(meshes["bumpy"])
+
+    pairs.write_text("sphere.off 'bumpy shape.off'\n")
+    before = forward.stat().st_mtime_ns
+    assert run_cli("batch", pairs, "-o", out_dir, "--features", "descriptors", "--k", "30") == 0
+    captured = capsys.readouterr()
+    assert "skipped" in captured.err and "1 skipped" in captured.out
+    assert forward.stat().st_mtime_ns == before
+
+
+def test_batch_malformed_pairs_file(meshes, tmp_path, capsys):
+    pairs = tmp_path / "pairs.txt"
+    pairs.write_text("a.off b.off\nonly_one.off\n'unclosed.off b.off\n")
+    assert run_cli("batch", pairs, "-o", tmp_path / "maps", *FAST) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1
+    assert "line 2: expected two mesh paths, found 1" in err and "line 3" in err
+    assert not (tmp_path / "maps").exists()
+
+
+# ----------------------------------------------------------------------------- info and registration
+
+
+def test_info_good_and_bad_mesh(meshes, capsys):
+    assert run_cli("info", meshes["sphere"]) == 0
+    assert "642" in capsys.readouterr().out
+    assert run_cli("info", meshes["broken"]) == 2
+    assert capsys.readouterr().out.strip()
+
+
+def test_optional_commands_are_registered_when_available():
+    commands = cli.build_parser()._subparsers._group_actions[0].choices
+    assert {"match", "batch", "info"} <= set(commands)
+    for command, module in (("train", "matcher.training"), ("evaluate", "matcher.evaluation")):
+        assert (command in commands) == (importlib.util.find_spec(module) is not None)

@@ -1,0 +1,293 @@
+"""Benchmark protocol (matcher.evaluation) and heat-method geodesics (matcher.geodesics)."""
+
+import argparse
+import csv
+import json
+import os
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import trimesh
+
+from matcher import evaluation, geodesics
+from matcher.evaluation import DATASETS, evaluate, get_dataset, pair_error
+from matcher.geodesics import SourceDistances, geodesic_distances, ground_truth_distances, surface_area
+
+DATA_ROOT = Path(os.environ.get("CORRVIEW_DATA", Path(__file__).resolve().parents[1].parent / "shared" / "data"))
+
+
+@pytest.fixture(autouse=True)
+def private_cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("CORRVIEW_CACHE", str(tmp_path / "cache"))
+
+
+def line_distances(n):
+    """Exact geodesics of n vertices at x = 0, 1, ..., n-1 (a polyline), from every vertex."""
+    x = np.arange(n, dtype=np.float32)
+    return SourceDistances(np.arange(n), np.abs(x[:, None] - x[None, :]))
+
+
+def test_pair_error_identity_map_is_zero():
+    vts = np.arange(5)
+    mean, per_point = pair_error(np.arange(5), vts, vts, line_distances(5), area_B=4.0)
+    assert mean == 0.0
+    assert per_point.shape == (5,)
+
+
+def test_pair_error_of_map_shifted_to_a_neighbour():
+    # Every vertex goes to its right neighbour (the last stays): distances 1,1,1,1,0, area 4 -> / 2.
+    shifted = np.minimum(np.arange(5) + 1, 4)
+    vts = np.arange(5)
+    mean, per_point = pair_error(shifted, vts, vts, line_distances(5), area_B=4.0)
+    np.testing.assert_allclose(per_point, [0.5, 0.5, 0.5, 0.5, 0.0])
+    assert mean == pytest.approx(0.4)
+
+
+def test_pair_error_uses_ground_truth_order_and_detects_flip():
+    # A's template point k is vertex A_vts[k]; a reversing map is wrong directly, exact against the mirror.
+    B_vts = np.array([0, 1, 2, 3, 4])
+    A_vts = np.array([1, 2, 3, 4, 5])  # A has 6 vertices, template on 1..5
+    A_sym_vts = np.array([5, 4, 3, 2, 1])
+    reversing = np.array([0, 4, 3, 2, 1, 0])  # vertex i of A (i >= 1) -> 5 - i of B
+    direct, _ = pair_error(reversing, A_vts, B_vts, line_distances(5), area_B=1.0)
+    symmetric, _ = pair_error(reversing, A_sym_vts, B_vts, line_distances(5), area_B=1.0)
+    assert direct == pytest.approx((4 + 2 + 0 + 2 + 4) / 5)
+    assert symmetric == 0.0
+
+
+def test_pair_error_rejects_inconsistent_input():
+    distances = line_distances(5)
+    with pytest.raises(ValueError, match="same template points"):
+        pair_error(np.arange(5), np.arange(4), np.arange(5), distances, 1.0)
+    with pytest.raises(ValueError, match="outside the map"):
+        pair_error(np.arange(3), np.arange(5), np.arange(5), distances, 1.0)
+    with pytest.raises(ValueError, match="target vertex ids"):
+        pair_error(np.full(5, 7), np.arange(5), np.arange(5), distances, 1.0)
+    with pytest.raises(ValueError, match="no precomputed"):
+        pair_error(np.arange(5), np.arange(5), np.arange(5), SourceDistances(np.array([0]), np.zeros((1, 5))), 1.0)
+    with pytest.raises(ValueError, match="integer"):
+        pair_error(np.zeros(5), np.arange(5), np.arange(5), distances, 1.0)
+
+
+def unit_sphere(subdivisions=4):
+    sphere = trimesh.creation.icosphere(subdivisions=subdivisions, radius=1.0)
+    return np.asarray(sphere.vertices, dtype=np.float64), np.asarray(sphere.faces, dtype=np.int64)
+
+
+def test_heat_geodesics_on_unit_sphere_match_great_circle_distances():
+    vertices, faces = unit_sphere()
+    sources = np.array([0, 17, 500])
+    distances = geodesic_distances(vertices, faces, sources)
+    exact = np.arccos(np.clip(vertices[sources] @ vertices.T, -1.0, 1.0))
+    assert distances.shape == (3, len(vertices))
+    np.testing.assert_allclose(distances[np.arange(3), sources], 0.0, atol=1e-6)
+    away = exact > 0.3
+    relative = np.abs(distances - exact)[away] / exact[away]
+    assert relative.mean() < 0.02
+    assert relative.max() < 0.05
+    assert np.abs(distances - exact).max() < 0.05 * np.pi
+    assert surface_area(vertices, faces) == pytest.approx(4 * np.pi, rel=0.01)
+
+
+def test_geodesics_scale_with_file_units():
+    vertices, faces = unit_sphere(subdivisions=2)
+    unit = geodesic_distances(vertices, faces, np.array([3]))
+    scaled = geodesic_distances(10.0 * vertices, faces, np.array([3]))
+    np.testing.assert_allclose(scaled, 10.0 * unit, rtol=1e-6, atol=1e-6)
+
+
+def test_ground_truth_distances_are_cached_on_disk(tmp_path, monkeypatch):
+    vertices, faces = unit_sphere(subdivisions=2)
+    sources = np.array([5, 1, 5, 9])  # duplicates, as in .vts files
+    first = ground_truth_distances(vertices, faces, sources)
+    np.testing.assert_array_equal(first.sources, [1, 5, 9])
+    assert first.distances.dtype == np.float32 and first.distances.shape == (3, len(vertices))
+    cached_files = list((tmp_path / "cache").rglob("*.npy"))
+    assert len(cached_files) == 1
+
+    def no_recomputation(*args):
+        raise AssertionError("geodesics recomputed despite the cache")
+
+    monkeypatch.setattr(geodesics, "_distance_rows", no_recomputation)
+    second = ground_truth_distances(vertices, faces, sources)
+    np.testing.assert_array_equal(second.distances, first.distances)
+    np.testing.assert_allclose(second.between(np.array([9]), np.array([9])), [0.0], atol=1e-6)
+    with pytest.raises(AssertionError):  # other content -> other key -> a miss
+        ground_truth_distances(vertices * 2.0, faces, sources)
+    assert not list((tmp_path / "cache").rglob("*.tmp"))
+
+
+def test_cache_can_be_disabled(tmp_path, monkeypatch):
+    monkeypatch.setenv("CORRVIEW_CACHE", "off")
+    vertices, faces = unit_sphere(subdivisions=1)
+    ground_truth_distances(vertices, faces, np.array([0]))
+    assert geodesics.geodesic_cache_dir() is None
+
+
+def test_corrupt_cache_entry_is_recomputed(tmp_path):
+    vertices, faces = unit_sphere(subdivisions=1)
+    first = ground_truth_distances(vertices, faces, np.array([0, 2]))
+    (cached,) = (tmp_path / "cache").rglob("*.npy")
+    cached.write_bytes(b"not an array")
+    again = ground_truth_distances(vertices, faces, np.array([0, 2]))
+    np.testing.assert_array_equal(again.distances, first.distances)
+
+
+EXPECTED_PAIRS = {"SMAL_r": 272, "FAUST_r": 380, "FAUST_a": 380, "SCAPE_a": 380}
+
+
+@pytest.mark.parametrize("name", sorted(DATASETS))
+def test_protocol_pairs_of_each_dataset(name):
+    spec = DATASETS[name]
+    if not spec.folder(DATA_ROOT).is_dir():
+        pytest.skip(f"{spec.folder(DATA_ROOT)} not present")
+    pairs = spec.test_pairs(DATA_ROOT)
+    if name == "TOSCA_r":
+        # Every non-empty line of test_pairs.txt (the stored file has 284 pairs and a trailing blank line).
+        lines = [line for line in (spec.folder(DATA_ROOT) / "test_pairs.txt").read_text().splitlines() if line.strip()]
+        assert len(pairs) == len(lines) == 284
+    else:
+        assert len(pairs) == EXPECTED_PAIRS[name]
+        assert len(set(pairs)) == len(pairs)
+    assert all(source != target for source, target in pairs)
+    if name == "FAUST_r":
+        assert {shape for pair in pairs for shape in pair} == {f"tr_reg_{i:03d}" for i in range(80, 100)}
+    for shape in {shape for pair in pairs for shape in pair}:
+        assert spec.shape_path(DATA_ROOT, shape).is_file()
+        assert spec.vts_path(DATA_ROOT, shape).is_file()
+        assert spec.vts_path(DATA_ROOT, shape, symmetric=True).is_file() == spec.has_symmetry
+
+
+def test_get_dataset_is_case_insensitive_and_rejects_unknown_names():
+    assert get_dataset("faust_r").name == "FAUST_r"
+    with pytest.raises(ValueError, match="unknown dataset 'NOPE'"):
+        get_dataset("NOPE")
+
+
+def write_off(path, vertices, faces):
+    lines = ["OFF", f"{len(vertices)} {len(faces)} 0"]
+    lines += [" ".join(f"{c:.9g}" for c in vertex) for vertex in vertices]
+    lines += ["3 " + " ".join(str(i) for i in face) for face in faces]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def write_vts(path, vertex_ids):
+    path.write_text("".join(f"{i + 1}\n" for i in vertex_ids))
+
+
+@pytest.fixture
+def tiny_tosca(tmp_path):
+    """A TOSCA_r-shaped data folder with two copies of a sphere (one scaled) and a mirrored ground truth.
+
+    Returns (data_root, mirror): mirror[i] = vertex at the x-reflection of vertex i."""
+    vertices, faces = unit_sphere(subdivisions=2)
+    reflected = vertices * np.array([-1.0, 1.0, 1.0])
+    mirror = np.argmin(((reflected[:, None, :] - vertices[None, :, :]) ** 2).sum(-1), axis=1)
+    assert np.allclose(vertices[mirror], reflected, atol=1e-6)
+    folder = tmp_path / "data" / "TOSCA_r"
+    (folder / "corres").mkdir(parents=True)
+    for name, scale in (("ball0", 1.0), ("ball1", 3.0)):
+        write_off(folder / f"{name}.off", scale * vertices, faces)
+        write_vts(folder / "corres" / f"{name}.vts", np.arange(len(vertices)))
+        write_vts(folder / "corres" / f"{name}.sym.vts", mirror)
+    (folder / "test_pairs.txt").write_text("ball0\tball1\nball1\tball0\n\n")
+    return tmp_path / "data", mirror
+
+
+def fake_match(mirror):
+    """Identity map for ball0 -> ball1, the mirror map for ball1 -> ball0."""
+
+    def matcher(source, target, **options):
+        flip = Path(source.path).stem == "ball1"
+        n = len(source.input_vertices)
+        source_to_target = mirror.copy() if flip else np.arange(n)
+        return SimpleNamespace(
+            source_to_target=source_to_target, feature_source="descriptors", warnings=["fake matcher"]
+        )
+
+    return matcher
+
+
+def test_evaluate_scores_pairs_and_writes_outputs(tiny_tosca, tmp_path, monkeypatch, capsys):
+    data_root, mirror = tiny_tosca
+    monkeypatch.setattr(evaluation, "match", fake_match(mirror))
+    out = tmp_path / "out"
+    result = evaluate("TOSCA_r", data_root, out_dir=out, match_options={"features": "descriptors"})
+    assert [(pair.source, pair.target) for pair in result.pairs] == [("ball0", "ball1"), ("ball1", "ball0")]
+    identity, mirrored = result.pairs
+    assert identity.error == pytest.approx(0.0, abs=1e-6) and identity.flipped is False
+    assert mirrored.symmetric_error == pytest.approx(0.0, abs=1e-6) and mirrored.flipped is True
+    assert mirrored.error > 0.1
+    assert result.flipped_pairs == 1
+    assert result.pck[-1] >= 0.5 and result.pck[0] >= 0.5  # the identity pair is exact
+    assert result.features_used == ["descriptors"] and result.warnings == ["fake matcher"]
+
+    rows = list(csv.DictReader((out / "per_pair.csv").open()))
+    assert [row["flipped"] for row in rows] == ["0", "1"]
+    assert set(rows[0]) == {"source", "target", "error_x100", "sym_error_x100", "flipped", "seconds"}
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["pairs"] == 2 and summary["flipped_pairs"] == 1
+    assert summary["mean_error_x100"] == pytest.approx(100 * result.mean_error)
+    assert summary["match_options"] == {"features": "descriptors"}
+    assert (out / "pck.png").stat().st_size > 1000
+    printed = capsys.readouterr()
+    assert "TOSCA_r: 2 pairs" in printed.out and "flipped pairs 1" in printed.out
+
+    only_first = evaluate("TOSCA_r", data_root, pairs=1, progress=False)
+    assert len(only_first.pairs) == 1
+
+
+def test_errors_are_normalised_by_the_target_area(tiny_tosca, monkeypatch):
+    # ball0 -> ball1 with a map shifted to one neighbour: heat geodesics on ball1 (radius 3, file units)
+    # from each vertex to its neighbour, divided by sqrt(area(ball1)) = sqrt(36 pi).
+    data_root, mirror = tiny_tosca
+    vertices, faces = unit_sphere(subdivisions=2)
+    neighbour = np.array(
+        [sorted(set(faces[np.any(faces == i, axis=1)].ravel()) - {i})[0] for i in range(len(vertices))]
+    )
+
+    def shifted_match(source, target, **options):
+        return SimpleNamespace(source_to_target=neighbour, feature_source="descriptors", warnings=[])
+
+    monkeypatch.setattr(evaluation, "match", shifted_match)
+    result = evaluate("TOSCA_r", data_root, pairs=1, progress=False)
+    on_ball1 = geodesic_distances(3.0 * vertices, faces, np.arange(len(vertices)))
+    expected = on_ball1[np.arange(len(vertices)), neighbour].mean() / np.sqrt(surface_area(3.0 * vertices, faces))
+    assert result.pairs[0].error == pytest.approx(expected, rel=1e-5)
+    assert surface_area(3.0 * vertices, faces) == pytest.approx(36 * np.pi, rel=0.02)
+
+
+def cli_parser():
+    parser = argparse.ArgumentParser()
+    evaluation.register_cli(parser.add_subparsers())
+    return parser
+
+
+def test_cli_rejects_unknown_dataset_and_missing_data(tmp_path, capsys):
+    args = cli_parser().parse_args(["evaluate", "--dataset", "NOPE", "--data", str(tmp_path)])
+    assert args.func(args) == 2
+    assert capsys.readouterr().err.strip().count("\n") == 0
+    args = cli_parser().parse_args(["evaluate", "--dataset", "FAUST_r", "--data", str(tmp_path / "missing")])
+    assert args.func(args) == 2
+    error = capsys.readouterr().err.strip()
+    assert "dataset folder not found" in error and "\n" not in error
+
+
+def test_cli_passes_match_options(tiny_tosca, tmp_path, monkeypatch):
+    data_root, mirror = tiny_tosca
+    seen = []
+
+    def recording_match(source, target, **options):
+        seen.append(options)
+        return fake_match(mirror)(source, target)
+
+    monkeypatch.setattr(evaluation, "match", recording_match)
+    out = tmp_path / "cli_out"
+    argv = ["evaluate", "--dataset", "tosca_r", "--data", str(data_root), "--pairs", "1", "--out", str(out),
+            "--features", "descriptors", "--no-refine", "--recovery", "c", "--adapt", "3"]
+    args = cli_parser().parse_args(argv)
+    assert args.func(args) == 0
+    assert seen == [{"features": "descriptors", "refine": False, "recovery": "c", "adapt_steps": 3}]
+    assert (out / "per_pair.csv").is_file()
