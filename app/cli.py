@@ -136,7 +136,10 @@ def _run_render(args: argparse.Namespace) -> int:
         options = {name: value for name, value in (("features", args.features), ("refine", args.refine))
                    if value is not None}
         options["compare_c_only"] = mode is ViewMode.DISAGREEMENT
-        state.set_correspondence(match(state.source, state.target, progress=_StageLines(), **options))
+        correspondence = match(state.source, state.target, progress=_StageLines(), **options)
+        for message in correspondence.warnings:
+            print(f"{PROG}: warning: {' '.join(message.split())}", file=sys.stderr)
+        state.set_correspondence(correspondence)
     if mode not in state.available_modes():
         needs = {ViewMode.ERROR: "--gt A.vts B.vts", ViewMode.MIRROR: "--gt A.vts B.vts and --sym A.sym.vts"}
         raise ValueError(f"--mode {mode.value} needs {needs.get(mode, 'a correspondence')}")

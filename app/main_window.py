@@ -19,7 +19,7 @@ from app import export
 from app.modes import pair_style
 from app.state import PairState, Side, ViewMode, file_kind, find_ground_truth_files
 from app.views import MeshView
-from app.worker import MatchWorker
+from app.worker import ImportWorker, MatchWorker
 
 APPLICATION_NAME = "CorrView"
 MAX_RECENT_FILES = 10
@@ -98,10 +98,13 @@ class MainWindow(QtWidgets.QMainWindow):
         self._build_status_bar()
         self.cameras_linked = False
         self._camera_observers: list[tuple[object, int]] = []
+        self._drawn_camera_pose: tuple | None = None
         self._restore_settings()
         self.set_cameras_linked(_as_bool(self.settings.value("view/linked", True)))
         self.state.subscribe(self._on_state_changed)
         self._refresh_everything()
+        self.matcher_import = ImportWorker("matcher.pipeline")
+        self.thread_pool.start(self.matcher_import)
 
     # ================================================================== construction
 
@@ -694,7 +697,7 @@ class MainWindow(QtWidgets.QMainWindow):
             for this, other in ((source, target), (target, source)):
                 style = this.iren.interactor.GetInteractorStyle()
                 for event in ("InteractionEvent", "EndInteractionEvent"):
-                    tag = style.AddObserver(event, lambda _caller, _event, view=other: view.ren_win.Render())
+                    tag = style.AddObserver(event, functools.partial(self._follow_camera, other))
                     self._camera_observers.append((style, tag))
         else:
             target.renderer.camera = source.renderer.camera.copy()
@@ -702,7 +705,16 @@ class MainWindow(QtWidgets.QMainWindow):
         self.link_action.setChecked(linked)
         self._render_views()
 
+    def _follow_camera(self, other, _caller, _event) -> None:
+        """Redraw the partner view after an interaction moved the shared camera (a plain click does not)."""
+        camera = other.renderer.camera
+        pose = (camera.position, camera.focal_point, camera.up, camera.parallel_scale)
+        if pose != self._drawn_camera_pose:
+            self._drawn_camera_pose = pose
+            other.interactor.update()
+
     def _render_views(self) -> None:
+        """Schedule one redraw of each view (merged by Qt into a single frame per view)."""
         for view in self.views.values():
             view.render()
 

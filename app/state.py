@@ -459,7 +459,7 @@ class PairState:
                 lines.append(f"{side.value.capitalize()}: no match yet")
                 continue
             x, y, z = self.mesh(side).input_vertices[vertex]
-            lines.append(f"{side.value.capitalize()} vertex {vertex}: ({x:.4g}, {y:.4g}, {z:.4g})")
+            lines.append(f"{side.value.capitalize()} {vertex}: ({x:.3g}, {y:.3g}, {z:.3g})")
         error = self.pick_error(pick)
         if error is not None:
             lines.append(f"Error vs ground truth: {error:.4f} (x100: {100 * error:.2f})")

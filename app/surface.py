@@ -36,10 +36,12 @@ def _hex(rgb) -> str:
     return "#{:02x}{:02x}{:02x}".format(*rgb)
 
 
-def prepare_plotter(plotter, anti_aliasing: str = "fxaa") -> None:
-    """Background and anti-aliasing ('fxaa' is cheap on screen; off-screen EGL only supports 'ssaa')."""
+def prepare_plotter(plotter, anti_aliasing: str | None = None) -> None:
+    """Background and optional anti-aliasing ('fxaa', or 'ssaa' which off-screen EGL needs). Interactive
+    views go without: it doubles the cost of a frame under software OpenGL."""
     plotter.set_background(BACKGROUND_BOTTOM, top=BACKGROUND_TOP)
-    plotter.enable_anti_aliasing(anti_aliasing)
+    if anti_aliasing:
+        plotter.enable_anti_aliasing(anti_aliasing)
 
 
 def remove_scalar_bars(plotter) -> None:
@@ -83,7 +85,10 @@ def draw_surface(plotter, geometry: pv.PolyData, style: SurfaceStyle, *, title_p
             options.update(cmap=style.cmap, clim=style.clim)
     else:
         options.update(color=_rgb_float(NEUTRAL_RGB))
-    return plotter.add_mesh(surface, **options)
+    actor = plotter.add_mesh(surface, **options)
+    for bar in plotter.scalar_bars.values():
+        bar.SetTextPositionToPrecedeScalarBar()   # tick labels under the horizontal bar, title above
+    return actor
 
 
 def draw_markers(plotter, points: np.ndarray, labels: list[str], current: np.ndarray | None) -> None:
@@ -95,8 +100,10 @@ def draw_markers(plotter, points: np.ndarray, labels: list[str], current: np.nda
         plotter.add_mesh(pv.PolyData(np.asarray(points, dtype=np.float64)), name="picks", color=EARLIER_PICK_COLOR,
                          point_size=EARLIER_PICK_POINT_SIZE, render_points_as_spheres=True, pickable=False,
                          reset_camera=False, render=False, lighting=False)
-        plotter.add_point_labels(np.asarray(points, dtype=np.float64), labels, name="pick_labels", font_size=14,
-                                 point_size=1, show_points=False, shape_opacity=0.55, always_visible=True,
+        plotter.add_point_labels(np.asarray(points, dtype=np.float64), [f" {label}" for label in labels],
+                                 name="pick_labels", font_size=13, point_size=1, show_points=False,
+                                 shape_opacity=0.6, always_visible=True, justification_horizontal="left",
+                                 justification_vertical="bottom",
                                  pickable=False, reset_camera=False, render=False, text_color="black",
                                  shape_color="white")
     if current is not None:

@@ -1,4 +1,4 @@
-"""One 3D view of a mesh: a pyvistaqt QtInteractor with a caption, picking, markers and file drops.
+"""One 3D view of a mesh: a pyvistaqt QtInteractor with a title, picking, markers and file drops.
 
 Every VTK call here runs on the GUI thread. Vertex ids are user ids (the view draws ``mesh.to_display()``
 with the oriented user-numbered triangles, see `app.surface.mesh_polydata`).
@@ -15,6 +15,7 @@ from app.state import Side, user_faces
 
 # A left click picks when the mouse moved at most this many pixels between press and release (else it rotated).
 CLICK_SLOP_PIXELS = 3
+EMPTY_TITLE = "{side}: drop a mesh here or use File > Open"
 
 
 class _DropInteractor(QtInteractor):
@@ -39,7 +40,7 @@ class _DropInteractor(QtInteractor):
 
 
 class MeshView(QtWidgets.QFrame):
-    """Caption + 3D view of one side of the pair.
+    """3D view of one side of the pair, titled in the view (so screenshots carry the title).
 
     Signals: ``picked(int)`` user vertex id clicked (left click without drag, right click or 'p');
     ``files_dropped(list[str])`` local files dropped on the view.
@@ -52,18 +53,16 @@ class MeshView(QtWidgets.QFrame):
         super().__init__(parent)
         self.side = Side(side)
         self.setFrameShape(QtWidgets.QFrame.Shape.StyledPanel)
-        self.caption = QtWidgets.QLabel(self._empty_caption())
-        self.caption.setObjectName(f"{self.side.value}_caption")
-        self.caption.setContentsMargins(6, 2, 6, 2)
-        self.plotter = _DropInteractor(self)
+        self.plotter = _DropInteractor(self, auto_update=False)   # redraw on demand, not 5 times a second
         self.plotter.files_dropped.connect(self.files_dropped)
         self.plotter.setAcceptDrops(True)
         layout = QtWidgets.QVBoxLayout(self)
         layout.setContentsMargins(0, 0, 0, 0)
         layout.setSpacing(0)
-        layout.addWidget(self.caption)
         layout.addWidget(self.plotter.interactor, stretch=1)
         surface.prepare_plotter(self.plotter)
+        self.title = ""
+        self._set_title(EMPTY_TITLE.format(side=self.side.value.capitalize()))
         self._geometry = None
         self._faces: np.ndarray | None = None
         self._press_position: tuple[int, int] | None = None
@@ -77,24 +76,24 @@ class MeshView(QtWidgets.QFrame):
 
     # ------------------------------------------------------------------ content
 
-    def _empty_caption(self) -> str:
-        return f"<b>{self.side.value.capitalize()}</b>: drop or open a mesh"
+    def _set_title(self, text: str) -> None:
+        self.title = text
+        self.plotter.add_text(text, position="upper_left", font_size=9, color="#303030", name="title",
+                              render=False)
 
     def set_mesh(self, mesh) -> None:
         """Show a new mesh (neutral color) and fit the camera; None empties the view. Call `render()` after."""
-        for name in (surface.SURFACE_ACTOR, *surface.MARKER_ACTORS, "side_label"):
+        for name in (surface.SURFACE_ACTOR, *surface.MARKER_ACTORS):
             self.plotter.remove_actor(name, render=False)
         surface.remove_scalar_bars(self.plotter)
+        side = self.side.value.capitalize()
         if mesh is None:
             self._geometry = self._faces = None
-            self.caption.setText(self._empty_caption())
+            self._set_title(EMPTY_TITLE.format(side=side))
             return
         self._geometry = surface.mesh_polydata(mesh)
         self._faces = user_faces(mesh)
-        self.caption.setText(f"<b>{self.side.value.capitalize()}</b>: {mesh.name} "
-                             f"({len(mesh.input_vertices)} vertices, {len(self._faces)} triangles)")
-        self.plotter.add_text(f"{self.side.value.capitalize()}: {mesh.name}", position="upper_left",
-                              font_size=8, color="#303030", name="side_label", render=False)
+        self._set_title(f"{side}: {mesh.name}  ({len(mesh.input_vertices)} vertices)")
         self.show_style(SurfaceStyle())
         surface.three_quarter_view(self.plotter)
 
@@ -108,7 +107,11 @@ class MeshView(QtWidgets.QFrame):
             surface.draw_surface(self.plotter, self._geometry, style)
 
     def render(self) -> None:
-        """Draw the view now (synchronously, on the GUI thread)."""
+        """Schedule one redraw: Qt merges requests, so several changes in one event cost a single frame."""
+        self.plotter.interactor.update()
+
+    def render_now(self) -> None:
+        """Draw the view synchronously (GUI thread)."""
         self.plotter.ren_win.Render()
 
     @property
@@ -159,10 +162,17 @@ class MeshView(QtWidgets.QFrame):
         picker.Pick(width // 2, height // 2, 0, self.plotter.renderer)
         return self._vertex_from_picker(picker)
 
-    def screenshot(self) -> np.ndarray:
-        """Current rendering (h,w,3) uint8."""
-        self.render()
-        return np.asarray(self.plotter.screenshot(None, return_img=True))
+    def screenshot(self, anti_aliased: bool = True) -> np.ndarray:
+        """Current rendering (h,w,3) uint8, smoothed with FXAA unless `anti_aliased` is False."""
+        if anti_aliased:
+            self.plotter.enable_anti_aliasing("fxaa")
+        try:
+            self.render_now()
+            return np.asarray(self.plotter.screenshot(None, return_img=True))
+        finally:
+            if anti_aliased:
+                self.plotter.disable_anti_aliasing()
+                self.render()
 
     def close_view(self) -> None:
         self.plotter.close()

@@ -5,6 +5,7 @@ thread (queued connections, since the signal object lives there).
 """
 from __future__ import annotations
 
+import importlib
 import threading
 
 from PySide6 import QtCore
@@ -51,3 +52,27 @@ class MatchWorker(QtCore.QRunnable):
             self.signals.failed.emit(f"{type(error).__name__}: {message}")
         else:
             self.signals.finished.emit(correspondence)
+
+
+class ImportWorker(QtCore.QRunnable):
+    """Import a module in a pool thread so that its first use on the GUI thread does not stall the window
+    (the matcher pulls in torch: seconds). A failure is left for that first use to report."""
+
+    def __init__(self, module_name: str) -> None:
+        super().__init__()
+        self.setAutoDelete(False)
+        self.module_name = module_name
+        self.signals = ImportSignals()
+
+    def run(self) -> None:
+        try:
+            importlib.import_module(self.module_name)
+        except Exception:  # reported where the module is really used
+            pass
+        self.signals.done.emit(self.module_name)
+
+
+class ImportSignals(QtCore.QObject):
+    """done(module name) once the import attempt is over."""
+
+    done = QtCore.Signal(str)

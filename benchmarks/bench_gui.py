@@ -74,7 +74,8 @@ def _mesh_files(folder: Path) -> tuple[Path, Path]:
     return paths
 
 
-def measure_open_and_pick() -> tuple[float, list[float], int]:
+def measure_open_and_pick() -> tuple[float, float, list[tuple[float, int]], float, int]:
+    """(background matcher import s, open s, [(pick latency s, frames drawn)], mean frame s, n vertices)."""
     import numpy as np
     from PySide6 import QtCore, QtWidgets
     from PySide6.QtTest import QTest
@@ -89,7 +90,11 @@ def measure_open_and_pick() -> tuple[float, list[float], int]:
     window = MainWindow(settings=settings)
     window.resize(1280, 760)
     window.show()
-    application.processEvents()
+    started = time.perf_counter()
+    while not sys.modules.get("matcher.pipeline") or window.thread_pool.activeThreadCount():
+        application.processEvents()
+        time.sleep(0.01)
+    import_seconds = time.perf_counter() - started
     source_path, target_path = _mesh_files(folder)
 
     started = time.perf_counter()
@@ -115,17 +120,25 @@ def measure_open_and_pick() -> tuple[float, list[float], int]:
     width, height = view.plotter.interactor.width(), view.plotter.interactor.height()
     candidates = [vertex for vertex in np.flatnonzero(facing)[::37]
                   if 20 < view.screen_position(vertex).x() < width - 20 and 20 < view.screen_position(vertex).y() < height - 20]
+    frames = [0]
+    for each in window.views.values():
+        each.plotter.ren_win.AddObserver("EndEvent", lambda *_: frames.__setitem__(0, frames[0] + 1))
     latencies = []
     for vertex in candidates[:PICK_REPEATS]:
-        before = len(state.picks)
+        before, frames[0] = len(state.picks), 0
         started = time.perf_counter()
         QTest.mouseClick(view.plotter.interactor, QtCore.Qt.MouseButton.LeftButton,
                          QtCore.Qt.KeyboardModifier.NoModifier, view.screen_position(int(vertex)))
         application.processEvents()
         if len(state.picks) > before:
-            latencies.append(time.perf_counter() - started)
+            latencies.append((time.perf_counter() - started, frames[0]))
+    started = time.perf_counter()
+    for _ in range(10):
+        for each in window.views.values():
+            each.render_now()
+    frame_seconds = (time.perf_counter() - started) / 20
     window.close()
-    return open_seconds, latencies, n_vertices
+    return import_seconds, open_seconds, latencies, frame_seconds, n_vertices
 
 
 def _verdict(value: float, target: float) -> str:
@@ -135,19 +148,35 @@ def _verdict(value: float, target: float) -> str:
 def main() -> int:
     _ensure_display()
     start = measure_start()
-    open_seconds, latencies, n_vertices = measure_open_and_pick()
+    import_seconds, open_seconds, picks, frame_seconds, n_vertices = measure_open_and_pick()
     print(f"app start (import + window + first render): {start:6.2f} s   target <= {START_TARGET_S:.0f} s   "
           f"{_verdict(start, START_TARGET_S)}")
+    print(f"matcher import in the background after start (window usable meanwhile): {import_seconds:6.2f} s")
     print(f"open {n_vertices}-vertex mesh -> first render: {open_seconds:6.3f} s   target <= {OPEN_TARGET_S:.0f} s   "
           f"{_verdict(open_seconds, OPEN_TARGET_S)}")
-    if not latencies:
+    if not picks:
         print("pick -> highlight: no click hit the mesh")
         return 1
-    median = statistics.median(latencies)
+    latencies = [latency for latency, _ in picks]
+    median, frames = statistics.median(latencies), statistics.median(count for _, count in picks)
+    work = median - frames * frame_seconds
     print(f"pick -> highlight (median of {len(latencies)} clicks, both views redrawn): {1000 * median:6.1f} ms "
           f"(max {1000 * max(latencies):.1f} ms)   target <= {1000 * PICK_TARGET_S:.0f} ms   "
           f"{_verdict(median, PICK_TARGET_S)}")
+    print(f"  = {frames:.0f} frames x {1000 * frame_seconds:.1f} ms per frame (this machine's OpenGL"
+          f"{', software' if _software_gl() else ''}) + {1000 * max(work, 0.0):.1f} ms picking and bookkeeping")
     return 0
+
+
+def _software_gl() -> bool:
+    """True when VTK renders with Mesa's CPU rasterisers (llvmpipe / softpipe), as under Xvfb."""
+    import pyvista as pv
+
+    try:
+        report = pv.Report().__repr__().lower()
+    except Exception:  # a report is only decoration here
+        return False
+    return "llvmpipe" in report or "softpipe" in report
 
 
 if __name__ == "__main__":

@@ -1,7 +1,7 @@
 """Differentiable functional-map layers and the unsupervised losses of DUO-FMNet-style training.
 
-Torch counterparts of :mod:`matcher.fmap` (same formulas, same directions, checked against it in
-``tests/test_training.py``) so gradients flow from the maps back into the DiffusionNet features:
+The one implementation of the map layers: training uses them on torch tensors (gradients flow back into the
+DiffusionNet features) and :mod:`matcher.fmap` wraps them for NumPy callers (the inference pipeline):
 
 - ``C_ST`` (k_T, k_S): ``a_T ~ C_ST @ a_S`` for spectral coefficients of functions,
 - ``Q_ST`` (kc_T, kc_S), complex: ``b_T ~ Q_ST @ b_S`` for coefficients of tangent vector fields,
@@ -33,7 +33,7 @@ LOSS_NAMES = ("ort", "q_ort", "bij", "lap", "coupling")
 
 def resolvent_mask(evals_source: torch.Tensor, evals_target: torch.Tensor, gamma: float = 0.5) -> torch.Tensor:
     """Resolvent commutativity mask ``(k_T, k_S)`` of Ren et al. 2019 (eigenvalues scaled by their
-    common maximum), as :func:`matcher.fmap.resolvent_mask`."""
+    common maximum)."""
     scale = torch.clamp(torch.maximum(evals_source.max(), evals_target.max()), min=1e-30)
     source = (evals_source / scale) ** gamma
     target = (evals_target / scale) ** gamma
@@ -43,8 +43,7 @@ def resolvent_mask(evals_source: torch.Tensor, evals_target: torch.Tensor, gamma
 
 
 def laplacian_mask(evals_source: torch.Tensor, evals_target: torch.Tensor) -> torch.Tensor:
-    """``(lambda_T,i - lambda_S,j)^2`` ``(k_T, k_S)`` scaled to unit Frobenius norm, as
-    :func:`matcher.fmap.laplacian_mask`."""
+    """``(lambda_T,i - lambda_S,j)^2`` ``(k_T, k_S)`` scaled to unit Frobenius norm."""
     mask = (evals_target[:, None] - evals_source[None, :]) ** 2
     return mask / torch.clamp(torch.linalg.norm(mask), min=1e-30)
 

@@ -74,6 +74,7 @@ def orientation_aware_pointmap(
     ops_target: SpectralOperators,
     *,
     q_weight: float = 1.0,
+    n_fields: int = 8,
 ) -> np.ndarray:
     """p2p_TS (n_T,) from C_ST (k_T, k_S) and Q_ST (kc_T, kc_S) together.
 
@@ -81,14 +82,16 @@ def orientation_aware_pointmap(
     ``|(Phi_T C)(y) - Phi_S(x)|^2``, the distance between frame-invariant products of the transported complex
     basis fields ``(Psi_T Q)(y)`` and ``Psi_S(x)``: for an orientation-preserving map ``(Psi_T Q)(y)`` equals
     ``Psi_S(x)`` up to a rotation and scale of the tangent plane, which these products ignore, while a
-    symmetry flip conjugates them. Both blocks are scaled to unit mean row norm; ``q_weight`` weighs the second.
+    symmetry flip conjugates them. Only the first ``n_fields`` source basis fields enter the products
+    (n_fields^2 features). Both blocks are scaled to unit mean row norm; ``q_weight`` weighs the second.
     """
     k_target, k_source = C_ST.shape
-    kc_target, kc_source = Q_ST.shape
+    kc_target = Q_ST.shape[0]
+    n_fields = min(n_fields, Q_ST.shape[1])
     spectral_query = ops_target.evecs[:, :k_target] @ C_ST
     spectral_db = ops_source.evecs[:, :k_source]
-    field_query = _frame_invariant_field_products(ops_target.conn_evecs[:, :kc_target] @ Q_ST)
-    field_db = _frame_invariant_field_products(ops_source.conn_evecs[:, :kc_source])
+    field_query = _frame_invariant_field_products(ops_target.conn_evecs[:, :kc_target] @ Q_ST[:, :n_fields])
+    field_db = _frame_invariant_field_products(ops_source.conn_evecs[:, :n_fields])
     spectral_scale = np.linalg.norm(spectral_db, axis=1).mean()
     field_scale = np.linalg.norm(field_db, axis=1).mean()
     query = np.concatenate([spectral_query / spectral_scale, q_weight * field_query / field_scale], axis=1)

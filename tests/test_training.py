@@ -72,26 +72,40 @@ def pair_shapes(small_config, pair_operators):
 # ------------------------------------------------------------------------------ map layers
 
 
+def _row_by_row_reference(coeffs_s, coeffs_t, mask, mu):
+    """Each row of X = argmin ||X D_S - D_T||^2 + mu sum mask |X|^2 as its own augmented least squares."""
+    rows = []
+    for i in range(coeffs_t.shape[0]):
+        design = np.vstack([coeffs_s.T, np.diag(np.sqrt(mu * mask[i]))])
+        target = np.concatenate([coeffs_t[i], np.zeros(coeffs_s.shape[0])])
+        rows.append(np.linalg.lstsq(design, target, rcond=None)[0])
+    return np.array(rows)
+
+
 @pytest.mark.parametrize("regulariser", ["resolvent", "laplacian"])
-def test_functional_map_matches_numpy(regulariser):
+def test_functional_map_matches_row_by_row_least_squares(regulariser):
     rng = np.random.default_rng(0)
     coeffs_s, coeffs_t = rng.standard_normal((10, 25)), rng.standard_normal((10, 25))
     evals_s, evals_t = np.sort(rng.uniform(0, 50, 10)), np.sort(rng.uniform(0, 60, 10))
-    expected = fmap.solve_functional_map(coeffs_s, coeffs_t, evals_s, evals_t, mu=1e-2, regulariser=regulariser)
     mask = commutativity_mask(torch.tensor(evals_s), torch.tensor(evals_t), regulariser)
+    expected = _row_by_row_reference(coeffs_s, coeffs_t, mask.numpy(), 1e-2)
     got = solve_regularised_map(torch.tensor(coeffs_s), torch.tensor(coeffs_t), mask, 1e-2)
-    np.testing.assert_allclose(got.numpy(), expected, rtol=1e-9, atol=1e-10)
+    np.testing.assert_allclose(got.numpy(), expected, rtol=1e-8, atol=1e-9)
+    wrapped = fmap.solve_functional_map(coeffs_s, coeffs_t, evals_s, evals_t, mu=1e-2, regulariser=regulariser)
+    np.testing.assert_allclose(wrapped, expected, rtol=1e-8, atol=1e-9)
 
 
-def test_complex_map_matches_numpy():
+def test_complex_map_matches_row_by_row_least_squares():
     rng = np.random.default_rng(1)
     coeffs_s = rng.standard_normal((8, 20)) + 1j * rng.standard_normal((8, 20))
     coeffs_t = rng.standard_normal((8, 20)) + 1j * rng.standard_normal((8, 20))
     evals_s, evals_t = np.sort(rng.uniform(0, 30, 8)), np.sort(rng.uniform(0, 30, 8))
-    expected = fmap.solve_complex_functional_map(coeffs_s, coeffs_t, evals_s, evals_t, mu=1e-1)
     mask = commutativity_mask(torch.tensor(evals_s), torch.tensor(evals_t), "resolvent")
+    expected = _row_by_row_reference(coeffs_s, coeffs_t, mask.numpy(), 1e-1)
     got = solve_regularised_map(torch.tensor(coeffs_s), torch.tensor(coeffs_t), mask, 1e-1)
-    np.testing.assert_allclose(got.numpy(), expected, rtol=1e-9, atol=1e-10)
+    np.testing.assert_allclose(got.numpy(), expected, rtol=1e-8, atol=1e-9)
+    wrapped = fmap.solve_complex_functional_map(coeffs_s, coeffs_t, evals_s, evals_t, mu=1e-1)
+    np.testing.assert_allclose(wrapped, expected, rtol=1e-8, atol=1e-9)
 
 
 def test_maps_on_meshes_match_numpy_pipeline(pair_shapes, pair_operators, small_config):

@@ -37,7 +37,7 @@ def test_open_files_and_match_in_worker(window, torus_files, torus_correspondenc
     assert window.open_mesh(Side.SOURCE, torus_files["source"])
     assert window.open_mesh(Side.TARGET, torus_files["target"])
     assert window.state.ground_truth is not None, "the .vts files beside the meshes are picked up"
-    assert window.views[Side.TARGET].caption.text().count("1536 vertices") == 1
+    assert window.views[Side.TARGET].title == "Target: bent_torus  (1536 vertices)"
     progress = []
     window.progress_bar.valueChanged.connect(progress.append)
     window.activateWindow()
@@ -78,7 +78,7 @@ def test_mouse_click_picks_vertex_and_marks_its_match(matched_window, torus_corr
     assert (pick.side, pick.source_vertex, pick.target_vertex) == (Side.SOURCE, vertex, matched)
     np.testing.assert_allclose(source_view.marker_points()[0], source_view.display_points[vertex])
     np.testing.assert_allclose(target_view.marker_points()[0], target_view.display_points[matched])
-    assert f"Source vertex {vertex}:" in window.info_label.text()
+    assert f"Source {vertex}:" in window.info_label.text()
     assert "Error vs ground truth" in window.info_label.text()
 
     target_vertex = facing_vertex(target_view)
@@ -227,3 +227,26 @@ def test_cameras_link_and_settings_persist(matched_window, settings, torus_files
     reopened.open_recent("source", str(torus_files["source"]))
     assert reopened.state.source is not None
     reopened.close()
+
+
+def test_view_keys_do_not_close_the_view(matched_window, qtbot):
+    window = matched_window
+    interactor = window.views[Side.SOURCE].plotter.interactor
+    for key in (QtCore.Qt.Key.Key_Q, QtCore.Qt.Key.Key_E, QtCore.Qt.Key.Key_C, QtCore.Qt.Key.Key_P):
+        QTest.keyClick(interactor, key)
+    qtbot.wait(50)
+    assert window.isVisible() and not getattr(window.views[Side.SOURCE].plotter, "_closed", False)
+    assert window.views[Side.SOURCE].screenshot().std() > 10
+
+
+def test_start_on_the_bundled_samples(window, qtbot):
+    from app.cli import SAMPLE_PAIR, SAMPLES, open_samples
+
+    if not all((SAMPLES / name).is_file() for name in SAMPLE_PAIR):
+        pytest.skip(f"bundled samples missing from {SAMPLES}")
+    with qtbot.waitSignal(window.match_completed, timeout=400_000):
+        open_samples(window)
+    state = window.state
+    assert state.source.name == "creature_a" and state.target.name == "creature_b"
+    assert ViewMode.MIRROR in state.available_modes(), "the samples' .vts and .sym.vts are loaded"
+    assert "mean error" in window.metrics_label.text()
