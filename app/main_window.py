@@ -521,6 +521,7 @@ class MainWindow(QtWidgets.QMainWindow):
         worker.signals.failed.connect(self._on_match_failed)
         worker.signals.cancelled.connect(self._on_match_cancelled)
         self.match_worker = worker
+        self.statusBar().setToolTip("")
         self._match_started_at = time.perf_counter()
         self.progress_bar.setValue(0)
         self.progress_bar.show()
@@ -561,8 +562,10 @@ class MainWindow(QtWidgets.QMainWindow):
             self.state.set_correspondence(correspondence)
         finally:
             self._end_match("finished")
-        notes = f" | {'; '.join(correspondence.warnings)}" if correspondence.warnings else ""
-        self.report(f"Matched in {elapsed:.1f} s (features: {correspondence.feature_source}){notes}")
+        warnings = correspondence.warnings
+        notes = f"; {len(warnings)} warning{'s' * (len(warnings) > 1)} (hover here)" if warnings else ""
+        self.statusBar().setToolTip("\n".join(warnings))
+        self.report(f"Matched in {elapsed:.1f} s with {correspondence.feature_source} features{notes}")
         self.match_completed.emit(correspondence)
 
     def _on_match_failed(self, message: str) -> None:

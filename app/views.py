@@ -71,8 +71,14 @@ class MeshView(QtWidgets.QFrame):
         self.plotter.enable_point_picking(callback=self._on_vtk_pick, use_picker=True, picker="cell",
                                           show_message=False, show_point=False, left_clicking=False,
                                           tolerance=0.005)
-        self.plotter.iren.add_observer("LeftButtonPressEvent", self._on_left_press)
-        self.plotter.iren.add_observer("LeftButtonReleaseEvent", self._on_left_release)
+        # While a button is down the style holds the interactor's event focus, so the release is observed on the
+        # style, around pyvista's own handler (priority 0): the click is picked before the style ends its
+        # rotation with a synchronous render of this view, and that render is not repeated (see `render`).
+        self.plotter.iren.interactor.AddObserver("LeftButtonPressEvent", self._on_left_press, 1.0)
+        style = self.plotter.iren.interactor.GetInteractorStyle()
+        style.AddObserver("LeftButtonReleaseEvent", self._on_left_release, 1.0)
+        style.AddObserver("LeftButtonReleaseEvent", self._after_left_release, -1.0)
+        self._style_renders_next = False
 
     # ------------------------------------------------------------------ content
 
@@ -107,8 +113,10 @@ class MeshView(QtWidgets.QFrame):
             surface.draw_surface(self.plotter, self._geometry, style)
 
     def render(self) -> None:
-        """Schedule one redraw: Qt merges requests, so several changes in one event cost a single frame."""
-        self.plotter.interactor.update()
+        """Schedule one redraw: Qt merges requests, so several changes in one event cost a single frame.
+        Nothing to schedule while a click is being handled: the style's closing render draws the change."""
+        if not self._style_renders_next:
+            self.plotter.interactor.update()
 
     def render_now(self) -> None:
         """Draw the view synchronously (GUI thread)."""
@@ -183,12 +191,16 @@ class MeshView(QtWidgets.QFrame):
         self._press_position = tuple(self.plotter.iren.interactor.GetEventPosition())
 
     def _on_left_release(self, _caller, _event) -> None:
-        """The caller is the interactor or its style (pyvista routes release events to the style)."""
         start, self._press_position = self._press_position, None
         x, y = self.plotter.iren.interactor.GetEventPosition()
         if start is None or max(abs(x - start[0]), abs(y - start[1])) > CLICK_SLOP_PIXELS:
             return
+        # a style still rotating/panning renders this view synchronously once the release reaches it
+        self._style_renders_next = self.plotter.iren.interactor.GetInteractorStyle().GetState() != 0
         self.plotter.iren.picker.Pick(x, y, 0, self.plotter.renderer)
+
+    def _after_left_release(self, _caller, _event) -> None:
+        self._style_renders_next = False
 
     def _on_vtk_pick(self, _point, picker) -> None:
         vertex = self._vertex_from_picker(picker)

@@ -263,6 +263,13 @@ class _Shape:
     area: float = 0.0
 
 
+def evenly_spaced_subset(items: list, count: int) -> list:
+    """``count`` items spread evenly over ``items`` (all of them when count >= len(items)), order kept."""
+    if count >= len(items):
+        return list(items)
+    return [items[int(i)] for i in np.floor(np.arange(count) * len(items) / count)]
+
+
 def evaluate(
     dataset: str,
     data_root: os.PathLike | str,
@@ -274,7 +281,8 @@ def evaluate(
 ) -> EvaluationResult:
     """Run `matcher.pipeline.match` on the protocol pairs of `dataset` and score every map A->B.
 
-    pairs: evaluate only the first `pairs` protocol pairs (fixed order). match_options: keyword
+    pairs: evaluate only `pairs` protocol pairs, spread evenly over the protocol's list (a deterministic,
+    representative subset: the list is ordered by source shape). match_options: keyword
     options of `match` (features, recovery, refine, adapt_steps, ...). Each mesh is loaded once and
     reused for all its pairs. progress: print a line per pair to stderr and the summary to stdout.
     out_dir: where to write ``per_pair.csv``, ``summary.json`` and ``pck.png`` (nothing written if None).
@@ -284,7 +292,7 @@ def evaluate(
     if pairs is not None:
         if pairs < 1:
             raise ValueError(f"the number of pairs must be at least 1, got {pairs}")
-        pair_names = pair_names[:pairs]
+        pair_names = evenly_spaced_subset(pair_names, pairs)
     match_options = dict(match_options or {})
     shapes: dict[str, _Shape] = {}
     results: list[PairResult] = []
@@ -417,7 +425,7 @@ def register_cli(subparsers: argparse._SubParsersAction) -> None:
         default=_default_data_root(),
         help="folder holding the dataset folders (default: $CORRVIEW_DATA or ../shared/data)",
     )
-    parser.add_argument("--pairs", type=int, default=None, help="evaluate only the first N protocol pairs")
+    parser.add_argument("--pairs", type=int, default=None, help="evaluate only N protocol pairs, spread evenly over the protocol's list")
     parser.add_argument("--out", type=Path, default=None, help="output folder (default: runs/evaluate/<dataset>)")
     parser.add_argument("--features", choices=("learned", "descriptors"), default=None)
     parser.add_argument("--no-refine", dest="refine", action="store_false", default=None)

@@ -23,6 +23,9 @@ from matcher.progress import MatchCancelled, ProgressCallback, StopCallback, che
 __all__ = ["MatchOptions", "Correspondence", "MatchCancelled", "match", "operators_for"]
 
 
+MU_BY_FEATURES = {"learned": 1e-3, "descriptors": 1.0}
+
+
 @dataclass(frozen=True)
 class MatchOptions:
     """Every knob of :func:`match`; pass them as keyword arguments to ``match``.
@@ -33,8 +36,10 @@ class MatchOptions:
     refine: run ZoomOut up to ``refine_k`` eigenfunctions.
     adapt_steps: test-time adaptation steps of the learned features on this pair (0 = off).
     k: Laplace-Beltrami eigenpairs computed per mesh. k_init: size of the initial C. k_conn: size of Q.
-    mu: weight of the commutativity (resolvent) regulariser of C and Q. q_weight: weight of the Q term
-        in the orientation-aware recovery.
+    mu: weight of the commutativity (resolvent) regulariser of C and Q; None picks the value that suits
+        the feature source: the training value (1e-3) for learned features, 1.0 for the unit-norm WKS columns
+        (tuned on FAUST_r/SMAL_r training pairs). q_weight: weight of the Q (orientation) term in the point-map
+        recovery and the refinement.
     compare_c_only: also compute the C-only map (``Correspondence.c_only_source_to_target``).
     """
 
@@ -46,7 +51,7 @@ class MatchOptions:
     k_init: int = 30
     k_conn: int = 20
     refine_k: int = DEFAULT_K
-    mu: float = 1e-3
+    mu: float | None = None
     q_weight: float = 1.0
     compare_c_only: bool = False
 
@@ -144,8 +149,9 @@ def match(
 
     started = stage("functional maps", 0.6)
     k_init = min(opts.k_init, ops_source.k, ops_target.k)
-    C_ST, C_TS = _functional_maps(features_source, features_target, ops_source, ops_target, k_init, opts.mu)
-    Q_ST, Q_TS = _complex_functional_maps(features_source, features_target, ops_source, ops_target, opts.k_conn, opts.mu)
+    mu = opts.mu if opts.mu is not None else MU_BY_FEATURES[feature_source]
+    C_ST, C_TS = _functional_maps(features_source, features_target, ops_source, ops_target, k_init, mu)
+    Q_ST, Q_TS = _complex_functional_maps(features_source, features_target, ops_source, ops_target, opts.k_conn, mu)
     timings["functional maps"] = time.perf_counter() - started
 
     started = stage("point map", 0.65)
@@ -158,14 +164,24 @@ def match(
     C_final = C_ST
     if opts.refine:
         started = stage("refinement", 0.7)
-        refine = lambda maps, lo, hi: pointmap.zoomout(  # noqa: E731
-            *maps, ops_source, ops_target, vertices_source=source_mesh.vertices,
-            vertices_target=target_mesh.vertices, k_start=k_init, k_end=opts.refine_k, should_stop=should_stop,
-            progress=lambda f: report("refinement", lo + (hi - lo) * f),
-        )
-        p2p_TS, p2p_ST, C_final = refine((p2p_TS, p2p_ST), 0.7, 0.98 if c_only is None else 0.84)
+        orientation = {}
+        if opts.recovery == "cq":
+            orientation = dict(
+                fields_TS=pointmap.field_embeddings(Q_ST, ops_source, ops_target),
+                fields_ST=pointmap.field_embeddings(Q_TS, ops_target, ops_source),
+                q_weight=opts.q_weight,
+            )
+
+        def refine(maps, lo, hi, fields):
+            return pointmap.zoomout(
+                *maps, ops_source, ops_target, vertices_source=source_mesh.vertices,
+                vertices_target=target_mesh.vertices, k_start=k_init, k_end=opts.refine_k, should_stop=should_stop,
+                progress=lambda f: report("refinement", lo + (hi - lo) * f), **fields,
+            )
+
+        p2p_TS, p2p_ST, C_final = refine((p2p_TS, p2p_ST), 0.7, 0.98 if c_only is None else 0.84, orientation)
         if c_only is not None:
-            c_only = refine(c_only, 0.84, 0.98)[:2]
+            c_only = refine(c_only, 0.84, 0.98, {})[:2]
         timings["refinement"] = time.perf_counter() - started
 
     report("done", 1.0)

@@ -67,6 +67,32 @@ def _frame_invariant_field_products(fields: np.ndarray) -> np.ndarray:
     return np.concatenate([products[:, upper[0], upper[1]].real, products[:, strict[0], strict[1]].imag], axis=1)
 
 
+def field_embeddings(
+    Q_ST: np.ndarray, ops_source: SpectralOperators, ops_target: SpectralOperators, *, n_fields: int = 8
+) -> tuple[np.ndarray, np.ndarray]:
+    """Orientation-aware per-vertex embeddings from Q_ST (kc_T, kc_S): ``(query_T (n_T, e), database_S (n_S, e))``.
+
+    For an orientation-preserving map T->S taking y to x, the transported basis fields ``(Psi_T Q)(y)`` equal
+    ``Psi_S(x)`` up to a rotation and scale of the tangent plane, which the frame-invariant products ignore, while
+    a symmetry flip conjugates them. Only the first ``n_fields`` source basis fields are used (e = n_fields^2).
+    Both arrays are divided by the database's mean row norm.
+    """
+    n_fields = min(n_fields, Q_ST.shape[1])
+    query = _frame_invariant_field_products(ops_target.conn_evecs[:, : Q_ST.shape[0]] @ Q_ST[:, :n_fields])
+    database = _frame_invariant_field_products(ops_source.conn_evecs[:, :n_fields])
+    scale = np.linalg.norm(database, axis=1).mean()
+    return query / scale, database / scale
+
+
+def _spectral_embeddings(C_ST: np.ndarray, basis_source: np.ndarray, basis_target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(Phi_T C_ST, Phi_S)`` for bases (n, >=k), both divided by the mean row norm of ``Phi_S`` so that
+    embeddings of different sizes k weigh alike against the field block."""
+    k_target, k_source = C_ST.shape
+    database = basis_source[:, :k_source]
+    scale = np.linalg.norm(database, axis=1).mean()
+    return basis_target[:, :k_target] @ C_ST / scale, database / scale
+
+
 def orientation_aware_pointmap(
     C_ST: np.ndarray,
     Q_ST: np.ndarray,
@@ -74,29 +100,17 @@ def orientation_aware_pointmap(
     ops_target: SpectralOperators,
     *,
     q_weight: float = 1.0,
-    n_fields: int = 8,
 ) -> np.ndarray:
-    """p2p_TS (n_T,) from C_ST (k_T, k_S) and Q_ST (kc_T, kc_S) together.
-
-    For target vertex y and source vertex x the cost adds, to the usual spectral distance
-    ``|(Phi_T C)(y) - Phi_S(x)|^2``, the distance between frame-invariant products of the transported complex
-    basis fields ``(Psi_T Q)(y)`` and ``Psi_S(x)``: for an orientation-preserving map ``(Psi_T Q)(y)`` equals
-    ``Psi_S(x)`` up to a rotation and scale of the tangent plane, which these products ignore, while a
-    symmetry flip conjugates them. Only the first ``n_fields`` source basis fields enter the products
-    (n_fields^2 features). Both blocks are scaled to unit mean row norm; ``q_weight`` weighs the second.
-    """
-    k_target, k_source = C_ST.shape
-    kc_target = Q_ST.shape[0]
-    n_fields = min(n_fields, Q_ST.shape[1])
-    spectral_query = ops_target.evecs[:, :k_target] @ C_ST
-    spectral_db = ops_source.evecs[:, :k_source]
-    field_query = _frame_invariant_field_products(ops_target.conn_evecs[:, :kc_target] @ Q_ST[:, :n_fields])
-    field_db = _frame_invariant_field_products(ops_source.conn_evecs[:, :n_fields])
-    spectral_scale = np.linalg.norm(spectral_db, axis=1).mean()
-    field_scale = np.linalg.norm(field_db, axis=1).mean()
-    query = np.concatenate([spectral_query / spectral_scale, q_weight * field_query / field_scale], axis=1)
-    database = np.concatenate([spectral_db / spectral_scale, q_weight * field_db / field_scale], axis=1)
-    return knn(query, database)
+    """p2p_TS (n_T,) from C_ST (k_T, k_S) and Q_ST (kc_T, kc_S) together: nearest neighbours in the
+    concatenation of the spectral embedding (``Phi_T C`` against ``Phi_S``) and ``q_weight`` times the
+    orientation-aware :func:`field_embeddings` of Q, so that candidates of the wrong orientation (a left-right
+    flip, which C alone cannot tell from the right map on a symmetric shape) are pushed away."""
+    spectral_query, spectral_db = _spectral_embeddings(C_ST, ops_source.evecs, ops_target.evecs)
+    field_query, field_db = field_embeddings(Q_ST, ops_source, ops_target)
+    return knn(
+        np.concatenate([spectral_query, q_weight * field_query], axis=1),
+        np.concatenate([spectral_db, q_weight * field_db], axis=1),
+    )
 
 
 def farthest_point_samples(vertices: np.ndarray, n_samples: int, seed_vertex: int = 0) -> np.ndarray:
@@ -125,6 +139,9 @@ def zoomout(
     k_end: int = 128,
     step: int = 10,
     n_samples: int = 2000,
+    fields_TS: tuple[np.ndarray, np.ndarray] | None = None,
+    fields_ST: tuple[np.ndarray, np.ndarray] | None = None,
+    q_weight: float = 1.0,
     should_stop: StopCallback | None = None,
     progress: Callable[[float], None] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -135,7 +152,9 @@ def zoomout(
     Magnet & Ovsjanikov 2021), fitting C by least squares on the samples; the final maps are full nearest-neighbour
     queries. At each size C_ST is the average of the map induced by p2p_TS and the transpose of the one induced by
     p2p_ST (maps between unit-area shapes are close to orthogonal), keeping both directions consistent.
-    ``vertices_*`` (n, 3) are only used to pick the samples.
+    ``vertices_*`` (n, 3) are only used to pick the samples. ``fields_TS`` = :func:`field_embeddings` of Q_ST
+    (query (n_T, e), database (n_S, e)) and ``fields_ST`` those of Q_TS keep every nearest-neighbour query
+    orientation-aware (weight ``q_weight``), so refinement cannot drift into a symmetry flip.
     """
     k_end = int(min(k_end, ops_source.k, ops_target.k))
     sizes = list(range(min(k_start, k_end), k_end, step)) + [k_end]
@@ -146,6 +165,15 @@ def zoomout(
     position_target = knn(vertices_target[p2p_ST[samples_source]], vertices_target[samples_target])
     basis_source = ops_source.evecs[samples_source]
     basis_target = ops_target.evecs[samples_target]
+
+    def nearest(C_AB, basis_from, basis_to, fields, rows_from, rows_to):
+        """For each row of mesh 'from' (the target side of C_AB (k_from, k_to)), the nearest row of mesh 'to'."""
+        query, database = _spectral_embeddings(C_AB, basis_to, basis_from)
+        if fields is not None:
+            query = np.concatenate([query, q_weight * fields[0][rows_from]], axis=1)
+            database = np.concatenate([database, q_weight * fields[1][rows_to]], axis=1)
+        return knn(query, database)
+
     C_ST = None
     for index, k in enumerate(sizes):
         check_cancelled(should_stop, "refinement")
@@ -154,8 +182,11 @@ def zoomout(
         from_st = np.linalg.lstsq(basis_source[:, :k], basis_target[position_target, :k], rcond=None)[0]
         C_ST = 0.5 * (from_ts + from_st.T)
         if index + 1 < len(sizes):
-            position_source = knn(basis_target[:, :k] @ C_ST, basis_source[:, :k])
-            position_target = knn(basis_source[:, :k] @ C_ST.T, basis_target[:, :k])
+            position_source = nearest(C_ST, basis_target, basis_source, fields_TS, samples_target, samples_source)
+            position_target = nearest(C_ST.T, basis_source, basis_target, fields_ST, samples_source, samples_target)
         if progress is not None:
             progress((index + 1) / len(sizes))
-    return pointmap_from_fmap(C_ST, ops_source, ops_target), pointmap_from_fmap(C_ST.T, ops_target, ops_source), C_ST
+    every_source, every_target = np.arange(ops_source.n_vertices), np.arange(ops_target.n_vertices)
+    p2p_TS = nearest(C_ST, ops_target.evecs, ops_source.evecs, fields_TS, every_target, every_source)
+    p2p_ST = nearest(C_ST.T, ops_source.evecs, ops_target.evecs, fields_ST, every_source, every_target)
+    return p2p_TS, p2p_ST, C_ST

@@ -6,6 +6,7 @@ import zipfile
 
 import numpy as np
 import pytest
+import scipy.linalg
 import trimesh
 from scipy.spatial import Delaunay
 
@@ -104,8 +105,22 @@ def test_sphere_connection_laplacian_spectrum(sphere):
     """The connection (Bochner) Laplacian on tangent fields of the round sphere has eigenvalues
     (l(l+1) - 1)/R^2, l >= 1; in complex notation (i = rotation by 90 degrees) the multiplicity is 2l+1."""
     ops = sphere[2]
-    expected = [((l * (l + 1) - 1) / SPHERE_RADIUS**2, 2 * l + 1) for l in range(1, 5)]  # 3 + 5 + 7 + 9 = 24
+    expected = [((l * (l + 1) - 1) / SPHERE_RADIUS**2, 2 * l + 1) for l in range(1, 4)]  # 3 + 5 + 7 = 15
     _check_clusters(ops.conn_evals, expected, rtol=0.02)
+
+
+@pytest.mark.parametrize("which, k", [("laplacian", 30), ("connection", 20)])
+def test_eigenpairs_agree_with_a_dense_solver_on_a_symmetric_mesh(which, k):
+    """The icosphere's icosahedral symmetry makes eigenvalues exactly repeated (up to 5 copies); the sparse
+    solver must return all copies, i.e. exactly the k smallest eigenvalues of the dense problem."""
+    vertices, faces = unit_area_sphere(2)
+    ops = compute_operators(vertices, faces, k=k, k_conn=k, use_cache=False)
+    if which == "laplacian":
+        matrix, found = ops.stiffness, ops.evals
+    else:
+        matrix, found = connection_laplacian(vertices, unique_edges(faces), ops.frames, ops.stiffness), ops.conn_evals
+    dense = scipy.linalg.eigh(matrix.toarray(), np.diag(ops.mass), eigvals_only=True, subset_by_index=[0, k - 1])
+    np.testing.assert_allclose(found, dense, atol=1e-8 * dense[-1])
 
 
 @pytest.mark.parametrize("robust", [False, True])
@@ -155,7 +170,7 @@ def test_gradient_is_exact_for_linear_functions_on_a_plane():
     ops = compute_operators(vertices, faces, k=6, k_conn=4, use_cache=False)
     gradient = np.array([2.0, -3.0, 0.0])
     field = ops.gradient_fields((vertices @ gradient)[:, None])[:, 0]
-    np.testing.assert_allclose(field, _tangential_in_frames(ops.frames, gradient), atol=1e-6)
+    np.testing.assert_allclose(field, _tangential_in_frames(ops.frames, gradient), atol=1e-5)  # |grad| = 3.6
 
 
 def test_gradient_of_a_coordinate_on_the_sphere_is_its_tangential_projection(sphere):

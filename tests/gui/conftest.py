@@ -14,13 +14,21 @@ import numpy as np
 import pytest
 import trimesh
 
-os.environ["QT_QPA_PLATFORM"] = "xcb"
-
 TORUS_SECTIONS = (48, 32)   # 1536 vertices
 
 
 def display_available() -> bool:
     return bool(os.environ.get("DISPLAY"))
+
+
+if display_available():
+    os.environ["QT_QPA_PLATFORM"] = "xcb"
+
+
+def pytest_runtest_setup(item):
+    """Skip window tests before pytest-qt creates a QApplication, which aborts the process without a display."""
+    if "qtbot" in getattr(item, "fixturenames", ()) and not display_available():
+        pytest.skip("no X display: install Xvfb (pytest-xvfb starts it) or run under xvfb-run")
 
 
 def torus_arrays() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -72,8 +80,6 @@ def settings(tmp_path):
 @pytest.fixture
 def window(qtbot, settings):
     """A shown MainWindow with its own settings file; closed (matches cancelled) after the test."""
-    if not display_available():
-        pytest.skip("no X display: install Xvfb (pytest-xvfb starts it) or run under xvfb-run")
     from app.main_window import MainWindow
 
     main_window = MainWindow(settings=settings)

@@ -1,0 +1,162 @@
+"""Matcher speed and memory: per-stage wall times of ``matcher.match`` and the peak memory of each run.
+
+    .venv/bin/python benchmarks/bench_match.py [--only 5k|50k] [--features descriptors|learned|both] [--threads N]
+
+Cases (each one runs in its own child process, so that its peak resident memory, ``ru_maxrss``, is its own):
+  5k   the bundled sample pair resources/samples/creature_a.off (5000 vertices) -> creature_b.off (4800),
+       cold (fresh empty operator cache) then warm (the same cache again, new process).
+       Targets: cold <= 3 s, warm <= 1 s.
+  50k  a procedural creature pair of 50000 -> 48000 vertices (matcher.synthetic.make_creature_pair, written to
+       .off files first; generating it is not timed), cold. Targets: <= 30 s and <= 4 GB.
+Times are those of ``match()`` (file loading included, Python and library imports excluded). Learned features
+fall back to WKS descriptors with a warning when the bundled weights are missing; the output says so.
+``--threads N`` sets the BLAS / OpenMP / torch thread counts of the children (default: library defaults).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+SAMPLES = ROOT / "resources" / "samples"
+GIB = 1024**3
+RESULT_PREFIX = "BENCH-RESULT "
+TARGETS_S = {("5k", "cold"): 3.0, ("5k", "warm"): 1.0, ("50k", "cold"): 30.0}
+MEMORY_TARGET_BYTES = {"50k": 4 * GIB}
+STAGES = ("load", "operators", "features", "functional maps", "point map", "refinement")
+THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def _child(spec: dict) -> None:
+    """Child process: one ``match`` call on ``spec['source']`` -> ``spec['target']``; prints one result line."""
+    import resource
+    import warnings
+
+    sys.path.insert(0, str(ROOT))
+    if spec.get("threads"):
+        import torch
+
+        torch.set_num_threads(int(spec["threads"]))
+    from matcher import match
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        started = time.perf_counter()
+        result = match(spec["source"], spec["target"], features=spec["features"])
+        wall = time.perf_counter() - started
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    peak_bytes = peak if sys.platform == "darwin" else peak * 1024  # Linux reports KiB, macOS bytes
+    report = {
+        "wall_s": wall,
+        "timings": result.timings,
+        "feature_source": result.feature_source,
+        "warnings": [str(w.message) for w in caught] + [w for w in result.warnings if "learned" in w],
+        "peak_bytes": peak_bytes,
+        "n_vertices": [result.source.n_input_vertices, result.target.n_input_vertices],
+    }
+    print(RESULT_PREFIX + json.dumps(report), flush=True)
+
+
+def run_case(source: Path, target: Path, features: str, cache_dir: Path, threads: int | None) -> dict:
+    """Run one match in a child process with ``CORRVIEW_CACHE=cache_dir``; its result dict."""
+    env = dict(os.environ, CORRVIEW_CACHE=str(cache_dir), PYTHONPATH=str(ROOT))
+    if threads:
+        env.update({name: str(threads) for name in THREAD_VARIABLES})
+    spec = {"source": str(source), "target": str(target), "features": features, "threads": threads}
+    process = subprocess.run([sys.executable, __file__, "--child", json.dumps(spec)], env=env,
+                             capture_output=True, text=True)
+    lines = [line for line in process.stdout.splitlines() if line.startswith(RESULT_PREFIX)]
+    if process.returncode != 0 or not lines:
+        tail = (process.stderr.strip().splitlines() or ["(no output)"])[-1]
+        raise RuntimeError(f"benchmark child failed (exit {process.returncode}): {tail}")
+    return json.loads(lines[-1][len(RESULT_PREFIX):])
+
+
+def _verdict(value: float, limit: float | None) -> str:
+    if limit is None:
+        return ""
+    return "ok" if value <= limit else "OVER"
+
+
+def print_result(size: str, cache_state: str, features: str, result: dict) -> None:
+    target_s = TARGETS_S.get((size, cache_state))
+    memory_limit = MEMORY_TARGET_BYTES.get(size)
+    used = result["feature_source"]
+    label = features if used == features else f"{features} (fell back to {used})"
+    print(f"\n[{size} {cache_state}] features: {label}; vertices {result['n_vertices'][0]} -> {result['n_vertices'][1]}")
+    for message in dict.fromkeys(result["warnings"]):
+        print(f"  warning: {message}")
+    stage_text = "  ".join(f"{stage} {result['timings'][stage]:.2f}" for stage in STAGES if stage in result["timings"])
+    print(f"  stages (s): {stage_text}")
+    target_text = f"   target <= {target_s:g} s  {_verdict(result['wall_s'], target_s)}" if target_s else ""
+    print(f"  match wall time: {result['wall_s']:.2f} s{target_text}")
+    peak_gib = result["peak_bytes"] / GIB
+    memory_text = f"   target <= {memory_limit / GIB:g} GB  {_verdict(result['peak_bytes'], memory_limit)}" if memory_limit else ""
+    print(f"  peak resident memory (child process): {peak_gib:.2f} GiB{memory_text}")
+
+
+def bench_5k(feature_kinds: list[str], threads: int | None) -> None:
+    source, target = SAMPLES / "creature_a.off", SAMPLES / "creature_b.off"
+    if not (source.is_file() and target.is_file()):
+        print(f"5k: sample pair missing ({source}); regenerate it with scripts/make_samples.py")
+        return
+    for features in feature_kinds:
+        with tempfile.TemporaryDirectory(prefix="corrview-bench-cache-") as cache_dir:
+            for cache_state in ("cold", "warm"):
+                print_result("5k", cache_state, features, run_case(source, target, features, Path(cache_dir), threads))
+
+
+def _write_off(path: Path, vertices, faces) -> None:
+    import numpy as np
+
+    with path.open("w") as stream:
+        stream.write(f"OFF\n{len(vertices)} {len(faces)} 0\n")
+        np.savetxt(stream, vertices, fmt="%.17g")
+        np.savetxt(stream, np.column_stack([np.full(len(faces), 3), faces]), fmt="%d")
+
+
+def bench_50k(feature_kinds: list[str], threads: int | None) -> None:
+    sys.path.insert(0, str(ROOT))
+    from matcher.synthetic import make_creature_pair
+
+    with tempfile.TemporaryDirectory(prefix="corrview-bench-50k-") as folder:
+        folder = Path(folder)
+        started = time.perf_counter()
+        pair = make_creature_pair(50000, 48000, seed=0)
+        source, target = folder / "creature50k_a.off", folder / "creature50k_b.off"
+        _write_off(source, pair.vertices_a, pair.faces_a)
+        _write_off(target, pair.vertices_b, pair.faces_b)
+        del pair
+        print(f"\n(50k pair generated and written in {time.perf_counter() - started:.1f} s, not timed below)")
+        for features in feature_kinds:
+            with tempfile.TemporaryDirectory(prefix="corrview-bench-cache-", dir=folder) as cache_dir:
+                print_result("50k", "cold", features, run_case(source, target, features, Path(cache_dir), threads))
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--only", choices=("5k", "50k"), help="run one case only (default: both)")
+    parser.add_argument("--features", choices=("descriptors", "learned", "both"), default="both")
+    parser.add_argument("--threads", type=int, default=None, help="thread count for BLAS / OpenMP / torch in the children")
+    parser.add_argument("--child", help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    if args.child:
+        _child(json.loads(args.child))
+        return 0
+    feature_kinds = ["descriptors", "learned"] if args.features == "both" else [args.features]
+    print(f"bench_match: python {sys.version.split()[0]}, {os.cpu_count()} CPUs, threads: {args.threads or 'default'}")
+    if args.only in (None, "5k"):
+        bench_5k(feature_kinds, args.threads)
+    if args.only in (None, "50k"):
+        bench_50k(feature_kinds, args.threads)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

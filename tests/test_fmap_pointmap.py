@@ -1,0 +1,399 @@
+"""Tests of matcher.fmap (C and Q solvers) and matcher.pointmap (knn, point-map recovery, ZoomOut).
+
+Shapes: the procedural creature (left-right symmetric, 1500 vertices) with a posed, renumbered copy whose
+ground truth is known exactly, and an asymmetric "blob" (bumped ellipsoid, 642 vertices, distinct
+eigenvalues) with a rigidly moved, renumbered copy (an exact isometry) and a mirror copy (x -> -x, faces
+reversed so normals stay outward: an orientation-reversing isometry).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+from scipy.spatial.transform import Rotation
+
+from matcher import descriptors, fmap, fmap_torch, pointmap
+from matcher.geodesics import geodesic_distances
+from matcher.mesh import mesh_from_arrays
+from matcher.operators import SpectralOperators, compute_operators
+from matcher.progress import MatchCancelled
+from matcher.synthetic import make_creature_mesh, mirror_correspondence, pose_creature
+
+MIRROR = np.array([-1.0, 1.0, 1.0])
+
+
+@pytest.fixture(autouse=True)
+def private_cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("CORRVIEW_CACHE", str(tmp_path / "cache"))
+
+
+@dataclass
+class Copy:
+    """Mesh T made from mesh S: ``p2p_TS[j]`` is the vertex of S that vertex j of T came from."""
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    ops: SpectralOperators
+    p2p_TS: np.ndarray
+
+
+def operators_of(vertices, faces) -> tuple[np.ndarray, np.ndarray, SpectralOperators]:
+    mesh = mesh_from_arrays(vertices, faces)  # centred, unit area
+    return mesh.vertices, mesh.faces, compute_operators(mesh.vertices, mesh.faces, k=60, k_conn=20, use_cache=False)
+
+
+def renumbered(vertices, faces, seed) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(vertices[order], faces renumbered, order): vertex j of the result is vertex order[j] of the input."""
+    order = np.random.default_rng(seed).permutation(len(vertices))
+    new_id = np.argsort(order)
+    return vertices[order], new_id[faces], order
+
+
+def wks_of(ops: SpectralOperators) -> np.ndarray:
+    return descriptors.wks(ops.evals, ops.evecs, ops.mass)
+
+
+def squared_eigenfunctions(ops: SpectralOperators) -> np.ndarray:
+    """40 intrinsic, sign-free scalar functions with well-spread gradients (a rich descriptor set)."""
+    return ops.evecs[:, 1:41] ** 2
+
+
+def relative_residual(Q, coeffs_source, coeffs_target) -> float:
+    return float(np.linalg.norm(Q @ coeffs_source - coeffs_target) / np.linalg.norm(coeffs_target))
+
+
+@pytest.fixture(scope="module")
+def creature_rest_pose():
+    return make_creature_mesh(1500, seed=0)  # in the creature's own coordinates, as pose_creature needs
+
+
+@pytest.fixture(scope="module")
+def creature(creature_rest_pose):
+    return operators_of(*creature_rest_pose)
+
+
+@pytest.fixture(scope="module")
+def posed_creature(creature_rest_pose):
+    """The creature in another pose (nearly isometric) with its vertices renumbered."""
+    vertices, faces = creature_rest_pose
+    moved, moved_faces, order = renumbered(pose_creature(vertices, seed=3), faces, seed=1)
+    return Copy(*operators_of(moved, moved_faces), p2p_TS=order)
+
+
+@pytest.fixture(scope="module")
+def creature_geodesics(creature):
+    vertices, faces, _ = creature
+    return geodesic_distances(vertices, faces, np.arange(len(vertices)))  # (n, n), unit-area units
+
+
+def bumped_ellipsoid(subdivisions: int = 3, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    sphere = trimesh.creation.icosphere(subdivisions=subdivisions)
+    directions = np.array(sphere.vertices) / np.linalg.norm(sphere.vertices, axis=1, keepdims=True)
+    rng = np.random.default_rng(seed)
+    centres = rng.standard_normal((4, 3))
+    centres /= np.linalg.norm(centres, axis=1, keepdims=True)
+    radius = 1.0 + sum(0.35 * rng.uniform(0.5, 1.0) * np.exp(-np.sum((directions - c) ** 2, axis=1) / 0.3) for c in centres)
+    return directions * radius[:, None] * np.array([1.0, 1.3, 1.8]), np.array(sphere.faces, dtype=np.int64)
+
+
+@pytest.fixture(scope="module")
+def blob():
+    return operators_of(*bumped_ellipsoid())
+
+
+@pytest.fixture(scope="module")
+def moved_blob(blob):
+    vertices, faces, _ = blob
+    rotation = Rotation.from_rotvec([0.3, 1.0, -0.4]).as_matrix()
+    moved, moved_faces, order = renumbered(vertices @ rotation.T + [0.5, -0.2, 0.1], faces, seed=2)
+    return Copy(*operators_of(moved, moved_faces), p2p_TS=order)
+
+
+@pytest.fixture(scope="module")
+def mirrored_blob(blob):
+    vertices, faces, _ = blob
+    return Copy(*operators_of(vertices * MIRROR, faces[:, ::-1]), p2p_TS=np.arange(len(vertices)))
+
+
+# ------------------------------------------------------------------------------------------------ C
+
+
+def test_C_of_a_shape_with_itself_is_the_identity(creature):
+    ops = creature[2]
+    coeffs = ops.spectral_coefficients(wks_of(ops), 30)
+    for regulariser in ("resolvent", "laplacian"):
+        C = fmap.solve_functional_map(coeffs, coeffs, ops.evals[:30], ops.evals[:30], regulariser=regulariser)
+        assert C.shape == (30, 30)
+        np.testing.assert_allclose(C, np.eye(30), atol=1e-6)
+
+
+def test_C_between_isometric_copies_is_a_signed_identity(blob, moved_blob):
+    """Descriptors computed on each mesh separately: C recovers the eigenbasis correspondence, diag +-1."""
+    ops_source, ops_target, k = blob[2], moved_blob.ops, 20
+    C = fmap.solve_functional_map(
+        ops_source.spectral_coefficients(wks_of(ops_source), k), ops_target.spectral_coefficients(wks_of(ops_target), k),
+        ops_source.evals[:k], ops_target.evals[:k],
+    )
+    np.testing.assert_allclose(np.abs(np.diag(C)), 1.0, atol=1e-3)
+    assert np.abs(C - np.diag(np.diag(C))).max() < 1e-3
+    # and it is the map the ground-truth point map induces (pullback convention, same signs)
+    induced = pointmap.fmap_from_pointmap(moved_blob.p2p_TS, ops_source, ops_target, k, k)
+    np.testing.assert_allclose(C, induced, atol=1e-3)
+
+
+def test_pullback_relation_of_the_induced_map(blob, moved_blob):
+    """evecs_T @ C_ST = evecs_S[p2p_TS] for an isometry (docs/architecture.md)."""
+    ops_source, ops_target = blob[2], moved_blob.ops
+    C = pointmap.fmap_from_pointmap(moved_blob.p2p_TS, ops_source, ops_target, k_source=20, k_target=25)
+    assert C.shape == (25, 20)
+    np.testing.assert_allclose(ops_target.evecs[:, :25] @ C, ops_source.evecs[moved_blob.p2p_TS, :20], atol=1e-6)
+
+
+def _per_row_reference(coeffs_source, coeffs_target, mask, mu):
+    """Row i of X minimises ||x D_S - d_i||^2 + mu sum_j mask_ij |x_j|^2: an augmented least-squares problem."""
+    rows = []
+    for target_row, mask_row in zip(coeffs_target, mask):
+        system = np.vstack([coeffs_source.T, np.diag(np.sqrt(mu * mask_row))])
+        rhs = np.concatenate([target_row, np.zeros(len(mask_row))])
+        rows.append(np.linalg.lstsq(system, rhs, rcond=None)[0])
+    return np.array(rows)
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.complex128])
+def test_regularised_solver_equals_a_per_row_reference(dtype):
+    rng = np.random.default_rng(7)
+
+    def draw(*shape):
+        values = rng.standard_normal(shape)
+        return values + 1j * rng.standard_normal(shape) if dtype is np.complex128 else values
+
+    coeffs_source, coeffs_target = draw(12, 25), draw(9, 25)
+    mask = rng.uniform(0.0, 2.0, size=(9, 12))
+    for mu in (1e-3, 0.5):
+        solved = fmap_torch.solve_regularised_map(
+            torch.from_numpy(coeffs_source), torch.from_numpy(coeffs_target), torch.from_numpy(mask), mu
+        ).numpy()
+        assert solved.shape == (9, 12) and solved.dtype == dtype
+        np.testing.assert_allclose(solved, _per_row_reference(coeffs_source, coeffs_target, mask, mu), atol=1e-10)
+
+
+def test_numpy_solvers_use_the_regularised_solution():
+    """solve_functional_map / solve_complex_functional_map = the reference with the resolvent mask."""
+    rng = np.random.default_rng(8)
+    evals_source, evals_target = np.sort(rng.uniform(0, 50, 10)), np.sort(rng.uniform(0, 50, 8))
+    coeffs_source, coeffs_target = rng.standard_normal((10, 30)), rng.standard_normal((8, 30))
+    mask = fmap_torch.resolvent_mask(torch.from_numpy(evals_source), torch.from_numpy(evals_target)).numpy()
+    C = fmap.solve_functional_map(coeffs_source, coeffs_target, evals_source, evals_target, mu=0.1)
+    np.testing.assert_allclose(C, _per_row_reference(coeffs_source, coeffs_target, mask, 0.1), atol=1e-10)
+    complex_source = coeffs_source + 1j * rng.standard_normal(coeffs_source.shape)
+    complex_target = coeffs_target + 1j * rng.standard_normal(coeffs_target.shape)
+    Q = fmap.solve_complex_functional_map(complex_source, complex_target, evals_source, evals_target, mu=0.1)
+    np.testing.assert_allclose(Q, _per_row_reference(complex_source, complex_target, mask, 0.1), atol=1e-10)
+
+
+def test_masks_vanish_on_equal_eigenvalues():
+    evals = torch.tensor([0.0, 3.0, 7.0, 20.0], dtype=torch.float64)
+    for mask in (fmap_torch.resolvent_mask(evals, evals), fmap_torch.laplacian_mask(evals, evals)):
+        assert mask.shape == (4, 4)
+        np.testing.assert_allclose(torch.diagonal(mask).numpy(), 0.0, atol=1e-15)
+        assert bool(torch.all(mask[~torch.eye(4, dtype=torch.bool)] > 0))
+    assert fmap_torch.resolvent_mask(evals[:3], evals).shape == (4, 3)  # (k_T, k_S)
+
+
+def test_unknown_regulariser_is_a_value_error():
+    with pytest.raises(ValueError, match="regulariser"):
+        fmap.solve_functional_map(np.eye(3), np.eye(3), np.arange(3.0), np.arange(3.0), regulariser="nope")
+
+
+# ------------------------------------------------------------------------------------------------ Q
+
+
+def test_Q_of_a_shape_with_itself_is_the_identity(creature):
+    ops = creature[2]
+    gradients = ops.gradient_coefficients(wks_of(ops), 20)
+    Q = fmap.solve_complex_functional_map(gradients, gradients, ops.conn_evals[:20], ops.conn_evals[:20])
+    assert Q.shape == (20, 20) and np.iscomplexobj(Q)
+    np.testing.assert_allclose(Q, np.eye(20), atol=1e-6)
+
+
+def test_Q_between_isometric_copies_transfers_gradient_fields(blob, moved_blob):
+    """Different frames and eigenvector phases on the moved copy: Q is a diagonal of unit phases and also
+    transfers the gradients of functions it was not fitted on."""
+    ops_source, ops_target, kc = blob[2], moved_blob.ops, 20
+    fitted_source = ops_source.gradient_coefficients(wks_of(ops_source), kc)
+    fitted_target = ops_target.gradient_coefficients(wks_of(ops_target), kc)
+    Q = fmap.solve_complex_functional_map(fitted_source, fitted_target, ops_source.conn_evals[:kc], ops_target.conn_evals[:kc])
+    np.testing.assert_allclose(np.abs(np.diag(Q)), 1.0, atol=1e-4)
+    assert np.abs(Q - np.diag(np.diag(Q))).max() < 1e-4
+    held_out_source = ops_source.gradient_coefficients(squared_eigenfunctions(ops_source), kc)
+    held_out_target = ops_target.gradient_coefficients(squared_eigenfunctions(ops_target), kc)
+    assert relative_residual(Q, held_out_source, held_out_target) < 1e-4
+
+
+def test_Q_cannot_fit_a_mirror_image(blob, moved_blob, mirrored_blob):
+    """Q is complex-linear, so it represents orientation-preserving maps only: the mirror copy (an isometry
+    that reverses orientation, acting as complex conjugation on tangent vectors) fits far worse than the
+    moved copy, and fits again once the conjugation is undone."""
+    ops_source, kc = blob[2], 10
+    source = ops_source.gradient_coefficients(squared_eigenfunctions(ops_source), kc)
+
+    def residual(copy, conjugate=False):
+        target = copy.ops.gradient_coefficients(squared_eigenfunctions(copy.ops), kc)
+        target = target.conj() if conjugate else target
+        Q = fmap.solve_complex_functional_map(source, target, ops_source.conn_evals[:kc], copy.ops.conn_evals[:kc])
+        return relative_residual(Q, source, target)
+
+    direct, mirrored = residual(moved_blob), residual(mirrored_blob)
+    assert direct < 1e-6
+    assert mirrored > 0.03  # measured 0.084
+    assert residual(mirrored_blob, conjugate=True) < 1e-6
+
+
+# ------------------------------------------------------------------------------------------------ knn
+
+
+def _brute_force(query, database):
+    distances = np.abs(query[:, None, :] - database[None, :, :]) ** 2  # Hermitian distance for complex rows
+    return distances.sum(axis=2)
+
+
+@pytest.mark.parametrize("complex_data", [False, True])
+@pytest.mark.parametrize("chunk_size", [None, 7])
+def test_knn_equals_brute_force(complex_data, chunk_size):
+    rng = np.random.default_rng(11)
+    query, database = rng.standard_normal((203, 6)), rng.standard_normal((301, 6))
+    if complex_data:
+        query = query + 1j * rng.standard_normal(query.shape)
+        database = database + 1j * rng.standard_normal(database.shape)
+    found = pointmap.knn(query, database, chunk_size=chunk_size)
+    assert found.shape == (203,) and found.dtype == np.int64
+    distances = _brute_force(query, database)
+    reference = distances.argmin(axis=1)
+    ordered = np.sort(distances, axis=1)
+    clear = ordered[:, 1] - ordered[:, 0] > 1e-4  # rows without a near tie must match exactly
+    np.testing.assert_array_equal(found[clear], reference[clear])
+    np.testing.assert_allclose(distances[np.arange(203), found], ordered[:, 0], rtol=1e-5)
+
+
+def test_knn_finds_exact_duplicates_among_close_rows():
+    """Rows like spectral embeddings (norm ~8) with close pairs (distance 1e-3, as two vertices at the tip
+    of a thin part have): querying the database itself must return every row's own index."""
+    rng = np.random.default_rng(5)
+    base = 1.5 * rng.standard_normal((300, 30))
+    database = np.concatenate([base, base + 1e-3 * rng.standard_normal(base.shape) / np.sqrt(30)])
+    np.testing.assert_array_equal(pointmap.knn(database, database), np.arange(600))
+
+
+# ------------------------------------------------------------------------------------------------ point maps
+
+
+@pytest.mark.parametrize("k", [30, 60])
+def test_identity_fmap_gives_the_identity_map(creature, k):
+    ops = creature[2]
+    np.testing.assert_array_equal(pointmap.pointmap_from_fmap(np.eye(k), ops, ops), np.arange(ops.n_vertices))
+
+
+def test_identity_fmaps_give_the_identity_orientation_aware_map(creature):
+    ops = creature[2]
+    found = pointmap.orientation_aware_pointmap(np.eye(30), np.eye(20, dtype=complex), ops, ops)
+    np.testing.assert_array_equal(found, np.arange(ops.n_vertices))
+
+
+def test_induced_fmap_of_the_identity_map_is_the_identity(creature):
+    ops = creature[2]
+    C = pointmap.fmap_from_pointmap(np.arange(ops.n_vertices), ops, ops, 40, 40)
+    np.testing.assert_allclose(C, np.eye(40), atol=1e-10)
+
+
+def test_orientation_aware_recovery_on_isometric_copies_is_exact(blob, moved_blob):
+    """Frame rotations and eigenvector phases differ between the copies; the frame-invariant field products
+    ignore them, so C and Q fitted from descriptors give back the exact correspondence."""
+    ops_source, ops_target = blob[2], moved_blob.ops
+    features_source, features_target = wks_of(ops_source), wks_of(ops_target)
+    C = fmap.solve_functional_map(
+        ops_source.spectral_coefficients(features_source, 30), ops_target.spectral_coefficients(features_target, 30),
+        ops_source.evals[:30], ops_target.evals[:30],
+    )
+    Q = fmap.solve_complex_functional_map(
+        ops_source.gradient_coefficients(features_source, 20), ops_target.gradient_coefficients(features_target, 20),
+        ops_source.conn_evals[:20], ops_target.conn_evals[:20],
+    )
+    found = pointmap.orientation_aware_pointmap(C, Q, ops_source, ops_target)
+    assert (found == moved_blob.p2p_TS).mean() > 0.99
+
+
+def flip_rate_and_error(p2p_TS, copy, geodesics, symmetry) -> tuple[float, float]:
+    """Fraction of target vertices matched nearer to the mirror image of their truth than to their truth,
+    and the mean geodesic error (unit-area units)."""
+    error = geodesics[p2p_TS, copy.p2p_TS]
+    mirrored_error = geodesics[p2p_TS, symmetry[copy.p2p_TS]]
+    return float((mirrored_error < error).mean()), float(error.mean())
+
+
+def test_orientation_aware_recovery_resolves_the_symmetry_better_than_C_alone(creature, posed_creature, creature_geodesics):
+    """WKS descriptors are blind to the creature's left-right symmetry, so C alone confuses left and right;
+    the Q term (orientation-aware) removes a large part of those flips."""
+    vertices, _, ops_source = creature
+    ops_target = posed_creature.ops
+    features_source, features_target = wks_of(ops_source), wks_of(ops_target)
+    C = fmap.solve_functional_map(
+        ops_source.spectral_coefficients(features_source, 30), ops_target.spectral_coefficients(features_target, 30),
+        ops_source.evals[:30], ops_target.evals[:30],
+    )
+    Q = fmap.solve_complex_functional_map(
+        ops_source.gradient_coefficients(features_source, 20), ops_target.gradient_coefficients(features_target, 20),
+        ops_source.conn_evals[:20], ops_target.conn_evals[:20],
+    )
+    symmetry = mirror_correspondence(vertices)
+    c_flips, c_error = flip_rate_and_error(pointmap.pointmap_from_fmap(C, ops_source, ops_target), posed_creature, creature_geodesics, symmetry)
+    cq_flips, cq_error = flip_rate_and_error(
+        pointmap.orientation_aware_pointmap(C, Q, ops_source, ops_target), posed_creature, creature_geodesics, symmetry
+    )
+    # measured: C only 50 % flipped, mean error 0.22; C+Q 44 % flipped, mean error 0.16
+    assert cq_flips < c_flips - 0.03
+    assert cq_error < 0.9 * c_error
+
+
+# ------------------------------------------------------------------------------------------------ ZoomOut
+
+
+def test_zoomout_keeps_the_identity(creature):
+    vertices, _, ops = creature
+    identity = np.arange(ops.n_vertices)
+    p2p_TS, p2p_ST, C = pointmap.zoomout(identity, identity, ops, ops, vertices_source=vertices, vertices_target=vertices, k_start=20, k_end=60)
+    np.testing.assert_array_equal(p2p_TS, identity)
+    np.testing.assert_array_equal(p2p_ST, identity)
+    assert C.shape == (60, 60)
+    np.testing.assert_allclose(C, np.eye(60), atol=1e-4)
+
+
+def test_zoomout_repairs_a_noisy_map(creature, posed_creature, creature_geodesics):
+    vertices, _, ops_source = creature
+    n = ops_source.n_vertices
+    rng = np.random.default_rng(4)
+    truth_TS, truth_ST = posed_creature.p2p_TS, np.argsort(posed_creature.p2p_TS)
+    noisy_TS, noisy_ST = truth_TS.copy(), truth_ST.copy()
+    for noisy in (noisy_TS, noisy_ST):
+        replaced = rng.random(n) < 0.3
+        noisy[replaced] = rng.integers(0, n, replaced.sum())  # 30 % of the matches anywhere on the shape
+    fractions = []
+    p2p_TS, p2p_ST, _ = pointmap.zoomout(
+        noisy_TS, noisy_ST, ops_source, posed_creature.ops, vertices_source=vertices,
+        vertices_target=posed_creature.vertices, k_start=20, k_end=60, progress=fractions.append,
+    )
+    before = creature_geodesics[noisy_TS, truth_TS].mean()
+    after_TS = creature_geodesics[p2p_TS, truth_TS].mean()
+    after_ST = creature_geodesics[truth_TS[p2p_ST], np.arange(n)].mean()  # target vertex -> its source vertex
+    # measured: 0.17 before, 0.011 (T->S) and 0.012 (S->T) after
+    assert after_TS < 0.25 * before and after_ST < 0.25 * before and after_TS < 0.03
+    assert fractions == sorted(fractions) and fractions[-1] == 1.0
+
+
+def test_zoomout_can_be_cancelled(creature):
+    vertices, _, ops = creature
+    identity = np.arange(ops.n_vertices)
+    with pytest.raises(MatchCancelled):
+        pointmap.zoomout(identity, identity, ops, ops, vertices_source=vertices, vertices_target=vertices, should_stop=lambda: True)

@@ -1,0 +1,205 @@
+"""Tests of matcher.pipeline.match on the synthetic creature pair (posed, independently remeshed, ground truth).
+
+Accuracy is the mean geodesic error on B between the matched vertex and the ground-truth vertex, divided by
+sqrt(area of B), averaged over the vertices of A (the benchmark protocol).
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from matcher import learned
+from matcher.geodesics import geodesic_distances, surface_area
+from matcher.mesh import mesh_from_arrays
+from matcher.pipeline import Correspondence, MatchCancelled, MatchOptions, match
+from matcher.synthetic import make_creature_pair
+
+VARIANTS = [("cq", True), ("c", True), ("cq", False), ("c", False)]
+# mean normalised geodesic error bounds (measured values in the comments of test_accuracy)
+ERROR_BOUNDS = {("cq", True): 0.10, ("c", True): 0.11, ("cq", False): 0.15, ("c", False): 0.20}
+FAST = dict(features="descriptors", refine=False)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def private_cache(tmp_path_factory):
+    """One operator cache for the module (operators of A and B computed once), never the user's."""
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv("CORRVIEW_CACHE", str(tmp_path_factory.mktemp("operator-cache")))
+        yield
+
+
+@pytest.fixture(scope="module")
+def pair():
+    return make_creature_pair(1500, 1800, seed=1)
+
+
+@pytest.fixture(scope="module")
+def meshes(pair):
+    return (mesh_from_arrays(pair.vertices_a, pair.faces_a, name="creature_a"),
+            mesh_from_arrays(pair.vertices_b, pair.faces_b, name="creature_b"))
+
+
+@pytest.fixture(scope="module")
+def geodesic_error(pair):
+    """Function p2p_AB (n_A,) -> (direct error (n_A,), error against the mirrored ground truth (n_A,))."""
+    scale = np.sqrt(surface_area(pair.vertices_b, pair.faces_b))
+    direct = geodesic_distances(pair.vertices_b, pair.faces_b, pair.gt_ab) / scale
+    mirrored = geodesic_distances(pair.vertices_b, pair.faces_b, pair.gt_ab_mirror) / scale
+    rows = np.arange(len(pair.gt_ab))
+    return lambda p2p_AB: (direct[rows, p2p_AB], mirrored[rows, p2p_AB])
+
+
+@pytest.fixture(scope="module")
+def results(meshes) -> dict[tuple[str, bool], Correspondence]:
+    source, target = meshes
+    return {
+        (recovery, refine): match(source, target, features="descriptors", recovery=recovery, refine=refine,
+                                  compare_c_only=recovery == "cq")
+        for recovery, refine in VARIANTS
+    }
+
+
+# ------------------------------------------------------------------------------------------------ accuracy
+
+
+@pytest.mark.parametrize("recovery, refine", VARIANTS)
+def test_accuracy_on_the_synthetic_pair(results, geodesic_error, recovery, refine):
+    # measured (mean error, fraction nearer the mirrored truth):
+    #   cq+refine 0.066 / 13 %, c+refine 0.070 / 14 %, cq 0.104 / 24 %, c 0.139 / 43 %
+    error, mirrored = geodesic_error(results[recovery, refine].source_to_target)
+    print(f"{recovery} refine={refine}: mean {error.mean():.4f} median {np.median(error):.4f} "
+          f"flipped {(mirrored < error).mean():.3f}")
+    assert error.mean() < ERROR_BOUNDS[recovery, refine]
+
+
+def test_orientation_aware_recovery_beats_c_only(results, geodesic_error):
+    cq, _ = geodesic_error(results["cq", False].source_to_target)
+    c, _ = geodesic_error(results["c", False].source_to_target)
+    assert cq.mean() < 0.9 * c.mean()
+
+
+def test_compare_c_only_gives_the_c_recovery(results):
+    for refine in (True, False):
+        with_comparison = results["cq", refine]
+        assert with_comparison.c_only_source_to_target is not None
+        assert with_comparison.c_only_source_to_target.shape == with_comparison.source_to_target.shape
+        agreement = (with_comparison.c_only_source_to_target == results["c", refine].source_to_target).mean()
+        assert agreement > 0.99
+    assert results["c", True].c_only_source_to_target is None
+
+
+def test_result_shapes_and_bookkeeping(results, meshes):
+    source, target = meshes
+    for (recovery, refine), result in results.items():
+        assert result.source_to_target.shape == (1500,) and result.source_to_target.dtype == np.int64
+        assert result.target_to_source.shape == (1800,) and result.target_to_source.dtype == np.int64
+        assert 0 <= result.source_to_target.min() and result.source_to_target.max() < 1800
+        assert 0 <= result.target_to_source.min() and result.target_to_source.max() < 1500
+        options = result.options
+        assert (options.recovery, options.refine, options.features) == (recovery, refine, "descriptors")
+        k = options.refine_k if refine else options.k_init
+        assert result.C.shape == (k, k) and not np.iscomplexobj(result.C)
+        assert result.Q.shape == (options.k_conn, options.k_conn) and np.iscomplexobj(result.Q)
+        assert result.feature_source == "descriptors"
+        assert result.source is source and result.target is target
+        expected = {"load", "operators", "features", "functional maps", "point map", "total"} | ({"refinement"} if refine else set())
+        assert set(result.timings) == expected
+        assert all(value >= 0 for value in result.timings.values())
+
+
+# ------------------------------------------------------------------------------------------------ numbering
+
+
+def test_maps_use_the_user_numbering_of_repaired_meshes(pair, meshes, results):
+    """An unreferenced vertex put first in A and last in B is dropped internally; the maps still have one
+    entry per user vertex and index the user's vertices."""
+    base = results["cq", False]
+    source = mesh_from_arrays(np.vstack([[9.0, 9.0, 9.0], pair.vertices_a]), pair.faces_a + 1, name="a_plus_one")
+    target = mesh_from_arrays(np.vstack([pair.vertices_b, [9.0, 9.0, 9.0]]), pair.faces_b, name="b_plus_one")
+    assert source.n_input_vertices == 1501 and source.n_vertices == 1500 and source.warnings
+    assert target.n_input_vertices == 1801 and target.n_vertices == 1800
+    result = match(source, target, **FAST)
+    assert result.source_to_target.shape == (1501,) and result.target_to_source.shape == (1801,)
+    np.testing.assert_array_equal(result.source_to_target[1:], base.source_to_target)
+    np.testing.assert_array_equal(result.target_to_source[:1800], base.target_to_source + 1)
+    # the dropped vertices take the match of the vertex that stands for them, and are never matched to
+    assert result.source_to_target[0] == result.source_to_target[1 + source.to_internal[0]]
+    assert result.target_to_source[1800] == result.target_to_source[target.to_internal[1800]]
+    assert 1800 not in result.source_to_target and 0 not in result.target_to_source
+    assert any("a_plus_one" in note for note in result.warnings)
+
+
+def test_match_accepts_file_paths(tmp_path, pair):
+    paths = []
+    for name, vertices, faces in (("a", pair.vertices_a, pair.faces_a), ("b", pair.vertices_b, pair.faces_b)):
+        path = tmp_path / f"{name}.off"
+        lines = ["OFF", f"{len(vertices)} {len(faces)} 0"]
+        lines += [" ".join(repr(float(x)) for x in row) for row in vertices]
+        lines += ["3 " + " ".join(str(int(i)) for i in row) for row in faces]
+        path.write_text("\n".join(lines) + "\n")
+        paths.append(path)
+    result = match(*paths, **FAST)
+    assert result.source.name == "a" and result.target.name == "b"
+    assert result.source_to_target.shape == (1500,)
+
+
+# ------------------------------------------------------------------------------------------------ callbacks
+
+
+def test_progress_increases_to_one(meshes):
+    reports = []
+    match(*meshes, features="descriptors", refine_k=60, compare_c_only=True, progress=lambda stage, f: reports.append((stage, f)))
+    fractions = [fraction for _, fraction in reports]
+    assert fractions == sorted(fractions)
+    assert fractions[0] == 0.0 and fractions[-1] == 1.0 and reports[-1][0] == "done"
+    assert all(0.0 <= fraction <= 1.0 for fraction in fractions)
+    stages = {stage for stage, _ in reports}
+    assert {"spectral operators", "features", "functional maps", "point map", "refinement"} <= stages
+    assert sum(stage == "refinement" for stage, _ in reports) > 3  # ZoomOut reports inside its loop
+
+
+def test_should_stop_cancels_before_any_work(meshes):
+    with pytest.raises(MatchCancelled):
+        match(*meshes, **FAST, should_stop=lambda: True)
+
+
+def test_should_stop_cancels_inside_refinement(meshes):
+    seen = []
+
+    def should_stop():
+        return seen.count("refinement") >= 3  # a few ZoomOut iterations in
+
+    with pytest.raises(MatchCancelled, match="refinement"):
+        match(*meshes, features="descriptors", refine_k=60, progress=lambda stage, f: seen.append(stage),
+              should_stop=should_stop)
+
+
+# ------------------------------------------------------------------------------------------------ options
+
+
+def test_unknown_option_is_a_type_error_naming_it(meshes):
+    with pytest.raises(TypeError, match="refine_steps"):
+        match(*meshes, refine_steps=3)
+
+
+@pytest.mark.parametrize("bad", [dict(features="magic"), dict(recovery="q"), dict(adapt_steps=-1), dict(k_init=1)])
+def test_bad_option_values_are_value_errors(meshes, bad):
+    with pytest.raises(ValueError):
+        match(*meshes, **bad)
+
+
+def test_options_defaults():
+    options = MatchOptions()
+    assert (options.features, options.recovery, options.refine, options.compare_c_only) == ("learned", "cq", True, False)
+
+
+def test_learned_features_fall_back_to_descriptors_with_a_warning(meshes, monkeypatch):
+    def unavailable(*args, **kwargs):
+        raise learned.WeightsUnavailable("diffusionnet_default.pt: weights file missing")
+
+    monkeypatch.setattr(learned, "load_bundled_model", unavailable)
+    with pytest.warns(RuntimeWarning, match="learned features unavailable"):
+        result = match(*meshes, features="learned", refine=False)
+    assert result.feature_source == "descriptors"
+    assert any("weights file missing" in note for note in result.warnings)
+    np.testing.assert_array_equal(result.source_to_target, match(*meshes, **FAST).source_to_target)
