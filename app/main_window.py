@@ -17,9 +17,9 @@ from PySide6 import QtCore, QtGui, QtWidgets
 
 from app import export
 from app.modes import pair_style
-from app.state import PairState, Side, ViewMode, file_kind, find_ground_truth_files
+from app.state import PairState, Side, ViewMode, compute_target_geodesics, file_kind, find_ground_truth_files
 from app.views import MeshView
-from app.worker import ImportWorker, MatchWorker
+from app.worker import ImportWorker, MatchWorker, TaskWorker
 
 APPLICATION_NAME = "CorrView"
 MAX_RECENT_FILES = 10
@@ -75,13 +75,13 @@ class MainWindow(QtWidgets.QMainWindow):
         self.state = state or PairState()
         self.thread_pool = QtCore.QThreadPool.globalInstance()
         self.match_worker: MatchWorker | None = None
+        self.geodesic_worker: TaskWorker | None = None
         self.last_message: str = ""
         self.message_box: QtWidgets.QMessageBox | None = None
         self._match_started_at = 0.0
         self._updating_mode_box = False
 
         self.setWindowTitle(APPLICATION_NAME)
-        self.setAcceptDrops(False)
         self.views = {Side.SOURCE: MeshView(Side.SOURCE), Side.TARGET: MeshView(Side.TARGET)}
         self.splitter = QtWidgets.QSplitter(QtCore.Qt.Orientation.Horizontal)
         for side, view in self.views.items():
@@ -225,6 +225,12 @@ class MainWindow(QtWidgets.QMainWindow):
         match_button.clicked.connect(self.start_match)
         form.addRow(match_button)
         self.match_button = match_button
+        self.geodesic_box = QtWidgets.QCheckBox("Geodesic error (heat method)")
+        self.geodesic_box.setToolTip("Measure errors along the target surface, as the benchmarks do. The distances "
+                                     "are computed in the background once per target and cached on disk.")
+        self.geodesic_box.toggled.connect(self.set_geodesic_error)
+        form.addRow(QtWidgets.QLabel("<b>Display</b>"))
+        form.addRow("", self.geodesic_box)
         holder = QtWidgets.QWidget()
         holder.setLayout(form)
         dock.setWidget(holder)
@@ -293,12 +299,14 @@ class MainWindow(QtWidgets.QMainWindow):
         self.refine_box.setChecked(_as_bool(self.settings.value("match/refine", True)))
         self.compare_box.setChecked(_as_bool(self.settings.value("match/compare_c_only", True)))
         self.adapt_box.setValue(int(self.settings.value("match/adapt_steps", 0)))
+        self.geodesic_box.setChecked(_as_bool(self.settings.value("view/geodesic_error", False)))
         self._rebuild_recent_menu()
 
     def _save_settings(self) -> None:
         self.settings.setValue("window/geometry", self.saveGeometry())
         self.settings.setValue("window/state", self.saveState())
         self.settings.setValue("view/linked", self.cameras_linked)
+        self.settings.setValue("view/geodesic_error", self.geodesic_box.isChecked())
         options = self.match_options()
         for key in ("features", "recovery", "refine", "adapt_steps", "compare_c_only"):
             self.settings.setValue(f"match/{key}", options[key])
@@ -349,7 +357,7 @@ class MainWindow(QtWidgets.QMainWindow):
 
     def closeEvent(self, event: QtGui.QCloseEvent) -> None:  # noqa: N802 (Qt override)
         self.cancel_match()
-        if self.match_worker is not None:
+        if self.match_worker is not None or self.geodesic_worker is not None:
             self.thread_pool.waitForDone(10000)
         self._save_settings()
         for view in self.views.values():
@@ -576,6 +584,37 @@ class MainWindow(QtWidgets.QMainWindow):
         self._end_match("cancelled")
         self.report("Match cancelled")
 
+    # ================================================================== geodesic error
+
+    @guarded
+    def set_geodesic_error(self, use: bool) -> None:
+        """Switch errors between Euclidean and geodesic (computed in the background when first needed)."""
+        self.geodesic_box.setChecked(use)
+        if use != self.state.use_geodesic_error:
+            self.state.set_use_geodesic_error(use)
+
+    def _start_geodesics_if_needed(self) -> None:
+        if self.geodesic_worker is not None or not self.state.needs_geodesics():
+            return
+        worker = TaskWorker(compute_target_geodesics, self.state.target, self.state.ground_truth.target_ids)
+        worker.signals.finished.connect(self._on_geodesics_ready)
+        worker.signals.failed.connect(self._on_geodesics_failed)
+        self.geodesic_worker = worker
+        self.report(f"Computing geodesic distances on {self.state.target.name}...")
+        self.thread_pool.start(worker)
+
+    @guarded
+    def _on_geodesics_ready(self, geodesics) -> None:
+        self.geodesic_worker = None
+        self.state.set_geodesics(geodesics)
+        if self.state.error_is_geodesic:
+            self.report(f"Geodesic distances on {self.state.target.name} ready")
+        self._start_geodesics_if_needed()   # the target or its ground truth changed meanwhile
+
+    def _on_geodesics_failed(self, message: str) -> None:
+        self.geodesic_worker = None
+        self.report_error(f"Geodesic distances failed (errors stay Euclidean): {message}")
+
     # ================================================================== state -> views
 
     @guarded
@@ -586,10 +625,12 @@ class MainWindow(QtWidgets.QMainWindow):
             self._refresh_picks()
         elif what in ("map", "ground_truth", "mode"):
             self._refresh_styles()
-            if what == "map":
+            if what != "mode":
                 self._refresh_picks()
         elif what == "picks":
             self._refresh_picks()
+        if what in ("target", "ground_truth"):
+            self._start_geodesics_if_needed()
         self._update_actions()
         self._render_views()
 

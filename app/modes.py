@@ -125,7 +125,9 @@ def pair_style(state: PairState, mode: ViewMode | None = None) -> PairStyle:
                               texture=texture) if state.has_map else neutral
         style = PairStyle(source, SurfaceStyle(uv=target_uv, texture=texture))
     elif mode is ViewMode.ERROR:
-        style = PairStyle(SurfaceStyle(scalars=state.errors().per_vertex, title="Error (d / sqrt(area))"), neutral)
+        kind = "geodesic" if state.error_is_geodesic else "Euclidean"
+        style = PairStyle(SurfaceStyle(scalars=state.errors().per_vertex, title=f"Error ({kind} / sqrt(area))"),
+                          neutral)
     elif mode is ViewMode.FLIPS:
         style = PairStyle(SurfaceStyle(scalars=state.flips().face_state.astype(np.float64), per_face=True,
                                        categories=FLIP_CATEGORIES, title="Orientation"), neutral)
@@ -149,6 +151,7 @@ def _metrics(state: PairState) -> dict[str, float]:
     errors = state.errors()
     if errors is not None:
         metrics["mean_error"] = errors.mean
+        metrics["error_is_geodesic"] = float(state.error_is_geodesic)
     metrics["flipped_fraction"] = state.flips().flipped_fraction
     mirror = state.mirror()
     if mirror is not None:
@@ -164,7 +167,8 @@ def summary_text(metrics: dict[str, float], separator: str = " | ") -> str:
     """The metrics as text, e.g. 'mean error 3.12 (x100, ...) | flipped area 0.8%' (one line by default)."""
     parts = []
     if "mean_error" in metrics:
-        parts.append(f"mean error {100 * metrics['mean_error']:.2f} (x100, Euclidean / sqrt(area))")
+        kind = "geodesic" if metrics.get("error_is_geodesic") else "Euclidean"
+        parts.append(f"mean error {100 * metrics['mean_error']:.2f} (x100, {kind} / sqrt(area))")
     if "flipped_fraction" in metrics:
         parts.append(f"flipped area {100 * metrics['flipped_fraction']:.1f}%")
     if "mirrored_fraction" in metrics:

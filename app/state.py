@@ -121,6 +121,27 @@ def nearest_inverse_map(p2p_ST: np.ndarray, target_points: np.ndarray) -> np.nda
     return np.asarray(nearest, dtype=np.int64)
 
 
+@dataclass(frozen=True)
+class TargetGeodesics:
+    """Geodesic distances on `target` (user numbering, file units) from the ground-truth vertices
+    `target_ids` (K,), and the target's surface area, for the benchmark error d / sqrt(area)."""
+
+    target: object
+    target_ids: np.ndarray
+    distances: object          # matcher.geodesics.SourceDistances
+    area: float
+
+
+def compute_target_geodesics(target, target_ids: np.ndarray) -> TargetGeodesics:
+    """Heat-method distances on the target mesh from its ground-truth vertices (disk-cached by the matcher;
+    the first computation on a 5k-vertex mesh takes seconds to a minute)."""
+    from matcher.geodesics import ground_truth_distances, surface_area
+
+    vertices, faces = target.input_vertices, target.input_faces
+    return TargetGeodesics(target, target_ids, ground_truth_distances(vertices, faces, target_ids),
+                           surface_area(vertices, faces))
+
+
 class PairState:
     """The loaded source/target meshes, the point maps between them, ground truth, picks and view mode."""
 
@@ -136,6 +157,8 @@ class PairState:
         self.source_sym_vts: np.ndarray | None = None
         self.picks: list[Pick] = []
         self.view_mode = ViewMode.COLOR
+        self.use_geodesic_error = False
+        self._geodesics: TargetGeodesics | None = None
         self._listeners: list[Callable[[str], None]] = []
         self._cache: dict[str, object] = {}
 
@@ -161,6 +184,7 @@ class PairState:
         else:
             self.target = mesh
             self.target_vts = None
+            self._geodesics = None
         self._cache.clear()
         self._drop_maps()
         self.picks.clear()
@@ -346,13 +370,56 @@ class PairState:
         return self._cached("target_points", lambda: coloring.unit_area_vertices(
             self.target.input_vertices, self.faces(Side.TARGET)))
 
+    # ------------------------------------------------------------------ geodesic error
+
+    def needs_geodesics(self) -> bool:
+        """True when geodesic errors are wanted and the distances for this target and ground truth are missing."""
+        return self.use_geodesic_error and self.ground_truth is not None and not self.has_geodesics
+
+    @property
+    def has_geodesics(self) -> bool:
+        geodesics, gt = self._geodesics, self.ground_truth
+        return geodesics is not None and gt is not None and geodesics.target is self.target and \
+            np.array_equal(geodesics.target_ids, gt.target_ids)
+
+    def set_use_geodesic_error(self, use: bool) -> None:
+        """Measure errors geodesically (once `set_geodesics` delivered the distances) or in Euclidean space."""
+        self.use_geodesic_error = bool(use)
+        self._drop_derived()
+        self._changed("ground_truth")
+
+    def set_geodesics(self, geodesics: TargetGeodesics) -> None:
+        """Adopt distances from `compute_target_geodesics` (ignored when the target or its ground truth changed)."""
+        gt = self.ground_truth
+        if geodesics.target is not self.target or gt is None or not np.array_equal(geodesics.target_ids,
+                                                                                   gt.target_ids):
+            return
+        self._geodesics = geodesics
+        self._drop_derived()
+        self._changed("ground_truth")
+
+    @property
+    def error_is_geodesic(self) -> bool:
+        """Whether `errors()` currently measures geodesic distances."""
+        return self.use_geodesic_error and self.has_geodesics
+
     def errors(self) -> coloring.MapErrors | None:
-        """Error of source_to_target against the ground truth, or None without map or ground truth."""
+        """Error of source_to_target against the ground truth (geodesic when `error_is_geodesic`, else
+        Euclidean, both / sqrt(target area)), or None without map or ground truth."""
         gt = self.ground_truth
         if not self.has_map or gt is None:
             return None
-        return self._cached("measure:errors", lambda: coloring.map_errors(
-            self.source_to_target, gt.source_ids, gt.target_ids, self.target_points))
+
+        def compute() -> coloring.MapErrors:
+            distances = None
+            if self.error_is_geodesic:
+                geodesics = self._geodesics
+                distances = geodesics.distances.between(gt.target_ids, self.source_to_target[gt.source_ids]) \
+                    / np.sqrt(geodesics.area)
+            return coloring.map_errors(self.source_to_target, gt.source_ids, gt.target_ids, self.target_points,
+                                       distances)
+
+        return self._cached("measure:errors", compute)
 
     def flips(self) -> coloring.FlipResult | None:
         if not self.has_map:
@@ -440,8 +507,8 @@ class PairState:
         self._changed("picks")
 
     def pick_error(self, pick: Pick) -> float | None:
-        """Distance on the unit-area target between the pick's target vertex and the ground-truth match of
-        its source vertex; None when either is unknown."""
+        """Distance / sqrt(target area) between the pick's target vertex and the ground-truth match of its
+        source vertex (geodesic when `error_is_geodesic`); None when either is unknown."""
         gt = self.ground_truth
         if gt is None or pick.source_vertex < 0 or pick.target_vertex < 0:
             return None
@@ -449,6 +516,10 @@ class PairState:
         if hits.size == 0:
             return None
         truth = gt.target_ids[hits]
+        if self.error_is_geodesic:
+            geodesics = self._geodesics
+            reached = np.full(len(truth), pick.target_vertex, dtype=np.int64)
+            return float(geodesics.distances.between(truth, reached).min() / np.sqrt(geodesics.area))
         return float(np.linalg.norm(self.target_points[truth] - self.target_points[pick.target_vertex], axis=1).min())
 
     def pick_description(self, pick: Pick) -> str:

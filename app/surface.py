@@ -13,7 +13,6 @@ from app.modes import NAN_RGB, NEUTRAL_RGB, SurfaceStyle
 from app.state import user_faces
 
 SURFACE_ACTOR = "surface"
-MARKER_ACTORS = ("picks", "pick_labels", "current_pick")
 BACKGROUND_TOP = (0.97, 0.97, 0.98)
 BACKGROUND_BOTTOM = (0.78, 0.81, 0.86)
 PICK_COLOR = "#ff1fa0"
@@ -49,7 +48,7 @@ def remove_scalar_bars(plotter) -> None:
         plotter.remove_scalar_bar(title, render=False)
 
 
-def draw_surface(plotter, geometry: pv.PolyData, style: SurfaceStyle, *, title_prefix: str = ""):
+def draw_surface(plotter, geometry: pv.PolyData, style: SurfaceStyle):
     """(Re)draw `geometry` painted with `style` as the plotter's surface actor; returns the actor.
 
     Replaces the previous surface actor and scalar bar without moving the camera or rendering.
@@ -70,7 +69,7 @@ def draw_surface(plotter, geometry: pv.PolyData, style: SurfaceStyle, *, title_p
     elif style.scalars is not None:
         data = surface.cell_data if style.per_face else surface.point_data
         data["values"] = np.asarray(style.scalars, dtype=np.float64)
-        bar = dict(title=(title_prefix + style.title) or " ", vertical=False, position_x=0.2, position_y=0.03,
+        bar = dict(title=style.title or " ", vertical=False, position_x=0.2, position_y=0.03,
                    width=0.6, height=0.07, color="black", title_font_size=13, label_font_size=11,
                    fmt="%.2f", shadow=False, n_labels=5)
         options.update(scalars="values", preference="cell" if style.per_face else "point",
@@ -91,25 +90,57 @@ def draw_surface(plotter, geometry: pv.PolyData, style: SurfaceStyle, *, title_p
     return actor
 
 
-def draw_markers(plotter, points: np.ndarray, labels: list[str], current: np.ndarray | None) -> None:
-    """Show earlier picks (k,3) as white dots with their numbers and the current pick (3,) or None as a
-    larger colored dot; none of them is pickable. Does not render."""
-    for name in MARKER_ACTORS:
-        plotter.remove_actor(name, render=False)
-    if len(points):
-        plotter.add_mesh(pv.PolyData(np.asarray(points, dtype=np.float64)), name="picks", color=EARLIER_PICK_COLOR,
-                         point_size=EARLIER_PICK_POINT_SIZE, render_points_as_spheres=True, pickable=False,
-                         reset_camera=False, render=False, lighting=False)
-        plotter.add_point_labels(np.asarray(points, dtype=np.float64), [f" {label}" for label in labels],
-                                 name="pick_labels", font_size=13, point_size=1, show_points=False,
-                                 shape_opacity=0.6, always_visible=True, justification_horizontal="left",
-                                 justification_vertical="bottom",
-                                 pickable=False, reset_camera=False, render=False, text_color="black",
-                                 shape_color="white")
-    if current is not None:
-        plotter.add_mesh(pv.PolyData(np.asarray(current, dtype=np.float64).reshape(1, 3)), name="current_pick",
-                         color=PICK_COLOR, point_size=PICK_POINT_SIZE, render_points_as_spheres=True,
-                         pickable=False, reset_camera=False, render=False, lighting=False)
+class PickMarkers:
+    """The pick markers of one plotter: earlier picks as white dots with their numbers, the current pick as
+    a larger colored dot; not pickable. The actors are made once and their data replaced in place
+    (adding actors through pyvista costs milliseconds each). Nothing here renders."""
+
+    def __init__(self, plotter) -> None:
+        self.plotter = plotter
+        self.earlier = pv.PolyData(np.zeros((1, 3)))   # placeholder point until the first pick
+        self.earlier.point_data["label"] = np.array([" "])
+        self.current = pv.PolyData(np.zeros((1, 3)))
+        self._actors: dict[str, object] = {}
+
+    def _create_actors(self) -> None:
+        options = dict(render_points_as_spheres=True, pickable=False, reset_camera=False, render=False,
+                       lighting=False)
+        self._actors["picks"] = self.plotter.add_mesh(self.earlier, name="picks", color=EARLIER_PICK_COLOR,
+                                                      point_size=EARLIER_PICK_POINT_SIZE, **options)
+        self._actors["pick_labels"] = self.plotter.add_point_labels(
+            self.earlier, "label", name="pick_labels", font_size=13, point_size=1, show_points=False,
+            shape_opacity=0.6, always_visible=True, justification_horizontal="left",
+            justification_vertical="bottom", pickable=False, reset_camera=False, render=False,
+            text_color="black", shape_color="white")
+        self._actors["current_pick"] = self.plotter.add_mesh(self.current, name="current_pick", color=PICK_COLOR,
+                                                             point_size=PICK_POINT_SIZE, **options)
+
+    def update(self, points: np.ndarray, labels: list[str], current: np.ndarray | None) -> None:
+        """Earlier picks at points (k,3) labelled `labels` (k,), the current one at (3,) or None."""
+        if not self._actors:
+            self._create_actors()
+        if len(points):
+            replacement = pv.PolyData(np.asarray(points, dtype=np.float64))
+            replacement.point_data["label"] = np.array([f" {label}" for label in labels])
+            self.earlier.copy_from(replacement)
+        if current is not None:
+            self.current.copy_from(pv.PolyData(np.asarray(current, dtype=np.float64).reshape(1, 3)))
+        for name in ("picks", "pick_labels"):
+            self._actors[name].SetVisibility(bool(len(points)))
+        self._actors["current_pick"].SetVisibility(current is not None)
+
+    def points(self, name: str) -> np.ndarray:
+        """Shown points (k,3) of 'current_pick' or 'picks' (empty when hidden)."""
+        actor = self._actors.get(name)
+        if actor is None or not actor.GetVisibility():
+            return np.zeros((0, 3))
+        data = self.current if name == "current_pick" else self.earlier
+        return np.asarray(data.points, dtype=np.float64)
+
+    def remove(self) -> None:
+        for name in self._actors:
+            self.plotter.remove_actor(name, render=False)
+        self._actors.clear()
 
 
 VIEW_AZIMUTH_DEGREES = 35.0

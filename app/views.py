@@ -61,6 +61,7 @@ class MeshView(QtWidgets.QFrame):
         layout.setSpacing(0)
         layout.addWidget(self.plotter.interactor, stretch=1)
         surface.prepare_plotter(self.plotter)
+        self.markers = surface.PickMarkers(self.plotter)
         self.title = ""
         self._set_title(EMPTY_TITLE.format(side=self.side.value.capitalize()))
         self._geometry = None
@@ -89,8 +90,8 @@ class MeshView(QtWidgets.QFrame):
 
     def set_mesh(self, mesh) -> None:
         """Show a new mesh (neutral color) and fit the camera; None empties the view. Call `render()` after."""
-        for name in (surface.SURFACE_ACTOR, *surface.MARKER_ACTORS):
-            self.plotter.remove_actor(name, render=False)
+        self.plotter.remove_actor(surface.SURFACE_ACTOR, render=False)
+        self.markers.remove()
         surface.remove_scalar_bars(self.plotter)
         side = self.side.value.capitalize()
         if mesh is None:
@@ -144,14 +145,11 @@ class MeshView(QtWidgets.QFrame):
         keep = [i for i, vertex in enumerate(vertices) if vertex >= 0]
         points = self._geometry.points[[vertices[i] for i in keep]] if keep else np.zeros((0, 3))
         current_point = None if current is None or current < 0 else self.vertex_position(current)
-        surface.draw_markers(self.plotter, points, [labels[i] for i in keep], current_point)
+        self.markers.update(points, [labels[i] for i in keep], current_point)
 
     def marker_points(self, name: str = "current_pick") -> np.ndarray:
-        """Points (k,3) of a marker actor ('current_pick' or 'picks'); empty when absent."""
-        actor = self.plotter.actors.get(name)
-        if actor is None:
-            return np.zeros((0, 3))
-        return np.asarray(actor.mapper.dataset.points, dtype=np.float64)
+        """Points (k,3) shown by a marker ('current_pick' or 'picks'); empty when none is shown."""
+        return self.markers.points(name)
 
     def screen_position(self, vertex: int) -> QtCore.QPoint:
         """Widget pixel position (Qt coordinates, top-left origin) at which `vertex` is drawn."""
@@ -162,13 +160,6 @@ class MeshView(QtWidgets.QFrame):
         ratio = self.plotter.interactor.devicePixelRatioF()
         height = self.plotter.ren_win.GetSize()[1]
         return QtCore.QPoint(round(x / ratio), round((height - 1 - y) / ratio))
-
-    def visible_vertex_near_center(self) -> int:
-        """A vertex drawn near the middle of the view and facing the camera (for tests and benchmarks)."""
-        picker = self.plotter.iren.picker
-        width, height = self.plotter.ren_win.GetSize()
-        picker.Pick(width // 2, height // 2, 0, self.plotter.renderer)
-        return self._vertex_from_picker(picker)
 
     def screenshot(self, anti_aliased: bool = True) -> np.ndarray:
         """Current rendering (h,w,3) uint8, smoothed with FXAA unless `anti_aliased` is False."""

@@ -62,17 +62,37 @@ class ImportWorker(QtCore.QRunnable):
         super().__init__()
         self.setAutoDelete(False)
         self.module_name = module_name
-        self.signals = ImportSignals()
 
     def run(self) -> None:
         try:
             importlib.import_module(self.module_name)
         except Exception:  # reported where the module is really used
             pass
-        self.signals.done.emit(self.module_name)
 
 
-class ImportSignals(QtCore.QObject):
-    """done(module name) once the import attempt is over."""
+class TaskSignals(QtCore.QObject):
+    """finished(result); failed(one-line message)."""
 
-    done = QtCore.Signal(str)
+    finished = QtCore.Signal(object)
+    failed = QtCore.Signal(str)
+
+
+class TaskWorker(QtCore.QRunnable):
+    """``function(*arguments)`` in a pool thread (pure computation: no VTK, no widgets); the result or the
+    error comes back through `signals`."""
+
+    def __init__(self, function, *arguments) -> None:
+        super().__init__()
+        self.setAutoDelete(False)
+        self.function = function
+        self.arguments = arguments
+        self.signals = TaskSignals()
+
+    def run(self) -> None:
+        try:
+            result = self.function(*self.arguments)
+        except Exception as error:  # reported to the user as one line
+            message = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+            self.signals.failed.emit(message)
+        else:
+            self.signals.finished.emit(result)

@@ -15,28 +15,37 @@ import torch
 from matcher.operators import SpectralOperators
 from matcher.progress import StopCallback, check_cancelled
 
+_RERANKED_CANDIDATES = 4
+
 
 def knn(query: np.ndarray, database: np.ndarray, *, chunk_size: int | None = None) -> np.ndarray:
     """Index (n_query,) of the nearest row of ``database`` (n_db, d) for each row of ``query`` (n_query, d).
 
-    Real or complex inputs (complex rows are compared by their Hermitian distance). Exact search by chunked
-    matrix products in float32 with torch, so memory stays below ~256 MB whatever the sizes.
+    Real or complex inputs (complex rows are compared by their Hermitian distance). Brute force by chunked
+    float32 matrix products with torch (memory stays below ~256 MB whatever the sizes); the best few float32
+    candidates of each query are re-ranked with float64 distances, so near-ties are resolved exactly.
     """
     if np.iscomplexobj(query) or np.iscomplexobj(database):
         query = np.concatenate([query.real, query.imag], axis=1)
         database = np.concatenate([database.real, database.imag], axis=1)
     query_t = torch.from_numpy(np.ascontiguousarray(query, dtype=np.float32))
     database_t = torch.from_numpy(np.ascontiguousarray(database, dtype=np.float32))
+    query_exact = torch.from_numpy(np.ascontiguousarray(query, dtype=np.float64))
+    database_exact = torch.from_numpy(np.ascontiguousarray(database, dtype=np.float64))
     db_sq = (database_t**2).sum(dim=1)
     if chunk_size is None:
         chunk_size = max(1, int(2**26 // max(database_t.shape[0], 1)))  # ~256 MB of float32 distances
+    n_candidates = min(_RERANKED_CANDIDATES, database_t.shape[0])
     result = torch.empty(query_t.shape[0], dtype=torch.int64)
     with torch.no_grad():
         for start in range(0, query_t.shape[0], chunk_size):
             block = query_t[start : start + chunk_size]
-            # ||q||^2 is constant per row and does not change the argmin
+            # ||q||^2 is constant per row and does not change the ranking; float32 products can swap near-ties,
+            # so the best few candidates are re-ranked with exact float64 distances
             scores = db_sq[None, :] - 2.0 * (block @ database_t.T)
-            result[start : start + chunk_size] = scores.argmin(dim=1)
+            candidates = scores.topk(n_candidates, dim=1, largest=False).indices  # (b, c)
+            exact = ((database_exact[candidates] - query_exact[start : start + chunk_size, None, :]) ** 2).sum(dim=2)
+            result[start : start + chunk_size] = candidates.gather(1, exact.argmin(dim=1, keepdim=True))[:, 0]
     return result.numpy()
 
 
@@ -113,17 +122,26 @@ def orientation_aware_pointmap(
     )
 
 
-def farthest_point_samples(vertices: np.ndarray, n_samples: int, seed_vertex: int = 0) -> np.ndarray:
-    """Indices (min(n_samples, n),) of a farthest-point sampling of ``vertices`` (n, 3) (Euclidean), deterministic."""
+def spread_samples(vertices: np.ndarray, n_samples: int) -> np.ndarray:
+    """About ``n_samples`` vertex indices spread evenly over the surface, deterministic and O(n log n):
+    one vertex (the lowest index) per occupied cell of a cubic grid whose cell size is bisected until the
+    number of occupied cells is within 10 % of ``n_samples``. All vertices when n <= n_samples."""
     n = vertices.shape[0]
     if n_samples >= n:
         return np.arange(n)
-    chosen = np.empty(n_samples, dtype=np.int64)
-    chosen[0] = seed_vertex
-    distance = np.linalg.norm(vertices - vertices[seed_vertex], axis=1)
-    for index in range(1, n_samples):
-        chosen[index] = int(distance.argmax())
-        distance = np.minimum(distance, np.linalg.norm(vertices - vertices[chosen[index]], axis=1))
+    low, high = 0.0, float(np.ptp(vertices, axis=0).max()) or 1.0
+    chosen = np.arange(n)
+    for _ in range(30):
+        size = 0.5 * (low + high)
+        cells = np.floor((vertices - vertices.min(axis=0)) / size).astype(np.int64)
+        _, first = np.unique(cells, axis=0, return_index=True)
+        if len(first) > n_samples:
+            low = size
+        else:
+            high = size
+        chosen = np.sort(first)
+        if abs(len(first) - n_samples) <= 0.1 * n_samples:
+            break
     return chosen
 
 
@@ -148,30 +166,31 @@ def zoomout(
     """Bidirectional ZoomOut (Melzi et al. 2019): alternately convert the point maps into functional maps of
     growing size k and back. Returns refined ``(p2p_TS (n_T,), p2p_ST (n_S,), C_ST (k_end, k_end))``.
 
-    The iterations run on farthest-point samples of both meshes (``n_samples`` each, as in the sampled variant of
-    Magnet & Ovsjanikov 2021), fitting C by least squares on the samples; the final maps are full nearest-neighbour
-    queries. At each size C_ST is the average of the map induced by p2p_TS and the transpose of the one induced by
+    The iterations run on evenly spread samples of both meshes (about ``n_samples`` each, as in the sampled
+    variant of Magnet & Ovsjanikov 2021), fitting C by least squares on the samples; the final maps are full
+    nearest-neighbour queries. At each size C_ST is the average of the map induced by p2p_TS and the transpose of the one induced by
     p2p_ST (maps between unit-area shapes are close to orthogonal), keeping both directions consistent.
     ``vertices_*`` (n, 3) are only used to pick the samples. ``fields_TS`` = :func:`field_embeddings` of Q_ST
     (query (n_T, e), database (n_S, e)) and ``fields_ST`` those of Q_TS keep every nearest-neighbour query
-    orientation-aware (weight ``q_weight``), so refinement cannot drift into a symmetry flip.
+    orientation-aware: their weight starts at ``q_weight`` and fades linearly to 0 at the last size, so they hold
+    the map in the right orientation while C is small and leave the final, precise maps to C alone.
     """
     k_end = int(min(k_end, ops_source.k, ops_target.k))
     sizes = list(range(min(k_start, k_end), k_end, step)) + [k_end]
-    samples_source = farthest_point_samples(vertices_source, n_samples)
-    samples_target = farthest_point_samples(vertices_target, n_samples)
+    samples_source = spread_samples(vertices_source, n_samples)
+    samples_target = spread_samples(vertices_target, n_samples)
     # sampled maps: positions into the sample arrays of the other mesh
     position_source = knn(vertices_source[p2p_TS[samples_target]], vertices_source[samples_source])
     position_target = knn(vertices_target[p2p_ST[samples_source]], vertices_target[samples_target])
     basis_source = ops_source.evecs[samples_source]
     basis_target = ops_target.evecs[samples_target]
 
-    def nearest(C_AB, basis_from, basis_to, fields, rows_from, rows_to):
+    def nearest(C_AB, basis_from, basis_to, fields, weight, rows_from, rows_to):
         """For each row of mesh 'from' (the target side of C_AB (k_from, k_to)), the nearest row of mesh 'to'."""
         query, database = _spectral_embeddings(C_AB, basis_to, basis_from)
-        if fields is not None:
-            query = np.concatenate([query, q_weight * fields[0][rows_from]], axis=1)
-            database = np.concatenate([database, q_weight * fields[1][rows_to]], axis=1)
+        if fields is not None and weight > 0:
+            query = np.concatenate([query, weight * fields[0][rows_from]], axis=1)
+            database = np.concatenate([database, weight * fields[1][rows_to]], axis=1)
         return knn(query, database)
 
     C_ST = None
@@ -182,11 +201,9 @@ def zoomout(
         from_st = np.linalg.lstsq(basis_source[:, :k], basis_target[position_target, :k], rcond=None)[0]
         C_ST = 0.5 * (from_ts + from_st.T)
         if index + 1 < len(sizes):
-            position_source = nearest(C_ST, basis_target, basis_source, fields_TS, samples_target, samples_source)
-            position_target = nearest(C_ST.T, basis_source, basis_target, fields_ST, samples_source, samples_target)
+            weight = q_weight * (1.0 - index / max(len(sizes) - 1, 1))
+            position_source = nearest(C_ST, basis_target, basis_source, fields_TS, weight, samples_target, samples_source)
+            position_target = nearest(C_ST.T, basis_source, basis_target, fields_ST, weight, samples_source, samples_target)
         if progress is not None:
             progress((index + 1) / len(sizes))
-    every_source, every_target = np.arange(ops_source.n_vertices), np.arange(ops_target.n_vertices)
-    p2p_TS = nearest(C_ST, ops_target.evecs, ops_source.evecs, fields_TS, every_target, every_source)
-    p2p_ST = nearest(C_ST.T, ops_source.evecs, ops_target.evecs, fields_ST, every_source, every_target)
-    return p2p_TS, p2p_ST, C_ST
+    return pointmap_from_fmap(C_ST, ops_source, ops_target), pointmap_from_fmap(C_ST.T, ops_target, ops_source), C_ST

@@ -333,11 +333,8 @@ def flip_rate_and_error(p2p_TS, copy, geodesics, symmetry) -> tuple[float, float
     return float((mirrored_error < error).mean()), float(error.mean())
 
 
-def test_orientation_aware_recovery_resolves_the_symmetry_better_than_C_alone(creature, posed_creature, creature_geodesics):
-    """WKS descriptors are blind to the creature's left-right symmetry, so C alone confuses left and right;
-    the Q term (orientation-aware) removes a large part of those flips."""
-    vertices, _, ops_source = creature
-    ops_target = posed_creature.ops
+def descriptor_maps(ops_source, ops_target) -> tuple[np.ndarray, np.ndarray]:
+    """C_ST (30, 30) and Q_ST (20, 20) from WKS descriptors."""
     features_source, features_target = wks_of(ops_source), wks_of(ops_target)
     C = fmap.solve_functional_map(
         ops_source.spectral_coefficients(features_source, 30), ops_target.spectral_coefficients(features_target, 30),
@@ -347,7 +344,15 @@ def test_orientation_aware_recovery_resolves_the_symmetry_better_than_C_alone(cr
         ops_source.gradient_coefficients(features_source, 20), ops_target.gradient_coefficients(features_target, 20),
         ops_source.conn_evals[:20], ops_target.conn_evals[:20],
     )
-    symmetry = mirror_correspondence(vertices)
+    return C, Q
+
+
+def test_orientation_aware_recovery_resolves_the_symmetry_better_than_C_alone(creature_rest_pose, creature, posed_creature, creature_geodesics):
+    """WKS descriptors are blind to the creature's left-right symmetry, so C alone confuses left and right;
+    the Q term (orientation-aware) removes part of those flips."""
+    ops_source, ops_target = creature[2], posed_creature.ops
+    C, Q = descriptor_maps(ops_source, ops_target)
+    symmetry = mirror_correspondence(creature_rest_pose[0])
     c_flips, c_error = flip_rate_and_error(pointmap.pointmap_from_fmap(C, ops_source, ops_target), posed_creature, creature_geodesics, symmetry)
     cq_flips, cq_error = flip_rate_and_error(
         pointmap.orientation_aware_pointmap(C, Q, ops_source, ops_target), posed_creature, creature_geodesics, symmetry
@@ -387,9 +392,41 @@ def test_zoomout_repairs_a_noisy_map(creature, posed_creature, creature_geodesic
     before = creature_geodesics[noisy_TS, truth_TS].mean()
     after_TS = creature_geodesics[p2p_TS, truth_TS].mean()
     after_ST = creature_geodesics[truth_TS[p2p_ST], np.arange(n)].mean()  # target vertex -> its source vertex
-    # measured: 0.17 before, 0.011 (T->S) and 0.012 (S->T) after
+    # measured: 0.156 before, 0.011 (T->S) and 0.012 (S->T) after
     assert after_TS < 0.25 * before and after_ST < 0.25 * before and after_TS < 0.03
     assert fractions == sorted(fractions) and fractions[-1] == 1.0
+
+
+def test_orientation_aware_zoomout_keeps_the_identity(creature):
+    vertices, _, ops = creature
+    identity = np.arange(ops.n_vertices)
+    fields = pointmap.field_embeddings(np.eye(20, dtype=complex), ops, ops)
+    p2p_TS, p2p_ST, _ = pointmap.zoomout(identity, identity, ops, ops, vertices_source=vertices, vertices_target=vertices,
+                                         k_start=20, k_end=60, fields_TS=fields, fields_ST=fields)
+    assert (p2p_TS == identity).mean() > 0.99 and (p2p_ST == identity).mean() > 0.99
+
+
+def test_orientation_aware_zoomout_is_not_worse_than_plain_zoomout(creature_rest_pose, creature, posed_creature, creature_geodesics):
+    """Refining the orientation-aware initial map of the posed creature: keeping the Q field embeddings in
+    every nearest-neighbour query must not end with more left-right flips or a larger error than plain ZoomOut."""
+    vertices, _, ops_source = creature
+    ops_target = posed_creature.ops
+    C_ST, Q_ST = descriptor_maps(ops_source, ops_target)
+    C_TS, Q_TS = descriptor_maps(ops_target, ops_source)
+    start = (pointmap.orientation_aware_pointmap(C_ST, Q_ST, ops_source, ops_target),
+             pointmap.orientation_aware_pointmap(C_TS, Q_TS, ops_target, ops_source))
+    common = dict(vertices_source=vertices, vertices_target=posed_creature.vertices, k_start=30, k_end=60)
+    plain = pointmap.zoomout(*start, ops_source, ops_target, **common)[0]
+    aware = pointmap.zoomout(
+        *start, ops_source, ops_target, **common, fields_TS=pointmap.field_embeddings(Q_ST, ops_source, ops_target),
+        fields_ST=pointmap.field_embeddings(Q_TS, ops_target, ops_source),
+    )[0]
+    symmetry = mirror_correspondence(creature_rest_pose[0])
+    plain_flips, plain_error = flip_rate_and_error(plain, posed_creature, creature_geodesics, symmetry)
+    aware_flips, aware_error = flip_rate_and_error(aware, posed_creature, creature_geodesics, symmetry)
+    # measured: start 44 % flipped; plain ZoomOut 13 % / mean error 0.026; with fields 22 % / 0.124
+    assert aware_flips <= plain_flips + 0.02
+    assert aware_error <= 1.2 * plain_error
 
 
 def test_zoomout_can_be_cancelled(creature):

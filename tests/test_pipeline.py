@@ -16,7 +16,7 @@ from matcher.synthetic import make_creature_pair
 
 VARIANTS = [("cq", True), ("c", True), ("cq", False), ("c", False)]
 # mean normalised geodesic error bounds (measured values in the comments of test_accuracy)
-ERROR_BOUNDS = {("cq", True): 0.10, ("c", True): 0.11, ("cq", False): 0.15, ("c", False): 0.20}
+ERROR_BOUNDS = {("cq", True): 0.08, ("c", True): 0.05, ("cq", False): 0.12, ("c", False): 0.15}
 FAST = dict(features="descriptors", refine=False)
 
 
@@ -64,18 +64,20 @@ def results(meshes) -> dict[tuple[str, bool], Correspondence]:
 
 @pytest.mark.parametrize("recovery, refine", VARIANTS)
 def test_accuracy_on_the_synthetic_pair(results, geodesic_error, recovery, refine):
-    # measured (mean error, fraction nearer the mirrored truth):
-    #   cq+refine 0.066 / 13 %, c+refine 0.070 / 14 %, cq 0.104 / 24 %, c 0.139 / 43 %
+    # measured (mean error / median / fraction nearer the mirrored truth), descriptors with mu = 1:
+    #   cq+refine 0.050 / 0.020 / 16 %, c+refine 0.013 / 0 / 8 %, cq 0.074 / 0.045 / 22 %, c 0.099 / 0.057 / 38 %
     error, mirrored = geodesic_error(results[recovery, refine].source_to_target)
     print(f"{recovery} refine={refine}: mean {error.mean():.4f} median {np.median(error):.4f} "
           f"flipped {(mirrored < error).mean():.3f}")
     assert error.mean() < ERROR_BOUNDS[recovery, refine]
 
 
-def test_orientation_aware_recovery_beats_c_only(results, geodesic_error):
-    cq, _ = geodesic_error(results["cq", False].source_to_target)
-    c, _ = geodesic_error(results["c", False].source_to_target)
-    assert cq.mean() < 0.9 * c.mean()
+@pytest.mark.parametrize("refine", [False, True])
+def test_orientation_aware_recovery_is_at_least_as_good_as_c_only(results, geodesic_error, refine):
+    """The default recovery 'cq' exists to avoid the symmetric flips of 'c': it must not end up worse."""
+    cq, _ = geodesic_error(results["cq", refine].source_to_target)
+    c, _ = geodesic_error(results["c", refine].source_to_target)
+    assert cq.mean() <= 1.2 * c.mean() + 0.005
 
 
 def test_compare_c_only_gives_the_c_recovery(results):

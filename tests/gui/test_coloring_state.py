@@ -164,3 +164,25 @@ def test_nearest_inverse_and_file_kinds(mesh):
     assert np.array_equal(nearest_inverse_map(identity, points), identity)
     assert [file_kind(name) for name in ("a.OFF", "m.map", "x.npy", "a.vts", "a.sym.vts", "z.xyz")] == \
         ["mesh", "map", "map", "gt", "sym_gt", "unknown"]
+
+
+def test_geodesic_errors(state, mesh, tmp_path, monkeypatch):
+    from app.state import compute_target_geodesics
+
+    monkeypatch.setenv("CORRVIEW_CACHE", str(tmp_path))
+    n = len(mesh.input_vertices)
+    mirror = mirror_map(mesh)
+    state.set_point_map(source_to_target=mirror)
+    state.set_ground_truth(np.arange(n), np.arange(n))
+    euclidean = state.errors().mean
+    state.set_use_geodesic_error(True)
+    assert state.needs_geodesics() and not state.error_is_geodesic
+    state.set_geodesics(compute_target_geodesics(state.target, state.ground_truth.target_ids))
+    assert state.error_is_geodesic and not state.needs_geodesics()
+    geodesic = state.errors().mean
+    assert euclidean < geodesic < 2 * euclidean
+    assert "geodesic / sqrt(area)" in pair_style(state, ViewMode.ERROR).summary
+    pick = state.add_pick(Side.SOURCE, 0)
+    assert np.isclose(state.pick_error(pick), state.errors().per_vertex[0])
+    state.set_use_geodesic_error(False)
+    assert state.errors().mean == euclidean

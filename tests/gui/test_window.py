@@ -250,3 +250,15 @@ def test_start_on_the_bundled_samples(window, qtbot):
     assert state.source.name == "creature_a" and state.target.name == "creature_b"
     assert ViewMode.MIRROR in state.available_modes(), "the samples' .vts and .sym.vts are loaded"
     assert "mean error" in window.metrics_label.text()
+
+
+def test_geodesic_error_is_computed_in_the_background(matched_window, qtbot, tmp_path, monkeypatch):
+    monkeypatch.setenv("CORRVIEW_CACHE", str(tmp_path))
+    window = matched_window
+    assert "Euclidean / sqrt(area)" in window.metrics_label.text()
+    window.geodesic_box.setChecked(True)
+    qtbot.waitUntil(lambda: window.state.error_is_geodesic, timeout=120_000)
+    assert window.geodesic_worker is None
+    assert "geodesic / sqrt(area)" in window.metrics_label.text()
+    window.geodesic_box.setChecked(False)
+    assert "Euclidean / sqrt(area)" in window.metrics_label.text()
