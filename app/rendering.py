@@ -24,7 +24,8 @@ def _select_headless_window() -> None:
 def render_pair(state: PairState, path: os.PathLike | str, mode: ViewMode | str | None = None,
                 size: tuple[int, int] = DEFAULT_SIZE) -> Path:
     """Draw source (left) and target (right) painted for `mode` with linked cameras; write a PNG of `size`
-    (width, height) pixels to `path` and return it. The metrics (mean error, flipped area...) are written in the left view."""
+    (width, height) pixels to `path` and return it. The metrics (mean error, flipped area...) are written
+    in the left view."""
     _select_headless_window()
     import pyvista as pv
 

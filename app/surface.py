@@ -56,7 +56,8 @@ def draw_surface(plotter, geometry: pv.PolyData, style: SurfaceStyle):
     remove_scalar_bars(plotter)
     surface = pv.PolyData(geometry.points, geometry.faces)
     options = dict(name=SURFACE_ACTOR, smooth_shading=True, specular=0.15, specular_power=20, ambient=0.12,
-                   reset_camera=False, render=False, pickable=True, show_scalar_bar=False, nan_color=_rgb_float(NAN_RGB))
+                   reset_camera=False, render=False, pickable=True, show_scalar_bar=False,
+                   nan_color=_rgb_float(NAN_RGB))
     if style.rgb is not None:
         surface.point_data["colors"] = np.asarray(style.rgb, dtype=np.uint8)
         options.update(scalars="colors", rgb=True)

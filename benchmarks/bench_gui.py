@@ -118,8 +118,11 @@ def measure_open_and_pick() -> tuple[float, float, list[tuple[float, int]], floa
     to_camera = np.asarray(view.plotter.camera.position) - points
     facing = np.einsum("ij,ij->i", coloring.vertex_normals(points, faces), to_camera) > 0
     width, height = view.plotter.interactor.width(), view.plotter.interactor.height()
-    candidates = [vertex for vertex in np.flatnonzero(facing)[::37]
-                  if 20 < view.screen_position(vertex).x() < width - 20 and 20 < view.screen_position(vertex).y() < height - 20]
+    def inside(vertex) -> bool:
+        position = view.screen_position(vertex)
+        return 20 < position.x() < width - 20 and 20 < position.y() < height - 20
+
+    candidates = [vertex for vertex in np.flatnonzero(facing)[::37] if inside(vertex)]
     frames = [0]
     for each in window.views.values():
         each.plotter.ren_win.AddObserver("EndEvent", lambda *_: frames.__setitem__(0, frames[0] + 1))
@@ -164,7 +167,8 @@ def main() -> int:
           f"(max {1000 * max(latencies):.1f} ms)   target <= {1000 * PICK_TARGET_S:.0f} ms   "
           f"{_verdict(median, PICK_TARGET_S)}")
     print(f"  = {frames:.0f} frames x {1000 * frame_seconds:.1f} ms per frame (this machine's OpenGL"
-          f"{', software' if _software_gl() else ''}) + {1000 * max(work, 0.0):.1f} ms picking and bookkeeping")
+          f"{', software' if _software_gl() else ''}) + {1000 * max(work, 0.0):.1f} ms picking, bookkeeping "
+          "and Qt compositing")
     return 0
 
 

@@ -148,7 +148,10 @@ def laplacian_and_mass(vertices, faces, *, robust=False) -> tuple[sp.csr_matrix,
 def generalized_eigenpairs(operator: sp.spmatrix, mass: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
     """Smallest k eigenpairs of ``operator x = lambda diag(mass) x`` (operator real symmetric or complex
     Hermitian, PSD) by shift-invert Lanczos. Returns (k,) ascending eigenvalues and (n, k) M-orthonormal vectors.
-    Real eigenvectors get a deterministic sign (largest-magnitude entry positive)."""
+    Real eigenvectors get a deterministic sign (largest-magnitude entry positive).
+
+    Limitation: on a perfectly symmetric mesh with exactly repeated eigenvalues (an icosphere) Lanczos can miss
+    a copy of a repeated eigenvalue; scanned and remeshed shapes have no exact repeats."""
     mass_matrix = sp.diags(mass)
     shift = -1e-6 * float(abs(operator.diagonal()).mean() / mass.mean())
     factor = spla.splu((operator - shift * mass_matrix).tocsc())
