@@ -1,7 +1,8 @@
 """Command-line sub-commands of the matcher: ``match``, ``batch`` and ``info``.
 
 ``register(subparsers)`` adds them (and ``train`` / ``evaluate`` when ``matcher.training`` /
-``matcher.evaluation`` exist) to an argparse sub-parser group; each handler returns the exit code:
+``matcher.evaluation`` exist; those modules, which import torch and matplotlib, are imported only when
+their command is parsed) to an argparse sub-parser group; each handler returns the exit code:
 0 success, 1 some batch pairs failed, 2 bad input (one ``corrview: error: ...`` line on stderr),
 130 interrupted.  ``main(argv)`` runs a parser holding only these commands.
 """
@@ -29,6 +30,33 @@ EXIT_OK, EXIT_PAIRS_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 
 
 # ----------------------------------------------------------------------------- parser
+
+
+_DEFERRED_COMMANDS = {
+    "train": ("matcher.training", "unsupervised training of the DiffusionNet feature extractor"),
+    "evaluate": (
+        "matcher.evaluation",
+        "score the matcher on a benchmark dataset (protocol of docs: mean geodesic error x100, flips)",
+    ),
+}
+"""Sub-commands defined by ``register_cli(subparsers)`` of another module: command -> (module, one-line help)."""
+
+
+class _DeferredCommandParser(argparse.ArgumentParser):
+    """Parser of sub-command `command`, whose options and handler come from ``register_cli`` of
+    `module_name`; the module is imported when the command is parsed, not when the parser is built."""
+
+    def __init__(self, command: str, module_name: str, **kwargs):
+        super().__init__(**kwargs)
+        self.command = command
+        self.module_name = module_name
+
+    def parse_known_args(self, args=None, namespace=None):
+        commands = argparse.ArgumentParser().add_subparsers()
+        importlib.import_module(self.module_name).register_cli(commands)
+        command_parser = commands.choices[self.command]
+        command_parser.prog = self.prog
+        return command_parser.parse_known_args(args, namespace)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -66,9 +94,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     info_parser.add_argument("mesh", metavar="MESH", help="mesh file")
     info_parser.set_defaults(func=_run_info)
 
-    for module_name in ("matcher.training", "matcher.evaluation"):
+    for command, (module_name, summary) in _DEFERRED_COMMANDS.items():
         if importlib.util.find_spec(module_name) is not None:
-            importlib.import_module(module_name).register_cli(subparsers)
+            placeholder = subparsers.add_parser(command, help=summary)
+            subparsers.choices[command] = _DeferredCommandParser(command, module_name, prog=placeholder.prog)
 
 
 def _integer_at_least(minimum: int):

@@ -410,10 +410,10 @@ def _default_data_root() -> Path:
 
 
 def register_cli(subparsers: argparse._SubParsersAction) -> None:
-    """Add the ``evaluate`` sub-command."""
+    """Add the ``evaluate`` sub-command (its one-line help is in :mod:`matcher.cli`, which lists the command
+    without importing this module)."""
     parser = subparsers.add_parser(
         "evaluate",
-        help="score the matcher on a benchmark dataset (protocol of docs: mean geodesic error x100, flips)",
         description="Run the matcher on the test pairs of a benchmark and report the mean geodesic error "
         "(x100, normalised by sqrt(area) of the target, heat-method geodesics), the median, the flipped pairs "
         "and the time per pair. Writes per_pair.csv, summary.json and pck.png.",

@@ -62,7 +62,8 @@ def build_model(config: dict) -> DiffusionNet:
     """The DiffusionNet described by a training config (see ``configs/default.json``)."""
     return DiffusionNet(in_channels=input_channels(config), out_channels=int(config["out_channels"]),
                         width=int(config["width"]), n_blocks=int(config["n_blocks"]),
-                        dropout=float(config.get("dropout", 0.0)))
+                        dropout=float(config.get("dropout", 0.0)),
+                        normalize_output=bool(config.get("normalize_features", False)))
 
 
 def input_channels(config: dict) -> int:

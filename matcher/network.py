@@ -198,12 +198,13 @@ class DiffusionNet(nn.Module):
     ``Linear(width -> C_out)``.
 
     ``forward(ops, features)``: ops an :class:`OperatorTensors` for one mesh with ``n`` vertices,
-    features ``(n, C_in)`` -> ``(n, C_out)``.
+    features ``(n, C_in)`` -> ``(n, C_out)``. With ``normalize_output`` every output row is scaled to unit
+    L2 norm, which keeps the functional-map solves well conditioned whatever the feature scale.
     """
 
     def __init__(self, in_channels: int, out_channels: int, width: int = 128, n_blocks: int = 4,
                  dropout: float = 0.0, mlp_hidden: list[int] | None = None,
-                 use_gradient_features: bool = True):
+                 use_gradient_features: bool = True, normalize_output: bool = False):
         super().__init__()
         if min(in_channels, out_channels, width, n_blocks) < 1:
             raise ValueError("DiffusionNet sizes must all be >= 1")
@@ -215,6 +216,7 @@ class DiffusionNet(nn.Module):
                               use_gradient_features=use_gradient_features)
             for _ in range(n_blocks))
         self.last = nn.Linear(width, out_channels)
+        self.normalize_output = normalize_output
 
     def forward(self, ops: OperatorTensors, features: torch.Tensor) -> torch.Tensor:
         """features ``(n, C_in)`` on the mesh of ``ops`` -> ``(n, C_out)``."""
@@ -227,4 +229,5 @@ class DiffusionNet(nn.Module):
         x = self.first(features)
         for block in self.blocks:
             x = block(x, ops)
-        return self.last(x)
+        x = self.last(x)
+        return nn.functional.normalize(x, dim=1) if self.normalize_output else x

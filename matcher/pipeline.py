@@ -23,7 +23,7 @@ from matcher.progress import MatchCancelled, ProgressCallback, StopCallback, che
 __all__ = ["MatchOptions", "Correspondence", "MatchCancelled", "match", "operators_for"]
 
 
-MU_BY_FEATURES = {"learned": 1e-3, "descriptors": 1.0}
+DESCRIPTOR_MU = 1.0
 
 
 @dataclass(frozen=True)
@@ -37,8 +37,9 @@ class MatchOptions:
     adapt_steps: test-time adaptation steps of the learned features on this pair (0 = off).
     k: Laplace-Beltrami eigenpairs computed per mesh. k_init: size of the initial C. k_conn: size of Q.
     mu: weight of the commutativity (resolvent) regulariser of C and Q; None picks the value that suits
-        the feature source: the training value (1e-3) for learned features, 1.0 for the unit-norm WKS columns
-        (tuned on FAUST_r/SMAL_r training pairs). q_weight: weight of the Q (orientation) term in the point-map
+        the feature source: the values the bundled network was trained with (its config's fmap_mu and
+        complex_fmap_mu) for learned features, DESCRIPTOR_MU for the unit-norm WKS columns (tuned on
+        FAUST_r/SMAL_r training pairs). q_weight: weight of the Q (orientation) term in the point-map
         recovery and the refinement.
     compare_c_only: also compute the C-only map (``Correspondence.c_only_source_to_target``).
     """
@@ -144,14 +145,16 @@ def match(
     timings["operators"] = time.perf_counter() - started
 
     started = stage("features", 0.45)
-    features_source, features_target, feature_source = _features(source_mesh, ops_source, target_mesh, ops_target, opts, notes, should_stop)
+    features_source, features_target, feature_source, trained_mu = _features(
+        source_mesh, ops_source, target_mesh, ops_target, opts, notes, should_stop
+    )
     timings["features"] = time.perf_counter() - started
 
     started = stage("functional maps", 0.6)
     k_init = min(opts.k_init, ops_source.k, ops_target.k)
-    mu = opts.mu if opts.mu is not None else MU_BY_FEATURES[feature_source]
-    C_ST, C_TS = _functional_maps(features_source, features_target, ops_source, ops_target, k_init, mu)
-    Q_ST, Q_TS = _complex_functional_maps(features_source, features_target, ops_source, ops_target, opts.k_conn, mu)
+    mu_c, mu_q = (opts.mu, opts.mu) if opts.mu is not None else trained_mu
+    C_ST, C_TS = _functional_maps(features_source, features_target, ops_source, ops_target, k_init, mu_c)
+    Q_ST, Q_TS = _complex_functional_maps(features_source, features_target, ops_source, ops_target, opts.k_conn, mu_q)
     timings["functional maps"] = time.perf_counter() - started
 
     started = stage("point map", 0.65)
@@ -212,7 +215,8 @@ def to_user_numbering(p2p_internal: np.ndarray, from_mesh: Mesh, to_mesh: Mesh) 
 
 
 def _features(source_mesh, ops_source, target_mesh, ops_target, opts, notes, should_stop):
-    """Per-vertex features (n_S, d), (n_T, d) and the name of the source actually used."""
+    """Per-vertex features (n_S, d), (n_T, d), the name of the source actually used, and the (mu_C, mu_Q)
+    that suit them."""
     if opts.features == "learned":
         try:
             from matcher import learned
@@ -231,13 +235,15 @@ def _features(source_mesh, ops_source, target_mesh, ops_target, opts, notes, sho
             else:
                 features_source = extractor.features(source_mesh.vertices, ops_source)
                 features_target = extractor.features(target_mesh.vertices, ops_target)
-            return np.asarray(features_source, np.float64), np.asarray(features_target, np.float64), "learned"
+            trained_mu = (float(extractor.config["fmap_mu"]), float(extractor.config["complex_fmap_mu"]))
+            return np.asarray(features_source, np.float64), np.asarray(features_target, np.float64), "learned", trained_mu
     elif opts.adapt_steps > 0:
         notes.append("adapt_steps ignored: test-time adaptation needs learned features")
     return (
         descriptors.wks(ops_source.evals, ops_source.evecs, ops_source.mass),
         descriptors.wks(ops_target.evals, ops_target.evecs, ops_target.mass),
         "descriptors",
+        (DESCRIPTOR_MU, DESCRIPTOR_MU),
     )
 
 

@@ -362,9 +362,10 @@ def export_weights(out_dir: Path, weights_path: Path = DEFAULT_WEIGHTS) -> Path:
 
 
 def register_cli(subparsers) -> None:
-    """Add the ``train`` sub-command to an argparse ``subparsers`` object."""
+    """Add the ``train`` sub-command to an argparse ``subparsers`` object (its one-line help is in
+    :mod:`matcher.cli`, which lists the command without importing this module)."""
     parser = subparsers.add_parser(
-        "train", help="unsupervised training of the DiffusionNet feature extractor",
+        "train",
         description="Train DiffusionNet features without ground truth (DUO-FMNet-style losses) on the training "
                     "splits of SMAL_r and FAUST_r.")
     parser.add_argument("--data", type=Path, default=Path("../shared/data"), help="benchmark data folder")
