@@ -157,16 +157,9 @@ def match(
     Q_ST, Q_TS = _complex_functional_maps(features_source, features_target, ops_source, ops_target, opts.k_conn, mu_q)
     timings["functional maps"] = time.perf_counter() - started
 
-    started = stage("point map", 0.65)
-    p2p_TS, p2p_ST = _recover(opts.recovery, C_ST, C_TS, Q_ST, Q_TS, ops_source, ops_target, opts.q_weight)
-    c_only = None
-    if opts.compare_c_only and opts.recovery != "c":
-        c_only = _recover("c", C_ST, C_TS, Q_ST, Q_TS, ops_source, ops_target, opts.q_weight)
-    timings["point map"] = time.perf_counter() - started
-
-    C_final = C_ST
     if opts.refine:
-        started = stage("refinement", 0.7)
+        # ZoomOut makes its own first point maps from C (and Q) on its samples
+        started = stage("refinement", 0.65)
         orientation = {}
         if opts.recovery == "cq":
             orientation = dict(
@@ -175,17 +168,25 @@ def match(
                 q_weight=opts.q_weight,
             )
 
-        def refine(maps, lo, hi, fields):
+        def refine(lo, hi, fields):
             return pointmap.zoomout(
-                *maps, ops_source, ops_target, vertices_source=source_mesh.vertices,
-                vertices_target=target_mesh.vertices, k_start=k_init, k_end=opts.refine_k, should_stop=should_stop,
+                C_ST, C_TS, ops_source, ops_target, vertices_source=source_mesh.vertices,
+                vertices_target=target_mesh.vertices, k_end=opts.refine_k, should_stop=should_stop,
                 progress=lambda f: report("refinement", lo + (hi - lo) * f), **fields,
             )
 
-        p2p_TS, p2p_ST, C_final = refine((p2p_TS, p2p_ST), 0.7, 0.98 if c_only is None else 0.84, orientation)
-        if c_only is not None:
-            c_only = refine(c_only, 0.84, 0.98, {})[:2]
+        compare = opts.compare_c_only and opts.recovery != "c"
+        p2p_TS, p2p_ST, C_final = refine(0.65, 0.98 if not compare else 0.82, orientation)
+        c_only = refine(0.82, 0.98, {})[:2] if compare else None
         timings["refinement"] = time.perf_counter() - started
+    else:
+        started = stage("point map", 0.65)
+        C_final = C_ST
+        p2p_TS, p2p_ST = _recover(opts.recovery, C_ST, C_TS, Q_ST, Q_TS, ops_source, ops_target, opts.q_weight)
+        c_only = None
+        if opts.compare_c_only and opts.recovery != "c":
+            c_only = _recover("c", C_ST, C_TS, Q_ST, Q_TS, ops_source, ops_target, opts.q_weight)
+        timings["point map"] = time.perf_counter() - started
 
     report("done", 1.0)
     timings["total"] = sum(timings.values())

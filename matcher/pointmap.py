@@ -146,42 +146,41 @@ def spread_samples(vertices: np.ndarray, n_samples: int) -> np.ndarray:
 
 
 def zoomout(
-    p2p_TS: np.ndarray,
-    p2p_ST: np.ndarray,
+    C_ST: np.ndarray,
+    C_TS: np.ndarray,
     ops_source: SpectralOperators,
     ops_target: SpectralOperators,
     *,
     vertices_source: np.ndarray,
     vertices_target: np.ndarray,
-    k_start: int = 20,
     k_end: int = 128,
     step: int = 10,
-    n_samples: int = 2000,
+    n_samples: int = 1000,
     fields_TS: tuple[np.ndarray, np.ndarray] | None = None,
     fields_ST: tuple[np.ndarray, np.ndarray] | None = None,
     q_weight: float = 1.0,
     should_stop: StopCallback | None = None,
     progress: Callable[[float], None] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Bidirectional ZoomOut (Melzi et al. 2019): alternately convert the point maps into functional maps of
-    growing size k and back. Returns refined ``(p2p_TS (n_T,), p2p_ST (n_S,), C_ST (k_end, k_end))``.
+    """Bidirectional ZoomOut (Melzi et al. 2019) from the initial maps C_ST (k, k) and C_TS (k, k): alternately
+    convert functional maps of growing size into point maps and back, from k up to ``k_end`` in steps of
+    ``step``. Returns ``(p2p_TS (n_T,), p2p_ST (n_S,), C_ST (k_end, k_end))``.
 
     The iterations run on evenly spread samples of both meshes (about ``n_samples`` each, as in the sampled
-    variant of Magnet & Ovsjanikov 2021), fitting C by least squares on the samples; the final maps are full
-    nearest-neighbour queries. At each size C_ST is the average of the map induced by p2p_TS and the transpose of the one induced by
-    p2p_ST (maps between unit-area shapes are close to orthogonal), keeping both directions consistent.
+    variant of Magnet & Ovsjanikov 2021), fitting C by least squares on the samples; only the final maps are
+    full nearest-neighbour queries. At each size C_ST is the average of the map fitted to the target->source
+    samples and the transpose of the one fitted to the source->target samples (maps between unit-area shapes
+    are close to orthogonal), which keeps both directions consistent.
     ``vertices_*`` (n, 3) are only used to pick the samples. ``fields_TS`` = :func:`field_embeddings` of Q_ST
-    (query (n_T, e), database (n_S, e)) and ``fields_ST`` those of Q_TS keep every nearest-neighbour query
-    orientation-aware: their weight starts at ``q_weight`` and fades linearly to 0 at the last size, so they hold
-    the map in the right orientation while C is small and leave the final, precise maps to C alone.
+    (query (n_T, e), database (n_S, e)) and ``fields_ST`` those of Q_TS make the queries orientation-aware:
+    their weight is ``q_weight`` for the first point maps and fades linearly to 0 at the last size, so they
+    hold the map in the right orientation while C is small and leave the final, precise maps to C alone.
     """
+    k_start = C_ST.shape[0]
     k_end = int(min(k_end, ops_source.k, ops_target.k))
-    sizes = list(range(min(k_start, k_end), k_end, step)) + [k_end]
+    sizes = list(range(k_start, k_end, step)) + [k_end] if k_start < k_end else [k_end]
     samples_source = spread_samples(vertices_source, n_samples)
     samples_target = spread_samples(vertices_target, n_samples)
-    # sampled maps: positions into the sample arrays of the other mesh
-    position_source = knn(vertices_source[p2p_TS[samples_target]], vertices_source[samples_source])
-    position_target = knn(vertices_target[p2p_ST[samples_source]], vertices_target[samples_target])
     basis_source = ops_source.evecs[samples_source]
     basis_target = ops_target.evecs[samples_target]
 
@@ -193,15 +192,17 @@ def zoomout(
             database = np.concatenate([database, weight * fields[1][rows_to]], axis=1)
         return knn(query, database)
 
-    C_ST = None
+    # sampled point maps, as positions into the other mesh's samples
+    position_source = nearest(C_ST, basis_target, basis_source, fields_TS, q_weight, samples_target, samples_source)
+    position_target = nearest(C_TS, basis_source, basis_target, fields_ST, q_weight, samples_source, samples_target)
     for index, k in enumerate(sizes):
         check_cancelled(should_stop, "refinement")
-        # C_ST from the target->source samples:  Phi_T[sT] C = Phi_S[map(sT)]  (least squares)
+        # C_ST fitted to the target->source samples,  Phi_T[sT] C = Phi_S[map(sT)],  and to the other direction
         from_ts = np.linalg.lstsq(basis_target[:, :k], basis_source[position_source, :k], rcond=None)[0]
         from_st = np.linalg.lstsq(basis_source[:, :k], basis_target[position_target, :k], rcond=None)[0]
         C_ST = 0.5 * (from_ts + from_st.T)
         if index + 1 < len(sizes):
-            weight = q_weight * (1.0 - index / max(len(sizes) - 1, 1))
+            weight = q_weight * (1.0 - (index + 1) / (len(sizes) - 1))
             position_source = nearest(C_ST, basis_target, basis_source, fields_TS, weight, samples_target, samples_source)
             position_target = nearest(C_ST.T, basis_source, basis_target, fields_ST, weight, samples_source, samples_target)
         if progress is not None:

@@ -174,3 +174,24 @@ def test_optional_commands_are_registered_when_available():
     assert {"match", "batch", "info"} <= set(commands)
     for command, module in (("train", "matcher.training"), ("evaluate", "matcher.evaluation")):
         assert (command in commands) == (importlib.util.find_spec(module) is not None)
+
+
+def test_building_the_parser_imports_no_heavy_modules():
+    heavy = ("torch", "matplotlib", "PySide6", "pyvista", "vtk")
+    code = f"import sys, main; main.build_parser(); print(sorted(set({heavy!r}) & set(sys.modules)))"
+    result = subprocess.run([sys.executable, "-c", code], cwd=REPO, env={**os.environ, "PYTHONPATH": str(REPO)},
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "[]"
+
+
+def test_deferred_commands_parse_with_their_modules_options(capsys):
+    from matcher import training
+
+    args = cli.build_parser().parse_args(["train", "--out", "run", "--steps", "3"])
+    assert args.func is training.train_command
+    assert (args.steps, args.export_path) == (3, training.DEFAULT_WEIGHTS)
+    with pytest.raises(SystemExit):
+        cli.build_parser().parse_args(["train", "--steps", "3"])
+    assert capsys.readouterr().err.splitlines()[-1] == (
+        "corrview train: error: the following arguments are required: --out")

@@ -365,10 +365,17 @@ def test_orientation_aware_recovery_resolves_the_symmetry_better_than_C_alone(cr
 # ------------------------------------------------------------------------------------------------ ZoomOut
 
 
+def initial_maps(p2p_TS, p2p_ST, ops_source, ops_target, k):
+    """(C_ST, C_TS) (k, k) induced by point maps, the starting point of ZoomOut."""
+    return (pointmap.fmap_from_pointmap(p2p_TS, ops_source, ops_target, k, k),
+            pointmap.fmap_from_pointmap(p2p_ST, ops_target, ops_source, k, k))
+
+
 def test_zoomout_keeps_the_identity(creature):
     vertices, _, ops = creature
     identity = np.arange(ops.n_vertices)
-    p2p_TS, p2p_ST, C = pointmap.zoomout(identity, identity, ops, ops, vertices_source=vertices, vertices_target=vertices, k_start=20, k_end=60)
+    start = initial_maps(identity, identity, ops, ops, 20)
+    p2p_TS, p2p_ST, C = pointmap.zoomout(*start, ops, ops, vertices_source=vertices, vertices_target=vertices, k_end=60)
     np.testing.assert_array_equal(p2p_TS, identity)
     np.testing.assert_array_equal(p2p_ST, identity)
     assert C.shape == (60, 60)
@@ -385,14 +392,15 @@ def test_zoomout_repairs_a_noisy_map(creature, posed_creature, creature_geodesic
         replaced = rng.random(n) < 0.3
         noisy[replaced] = rng.integers(0, n, replaced.sum())  # 30 % of the matches anywhere on the shape
     fractions = []
+    start = initial_maps(noisy_TS, noisy_ST, ops_source, posed_creature.ops, 20)
     p2p_TS, p2p_ST, _ = pointmap.zoomout(
-        noisy_TS, noisy_ST, ops_source, posed_creature.ops, vertices_source=vertices,
-        vertices_target=posed_creature.vertices, k_start=20, k_end=60, progress=fractions.append,
+        *start, ops_source, posed_creature.ops, vertices_source=vertices,
+        vertices_target=posed_creature.vertices, k_end=60, progress=fractions.append,
     )
     before = creature_geodesics[noisy_TS, truth_TS].mean()
     after_TS = creature_geodesics[p2p_TS, truth_TS].mean()
     after_ST = creature_geodesics[truth_TS[p2p_ST], np.arange(n)].mean()  # target vertex -> its source vertex
-    # measured: 0.156 before, 0.011 (T->S) and 0.012 (S->T) after
+    print(f"before {before:.3f} after T->S {after_TS:.3f} S->T {after_ST:.3f}")
     assert after_TS < 0.25 * before and after_ST < 0.25 * before and after_TS < 0.03
     assert fractions == sorted(fractions) and fractions[-1] == 1.0
 
@@ -401,32 +409,29 @@ def test_orientation_aware_zoomout_keeps_the_identity(creature):
     vertices, _, ops = creature
     identity = np.arange(ops.n_vertices)
     fields = pointmap.field_embeddings(np.eye(20, dtype=complex), ops, ops)
-    p2p_TS, p2p_ST, _ = pointmap.zoomout(identity, identity, ops, ops, vertices_source=vertices, vertices_target=vertices,
-                                         k_start=20, k_end=60, fields_TS=fields, fields_ST=fields)
+    start = initial_maps(identity, identity, ops, ops, 20)
+    p2p_TS, p2p_ST, _ = pointmap.zoomout(*start, ops, ops, vertices_source=vertices, vertices_target=vertices,
+                                         k_end=60, fields_TS=fields, fields_ST=fields)
     assert (p2p_TS == identity).mean() > 0.99 and (p2p_ST == identity).mean() > 0.99
 
 
 def test_orientation_aware_zoomout_is_not_worse_than_plain_zoomout(creature_rest_pose, creature, posed_creature, creature_geodesics):
-    """Refining the orientation-aware initial map of the posed creature: keeping the Q field embeddings in
-    every nearest-neighbour query must not end with more left-right flips or a larger error than plain ZoomOut."""
+    """ZoomOut from the descriptor maps of the posed creature: with the Q field embeddings in its queries it
+    must not end with more left-right flips or a larger error than plain ZoomOut from the same C."""
     vertices, _, ops_source = creature
     ops_target = posed_creature.ops
     C_ST, Q_ST = descriptor_maps(ops_source, ops_target)
     C_TS, Q_TS = descriptor_maps(ops_target, ops_source)
-    start = (pointmap.orientation_aware_pointmap(C_ST, Q_ST, ops_source, ops_target),
-             pointmap.orientation_aware_pointmap(C_TS, Q_TS, ops_target, ops_source))
-    common = dict(vertices_source=vertices, vertices_target=posed_creature.vertices, k_start=30, k_end=60)
-    plain = pointmap.zoomout(*start, ops_source, ops_target, **common)[0]
-    # q_weight 0.5: with these un-tuned maps (not the pipeline's mu) the full weight 1.0 was measured worse
-    # (22 % flipped vs 13 %); the pipeline-level comparison at its own settings is in test_pipeline.py
+    common = dict(vertices_source=vertices, vertices_target=posed_creature.vertices, k_end=60)
+    plain = pointmap.zoomout(C_ST, C_TS, ops_source, ops_target, **common)[0]
     aware = pointmap.zoomout(
-        *start, ops_source, ops_target, **common, fields_TS=pointmap.field_embeddings(Q_ST, ops_source, ops_target),
-        fields_ST=pointmap.field_embeddings(Q_TS, ops_target, ops_source), q_weight=0.5,
+        C_ST, C_TS, ops_source, ops_target, **common, fields_TS=pointmap.field_embeddings(Q_ST, ops_source, ops_target),
+        fields_ST=pointmap.field_embeddings(Q_TS, ops_target, ops_source),
     )[0]
     symmetry = mirror_correspondence(creature_rest_pose[0])
     plain_flips, plain_error = flip_rate_and_error(plain, posed_creature, creature_geodesics, symmetry)
     aware_flips, aware_error = flip_rate_and_error(aware, posed_creature, creature_geodesics, symmetry)
-    # measured: start 44 % flipped; plain ZoomOut 13 % / mean error 0.026; with fields 22 % / 0.124
+    print(f"plain {plain_flips:.3f} flipped / {plain_error:.4f}; aware {aware_flips:.3f} / {aware_error:.4f}")
     assert aware_flips <= plain_flips + 0.02
     assert aware_error <= 1.2 * plain_error
 
@@ -435,4 +440,5 @@ def test_zoomout_can_be_cancelled(creature):
     vertices, _, ops = creature
     identity = np.arange(ops.n_vertices)
     with pytest.raises(MatchCancelled):
-        pointmap.zoomout(identity, identity, ops, ops, vertices_source=vertices, vertices_target=vertices, should_stop=lambda: True)
+        pointmap.zoomout(*initial_maps(identity, identity, ops, ops, 20), ops, ops, vertices_source=vertices,
+                         vertices_target=vertices, should_stop=lambda: True)
