@@ -10,6 +10,7 @@ import dataclasses
 import os
 import time
 import warnings
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -138,10 +139,10 @@ def match(
     timings["load"] = time.perf_counter() - started
 
     started = stage("spectral operators", 0.05)
-    ops_source = operators_for(source_mesh, opts.k, opts.k_conn)
-    check_cancelled(should_stop, "spectral operators")
-    report("spectral operators", 0.25)
-    ops_target = operators_for(target_mesh, opts.k, opts.k_conn)
+    # both meshes at once: the sparse factorisations and eigen-solver kernels release the GIL
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        pending = [pool.submit(operators_for, mesh, opts.k, opts.k_conn) for mesh in (source_mesh, target_mesh)]
+        ops_source, ops_target = (job.result() for job in pending)
     timings["operators"] = time.perf_counter() - started
 
     started = stage("features", 0.45)

@@ -248,6 +248,9 @@ class Trainer:
         if not torch.isfinite(losses["total"]):
             raise FloatingPointError(f"non-finite loss at step {self.step} on pair {source.name} / {target.name}")
         losses["total"].backward()
+        clip = float(self.config.get("grad_clip", 0.0))
+        if clip > 0:  # the map solves can produce rare huge gradients; clipping keeps one bad pair from derailing
+            torch.nn.utils.clip_grad_norm_(self.model.parameters(), clip)
         self.optimizer.step()
         self.scheduler.step()
         self.step += 1
