@@ -104,7 +104,8 @@ def test_result_shapes_and_bookkeeping(results, meshes):
         assert result.Q.shape == (options.k_conn, options.k_conn) and np.iscomplexobj(result.Q)
         assert result.feature_source == "descriptors"
         assert result.source is source and result.target is target
-        expected = {"load", "operators", "features", "functional maps", "point map", "total"} | ({"refinement"} if refine else set())
+        # with refinement ZoomOut makes the point maps itself (on its samples), so there is no separate stage
+        expected = {"load", "operators", "features", "functional maps", "total"} | ({"refinement"} if refine else {"point map"})
         assert set(result.timings) == expected
         assert all(value >= 0 for value in result.timings.values())
 
@@ -156,7 +157,7 @@ def test_progress_increases_to_one(meshes):
     assert fractions[0] == 0.0 and fractions[-1] == 1.0 and reports[-1][0] == "done"
     assert all(0.0 <= fraction <= 1.0 for fraction in fractions)
     stages = {stage for stage, _ in reports}
-    assert {"spectral operators", "features", "functional maps", "point map", "refinement"} <= stages
+    assert {"spectral operators", "features", "functional maps", "refinement"} <= stages and "point map" not in stages
     assert sum(stage == "refinement" for stage, _ in reports) > 3  # ZoomOut reports inside its loop
 
 
