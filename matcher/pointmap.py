@@ -167,8 +167,9 @@ def zoomout(
     ``step``. Returns ``(p2p_TS (n_T,), p2p_ST (n_S,), C_ST (k_end, k_end))``.
 
     The iterations run on evenly spread samples of both meshes (about ``n_samples`` each, as in the sampled
-    variant of Magnet & Ovsjanikov 2021), fitting C by least squares on the samples; only the final maps are
-    full nearest-neighbour queries. At each size C_ST is the average of the map fitted to the target->source
+    variant of Magnet & Ovsjanikov 2021), fitting C by least squares on the samples; the final maps are extended
+    from the samples to every vertex by a local search (:func:`extend_sampled_map`), so no step is quadratic in
+    the number of vertices. At each size C_ST is the average of the map fitted to the target->source
     samples and the transpose of the one fitted to the source->target samples (maps between unit-area shapes
     are close to orthogonal), which keeps both directions consistent.
     ``vertices_*`` (n, 3) are only used to pick the samples. ``fields_TS`` = :func:`field_embeddings` of Q_ST
@@ -207,4 +208,55 @@ def zoomout(
             position_target = nearest(C_ST.T, basis_source, basis_target, fields_ST, weight, samples_source, samples_target)
         if progress is not None:
             progress((index + 1) / len(sizes))
-    return pointmap_from_fmap(C_ST, ops_source, ops_target), pointmap_from_fmap(C_ST.T, ops_target, ops_source), C_ST
+    # point maps of the final C on the samples, then extended to every vertex by a local search
+    position_source = nearest(C_ST, basis_target, basis_source, None, 0.0, samples_target, samples_source)
+    position_target = nearest(C_ST.T, basis_source, basis_target, None, 0.0, samples_source, samples_target)
+    p2p_TS = extend_sampled_map(C_ST, ops_target, ops_source, vertices_target, vertices_source, samples_target, samples_source, position_source)
+    p2p_ST = extend_sampled_map(C_ST.T, ops_source, ops_target, vertices_source, vertices_target, samples_source, samples_target, position_target)
+    return p2p_TS, p2p_ST, C_ST
+
+
+def extend_sampled_map(
+    C_AB: np.ndarray,
+    ops_from: SpectralOperators,
+    ops_to: SpectralOperators,
+    vertices_from: np.ndarray,
+    vertices_to: np.ndarray,
+    samples_from: np.ndarray,
+    samples_to: np.ndarray,
+    sampled_map: np.ndarray,
+    *,
+    n_cells: int = 8,
+) -> np.ndarray:
+    """Full point map (n_from,) into mesh 'to' from a map known on samples, without an all-pairs query.
+
+    ``C_AB`` (k_from, k_to) is the functional map whose pullback relation defines the map
+    (``evecs_from @ C_AB ~ evecs_to[p2p]``); ``sampled_map`` (len(samples_from),) gives, for each sample of 'from',
+    a position into ``samples_to``. Every vertex belongs to the cell of its nearest sample (3D); a vertex of 'from'
+    is matched, by spectral nearest neighbour, among the vertices of 'to' in the ``n_cells`` cells nearest to the
+    match of its own cell's sample. Cost ~ n_from * n_cells * n_to / len(samples_to), linear in the mesh size.
+    """
+    from scipy.spatial import cKDTree
+
+    k_from, k_to = C_AB.shape
+    query = ops_from.evecs[:, :k_from] @ C_AB  # (n_from, k_to)
+    database = ops_to.evecs[:, :k_to]
+    cell_from = cKDTree(vertices_from[samples_from]).query(vertices_from)[1]
+    tree_to = cKDTree(vertices_to[samples_to])
+    cell_to = tree_to.query(vertices_to)[1]
+    n_cells = min(n_cells, len(samples_to))
+    neighbour_cells = tree_to.query(vertices_to[samples_to[sampled_map]], k=n_cells)[1].reshape(len(samples_from), n_cells)
+    order_to = np.argsort(cell_to, kind="stable")
+    starts_to = np.searchsorted(cell_to[order_to], np.arange(len(samples_to) + 1))
+    order_from = np.argsort(cell_from, kind="stable")
+    starts_from = np.searchsorted(cell_from[order_from], np.arange(len(samples_from) + 1))
+    database_sq = np.einsum("ij,ij->i", database, database)
+    result = np.empty(ops_from.n_vertices, dtype=np.int64)
+    for cell in range(len(samples_from)):
+        rows = order_from[starts_from[cell] : starts_from[cell + 1]]
+        if len(rows) == 0:
+            continue
+        candidates = np.concatenate([order_to[starts_to[c] : starts_to[c + 1]] for c in neighbour_cells[cell]])
+        scores = database_sq[candidates][None, :] - 2.0 * (query[rows] @ database[candidates].T)
+        result[rows] = candidates[scores.argmin(axis=1)]
+    return result
