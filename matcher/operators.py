@@ -26,7 +26,7 @@ import scipy.sparse.linalg as spla
 
 from matcher import cache
 
-OPERATORS_VERSION = 1
+OPERATORS_VERSION = 2
 DEFAULT_K = 128
 DEFAULT_K_CONN = 30
 
@@ -150,16 +150,22 @@ def generalized_eigenpairs(operator: sp.spmatrix, mass: np.ndarray, k: int) -> t
     Hermitian, PSD) by shift-invert Lanczos. Returns (k,) ascending eigenvalues and (n, k) M-orthonormal vectors.
     Real eigenvectors get a deterministic sign (largest-magnitude entry positive).
 
-    Limitation: on a perfectly symmetric mesh with exactly repeated eigenvalues (an icosphere) Lanczos can miss
-    a copy of a repeated eigenvalue; scanned and remeshed shapes have no exact repeats."""
+    A few more than k pairs are computed and the extra dropped: on a perfectly symmetric mesh (an icosphere,
+    eigenvalues repeated exactly) Lanczos asked for exactly k can miss a copy of a repeated eigenvalue."""
     mass_matrix = sp.diags(mass)
     shift = -1e-6 * float(abs(operator.diagonal()).mean() / mass.mean())
-    factor = spla.splu((operator - shift * mass_matrix).tocsc())
+    # minimum-degree ordering on A^T + A with symmetric pivoting: far less fill than the default COLAMD on
+    # these structurally symmetric matrices (about 40 % faster solves at 50k vertices)
+    factor = spla.splu(
+        (operator - shift * mass_matrix).tocsc(), permc_spec="MMD_AT_PLUS_A", options=dict(SymmetricMode=True)
+    )
     shifted_inverse = spla.LinearOperator(operator.shape, matvec=factor.solve, dtype=operator.dtype)
     rng = np.random.default_rng(0)
     start = rng.standard_normal(operator.shape[0]).astype(operator.dtype)
+    # a few more than k: Lanczos then also catches the copies of repeated eigenvalues near the k-th
+    wanted = min(k + 8, operator.shape[0] - 2)
     evals, evecs = spla.eigsh(
-        operator, k=k, M=mass_matrix, sigma=shift, which="LM", OPinv=shifted_inverse, v0=start, tol=1e-8
+        operator, k=wanted, M=mass_matrix, sigma=shift, which="LM", OPinv=shifted_inverse, v0=start, tol=1e-8
     )
     # Rayleigh-Ritz in the found subspace: exact M-orthonormality also inside degenerate eigenspaces
     # (ARPACK's complex path does not orthogonalise them).
@@ -168,8 +174,8 @@ def generalized_eigenpairs(operator: sp.spmatrix, mass: np.ndarray, k: int) -> t
     evals, rotation = scipy.linalg.eigh(
         0.5 * (reduced_operator + reduced_operator.conj().T), 0.5 * (reduced_mass + reduced_mass.conj().T)
     )
-    evals = np.maximum(evals.real, 0.0)
-    evecs = evecs @ rotation
+    evals = np.maximum(evals.real[:k], 0.0)
+    evecs = evecs @ rotation[:, :k]
     if not np.iscomplexobj(evecs):
         peak = np.abs(evecs).argmax(axis=0)
         evecs = evecs * np.sign(evecs[peak, np.arange(k)])[None, :]

@@ -111,11 +111,9 @@ def test_sphere_connection_laplacian_spectrum(sphere):
 
 @pytest.mark.parametrize("which, k", [("laplacian", 30), ("connection", 20)])
 def test_eigenpairs_agree_with_a_dense_solver(which, k):
-    """The sparse solver returns exactly the k smallest eigenpairs of the dense problem. The mesh is a slightly
-    jittered sphere: its eigenvalues are nearly repeated (clusters of 3, 5, 7). Exactly repeated eigenvalues
-    (a perfectly symmetric icosphere) are a documented limitation of the Lanczos solver: it can miss a copy."""
+    """The sparse solver returns exactly the k smallest eigenpairs of the dense problem, also on an icosphere
+    whose icosahedral symmetry repeats eigenvalues exactly (up to 5 copies)."""
     vertices, faces = unit_area_sphere(2)
-    vertices = vertices * np.random.default_rng(3).uniform(0.98, 1.02, size=(len(vertices), 1))
     ops = compute_operators(vertices, faces, k=k, k_conn=k, use_cache=False)
     if which == "laplacian":
         matrix, found = ops.stiffness, ops.evals
