@@ -102,7 +102,7 @@ class MeshReport:
     ``problems``: why the mesh would be refused (empty when it loads); ``repairs``: the warnings loading gives.
     """
 
-    path: Path
+    path: Path | None = None
     n_vertices: int = 0
     n_faces: int = 0
     n_triangles: int = 0
@@ -190,17 +190,13 @@ def mesh_from_arrays(vertices, faces, *, name: str = "mesh", min_vertices: int =
 def inspect_mesh(path, *, min_vertices: int = DEFAULT_MIN_VERTICES) -> MeshReport:
     """Report on a mesh file without loading it for matching; never raises for a bad or missing file."""
     path = Path(path)
-    report = MeshReport(path=path)
     try:
         polygons = read_polygons(path)
     except UnreadableMeshFile as err:
-        report.problems.append(str(err))
-        return report
+        return MeshReport(path=path, problems=[str(err)])
     findings = _analyse(polygons, min_vertices)
-    for report_field in fields(MeshReport):
-        if report_field.name != "path":
-            setattr(report, report_field.name, getattr(findings, report_field.name))
-    return report
+    counts = {name.name: getattr(findings, name.name) for name in fields(MeshReport) if name.name != "path"}
+    return MeshReport(path=path, **counts)
 
 
 def _mesh_or_error(findings: _Findings, polygons: Polygons, *, name: str, label: str, path: Path | None) -> Mesh:
@@ -227,25 +223,11 @@ def _mesh_or_error(findings: _Findings, polygons: Polygons, *, name: str, label:
 # --------------------------------------------------------------------------------------------------
 
 
-@dataclass
-class _Findings:
-    """Everything learnt about a mesh; the internal arrays are set only when there are no problems."""
+@dataclass(eq=False)
+class _Findings(MeshReport):
+    """Everything learnt about a mesh: the report's counts plus, only when there are no problems, the
+    internal arrays."""
 
-    n_vertices: int = 0
-    n_faces: int = 0
-    n_triangles: int = 0
-    n_components: int = 0
-    n_boundary_edges: int = 0
-    n_boundary_loops: int = 0
-    non_manifold_edges: int = 0
-    non_manifold_vertices: int = 0
-    degenerate_faces: int = 0
-    duplicate_faces: int = 0
-    unreferenced_vertices: int = 0
-    surface_area: float = 0.0
-    bounding_box: np.ndarray | None = None
-    problems: list[str] = field(default_factory=list)
-    repairs: list[str] = field(default_factory=list)
     input_faces: np.ndarray | None = None  # (m_input, 3) user triangles
     internal_vertices: np.ndarray | None = None  # (n, 3) normalised
     internal_faces: np.ndarray | None = None  # (m, 3)
