@@ -26,10 +26,11 @@ def solve_functional_map(
     *,
     mu: float = 1e-3,
     regulariser: str = "resolvent",
+    ridge: float = 0.0,
 ) -> np.ndarray:
     """C_ST (k_T, k_S) from descriptor coefficients ``coeffs_source`` (k_S, d) = Phi_S^T M_S F_S and
     ``coeffs_target`` (k_T, d), with the eigenvalues (k_S,), (k_T,) for the commutativity regulariser."""
-    return _solve(coeffs_source, coeffs_target, evals_source, evals_target, mu, regulariser).real
+    return _solve(coeffs_source, coeffs_target, evals_source, evals_target, mu, regulariser, ridge).real
 
 
 def solve_complex_functional_map(
@@ -40,15 +41,16 @@ def solve_complex_functional_map(
     *,
     mu: float = 1e-3,
     regulariser: str = "resolvent",
+    ridge: float = 0.0,
 ) -> np.ndarray:
     """Q_ST (kc_T, kc_S), complex, ``Q = argmin ||Q B_S - B_T||^2 + mu reg`` from the complex coefficients of the
     features' gradient fields, ``grad_coeffs_source`` B_S (kc_S, d) and ``grad_coeffs_target`` B_T (kc_T, d)."""
-    return _solve(grad_coeffs_source, grad_coeffs_target, conn_evals_source, conn_evals_target, mu, regulariser)
+    return _solve(grad_coeffs_source, grad_coeffs_target, conn_evals_source, conn_evals_target, mu, regulariser, ridge)
 
 
-def _solve(coeffs_source, coeffs_target, evals_source, evals_target, mu, regulariser) -> np.ndarray:
+def _solve(coeffs_source, coeffs_target, evals_source, evals_target, mu, regulariser, ridge) -> np.ndarray:
     as_tensor = lambda array: torch.from_numpy(np.ascontiguousarray(array))  # noqa: E731
     mask = fmap_torch.commutativity_mask(as_tensor(np.asarray(evals_source, np.float64)), as_tensor(np.asarray(evals_target, np.float64)), regulariser)
     with torch.no_grad():
-        solution = fmap_torch.solve_regularised_map(as_tensor(coeffs_source), as_tensor(coeffs_target), mask, mu)
+        solution = fmap_torch.solve_regularised_map(as_tensor(coeffs_source), as_tensor(coeffs_target), mask, mu, ridge)
     return solution.numpy()

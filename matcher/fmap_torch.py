@@ -58,16 +58,21 @@ def commutativity_mask(evals_source: torch.Tensor, evals_target: torch.Tensor, r
 
 
 def solve_regularised_map(coeffs_source: torch.Tensor, coeffs_target: torch.Tensor, mask: torch.Tensor,
-                          mu: float) -> torch.Tensor:
+                          mu: float, ridge: float = 0.0) -> torch.Tensor:
     """``X = argmin ||X D_S - D_T||^2 + mu sum_ij mask_ij |X_ij|^2``, real or complex.
 
     ``coeffs_source`` D_S ``(k_S, d)``, ``coeffs_target`` D_T ``(k_T, d)``, ``mask`` ``(k_T, k_S)``
-    -> X ``(k_T, k_S)``. Row i solves ``(G + mu diag(mask_i)) x_i^H = D_S d_T,i^H`` with the Hermitian
-    Gram matrix ``G = D_S D_S^H``; all rows in one batched ``torch.linalg.solve``.
+    -> X ``(k_T, k_S)``. Row i solves ``(G + mu diag(mask_i) + r I) x_i^H = D_S d_T,i^H`` with the Hermitian
+    Gram matrix ``G = D_S D_S^H``; all rows in one batched ``torch.linalg.solve``. ``ridge`` sets
+    ``r = ridge * mean(diag G)`` (a Tikhonov term relative to the feature scale, 0 = none): without it G is
+    near-singular when features barely project on some basis function, and training blows up.
     """
     gram = coeffs_source @ coeffs_source.conj().transpose(0, 1)                  # (k_S, k_S)
     rhs = coeffs_source @ coeffs_target.conj().transpose(0, 1)                   # (k_S, k_T) = D_S D_T^H
-    systems = gram[None, :, :] + torch.diag_embed(mu * mask.to(gram.dtype))     # (k_T, k_S, k_S)
+    penalty = mu * mask.to(gram.dtype)
+    if ridge > 0:
+        penalty = penalty + ridge * torch.diagonal(gram).real.mean().detach()
+    systems = gram[None, :, :] + torch.diag_embed(penalty)                       # (k_T, k_S, k_S)
     rows_conj = torch.linalg.solve(systems, rhs.transpose(0, 1)[:, :, None])    # (k_T, k_S, 1) = x_i^H
     return rows_conj[:, :, 0].conj().resolve_conj()
 
@@ -92,21 +97,21 @@ def gradient_coefficients(ops: OperatorTensors, features: torch.Tensor, k_conn: 
 
 def functional_map(ops_source: OperatorTensors, ops_target: OperatorTensors, features_source: torch.Tensor,
                    features_target: torch.Tensor, *, k: int, mu: float = 1e-3,
-                   regulariser: str = "resolvent") -> torch.Tensor:
+                   regulariser: str = "resolvent", ridge: float = 0.0) -> torch.Tensor:
     """``C_ST`` ``(k, k)`` from features ``(n_S, d)``, ``(n_T, d)``, as :func:`matcher.fmap.solve_functional_map`."""
     mask = commutativity_mask(ops_source.evals[:k], ops_target.evals[:k], regulariser)
     return solve_regularised_map(spectral_coefficients(ops_source, features_source, k),
-                                 spectral_coefficients(ops_target, features_target, k), mask, mu)
+                                 spectral_coefficients(ops_target, features_target, k), mask, mu, ridge)
 
 
 def complex_functional_map(ops_source: OperatorTensors, ops_target: OperatorTensors,
                            features_source: torch.Tensor, features_target: torch.Tensor, *, k_conn: int,
-                           mu: float = 1e-3, regulariser: str = "resolvent") -> torch.Tensor:
+                           mu: float = 1e-3, regulariser: str = "resolvent", ridge: float = 0.0) -> torch.Tensor:
     """``Q_ST`` ``(k_conn, k_conn)`` complex from the gradient fields of the features, as
     :func:`matcher.fmap.solve_complex_functional_map`."""
     mask = commutativity_mask(ops_source.conn_evals[:k_conn], ops_target.conn_evals[:k_conn], regulariser)
     return solve_regularised_map(gradient_coefficients(ops_source, features_source, k_conn),
-                                 gradient_coefficients(ops_target, features_target, k_conn), mask, mu)
+                                 gradient_coefficients(ops_target, features_target, k_conn), mask, mu, ridge)
 
 
 # ------------------------------------------------------------------------------------------ losses
@@ -121,6 +126,7 @@ class LossSettings:
     k_conn: int = 20
     mu: float = 1e-3
     mu_complex: float = 1e-3
+    ridge: float = 0.0
     regulariser: str = "resolvent"
     coupling_temperature: float = 0.07
     coupling_samples: int = 500
@@ -133,6 +139,7 @@ class LossSettings:
             raise ValueError(f"unknown loss name(s) {sorted(unknown)}; known: {', '.join(LOSS_NAMES)}")
         return cls(weights=weights, k_fmap=int(config["k_fmap"]), k_conn=int(config["k_conn"]),
                    mu=float(config["fmap_mu"]), mu_complex=float(config["complex_fmap_mu"]),
+                   ridge=float(config.get("fmap_ridge", 0.0)),
                    regulariser=str(config["fmap_regulariser"]),
                    coupling_temperature=float(config["coupling_temperature"]),
                    coupling_samples=int(config["coupling_samples"]))
@@ -183,7 +190,7 @@ def unsupervised_losses(ops_source: OperatorTensors, ops_target: OperatorTensors
     if not enabled:
         raise ValueError("all loss weights are zero: nothing to train")
     k = settings.k_fmap
-    common = dict(k=k, mu=settings.mu, regulariser=settings.regulariser)
+    common = dict(k=k, mu=settings.mu, regulariser=settings.regulariser, ridge=settings.ridge)
     c_st = functional_map(ops_source, ops_target, features_source, features_target, **common)
     c_ts = functional_map(ops_target, ops_source, features_target, features_source, **common)
     losses: dict[str, torch.Tensor] = {}
@@ -198,7 +205,8 @@ def unsupervised_losses(ops_source: OperatorTensors, ops_target: OperatorTensors
         losses["lap"] = (_squared_norm(c_st * evals_s[None, :] - evals_t[:, None] * c_st)
                          + _squared_norm(c_ts * evals_t[None, :] - evals_s[:, None] * c_ts))
     if "q_ort" in enabled:
-        complex_common = dict(k_conn=settings.k_conn, mu=settings.mu_complex, regulariser=settings.regulariser)
+        complex_common = dict(k_conn=settings.k_conn, mu=settings.mu_complex, regulariser=settings.regulariser,
+                              ridge=settings.ridge)
         q_st = complex_functional_map(ops_source, ops_target, features_source, features_target, **complex_common)
         q_ts = complex_functional_map(ops_target, ops_source, features_target, features_source, **complex_common)
         losses["q_ort"] = _identity_defect(q_st) + _identity_defect(q_ts)

@@ -146,16 +146,18 @@ def match(
     timings["operators"] = time.perf_counter() - started
 
     started = stage("features", 0.45)
-    features_source, features_target, feature_source, trained_mu = _features(
+    features_source, features_target, feature_source, map_settings = _features(
         source_mesh, ops_source, target_mesh, ops_target, opts, notes, should_stop
     )
     timings["features"] = time.perf_counter() - started
 
     started = stage("functional maps", 0.6)
     k_init = min(opts.k_init, ops_source.k, ops_target.k)
-    mu_c, mu_q = (opts.mu, opts.mu) if opts.mu is not None else trained_mu
-    C_ST, C_TS = _functional_maps(features_source, features_target, ops_source, ops_target, k_init, mu_c)
-    Q_ST, Q_TS = _complex_functional_maps(features_source, features_target, ops_source, ops_target, opts.k_conn, mu_q)
+    mu_c, mu_q, ridge = map_settings
+    if opts.mu is not None:
+        mu_c = mu_q = opts.mu
+    C_ST, C_TS = _functional_maps(features_source, features_target, ops_source, ops_target, k_init, mu_c, ridge)
+    Q_ST, Q_TS = _complex_functional_maps(features_source, features_target, ops_source, ops_target, opts.k_conn, mu_q, ridge)
     timings["functional maps"] = time.perf_counter() - started
 
     if opts.refine:
@@ -217,8 +219,8 @@ def to_user_numbering(p2p_internal: np.ndarray, from_mesh: Mesh, to_mesh: Mesh) 
 
 
 def _features(source_mesh, ops_source, target_mesh, ops_target, opts, notes, should_stop):
-    """Per-vertex features (n_S, d), (n_T, d), the name of the source actually used, and the (mu_C, mu_Q)
-    that suit them."""
+    """Per-vertex features (n_S, d), (n_T, d), the name of the source actually used, and the map-layer
+    settings (mu_C, mu_Q, ridge) that suit them (for learned features: those they were trained with)."""
     if opts.features == "learned":
         try:
             from matcher import learned
@@ -238,34 +240,35 @@ def _features(source_mesh, ops_source, target_mesh, ops_target, opts, notes, sho
                 features_source = extractor.features(source_mesh.vertices, ops_source)
                 features_target = extractor.features(target_mesh.vertices, ops_target)
             trained_mu = (float(extractor.config["fmap_mu"]), float(extractor.config["complex_fmap_mu"]))
-            return np.asarray(features_source, np.float64), np.asarray(features_target, np.float64), "learned", trained_mu
+            map_settings = (*trained_mu, float(extractor.config.get("fmap_ridge", 0.0)))
+            return np.asarray(features_source, np.float64), np.asarray(features_target, np.float64), "learned", map_settings
     elif opts.adapt_steps > 0:
         notes.append("adapt_steps ignored: test-time adaptation needs learned features")
     return (
         descriptors.wks(ops_source.evals, ops_source.evecs, ops_source.mass),
         descriptors.wks(ops_target.evals, ops_target.evecs, ops_target.mass),
         "descriptors",
-        (DESCRIPTOR_MU, DESCRIPTOR_MU),
+        (DESCRIPTOR_MU, DESCRIPTOR_MU, 0.0),
     )
 
 
-def _functional_maps(features_source, features_target, ops_source, ops_target, k, mu):
+def _functional_maps(features_source, features_target, ops_source, ops_target, k, mu, ridge):
     """C_ST (k, k) and C_TS (k, k) from the features' spectral coefficients."""
     coeffs_source = ops_source.spectral_coefficients(features_source, k)
     coeffs_target = ops_target.spectral_coefficients(features_target, k)
     evals_source, evals_target = ops_source.evals[:k], ops_target.evals[:k]
-    C_ST = fmap.solve_functional_map(coeffs_source, coeffs_target, evals_source, evals_target, mu=mu)
-    C_TS = fmap.solve_functional_map(coeffs_target, coeffs_source, evals_target, evals_source, mu=mu)
+    C_ST = fmap.solve_functional_map(coeffs_source, coeffs_target, evals_source, evals_target, mu=mu, ridge=ridge)
+    C_TS = fmap.solve_functional_map(coeffs_target, coeffs_source, evals_target, evals_source, mu=mu, ridge=ridge)
     return C_ST, C_TS
 
 
-def _complex_functional_maps(features_source, features_target, ops_source, ops_target, k_conn, mu):
+def _complex_functional_maps(features_source, features_target, ops_source, ops_target, k_conn, mu, ridge):
     """Q_ST (kc, kc) and Q_TS from the complex spectral coefficients of the features' gradient fields."""
     grads_source = ops_source.gradient_coefficients(features_source, k_conn)
     grads_target = ops_target.gradient_coefficients(features_target, k_conn)
     evals_source, evals_target = ops_source.conn_evals[:k_conn], ops_target.conn_evals[:k_conn]
-    Q_ST = fmap.solve_complex_functional_map(grads_source, grads_target, evals_source, evals_target, mu=mu)
-    Q_TS = fmap.solve_complex_functional_map(grads_target, grads_source, evals_target, evals_source, mu=mu)
+    Q_ST = fmap.solve_complex_functional_map(grads_source, grads_target, evals_source, evals_target, mu=mu, ridge=ridge)
+    Q_TS = fmap.solve_complex_functional_map(grads_target, grads_source, evals_target, evals_source, mu=mu, ridge=ridge)
     return Q_ST, Q_TS
 
 

@@ -332,3 +332,18 @@ def test_features_warn_about_missing_eigenpairs(saved_model, pair_operators):
     truncated = dataclasses.replace(ops, evals=ops.evals[:20], evecs=ops.evecs[:, :20])
     with pytest.warns(RuntimeWarning, match="eigenpairs"):
         assert extractor.features(mesh.vertices, truncated).shape[0] == len(mesh.vertices)
+
+
+def test_ridge_adds_a_relative_tikhonov_term():
+    """ridge r: every row solves (G + mu diag(mask_i) + r mean(diag G) I) x = ...; checked row by row."""
+    rng = np.random.default_rng(5)
+    coeffs_s, coeffs_t = rng.standard_normal((10, 25)), rng.standard_normal((10, 25))
+    evals_s, evals_t = np.sort(rng.uniform(0, 50, 10)), np.sort(rng.uniform(0, 60, 10))
+    mask = commutativity_mask(torch.tensor(evals_s), torch.tensor(evals_t), "resolvent").numpy()
+    ridge, mu = 0.05, 1e-3
+    scale = np.mean(np.diag(coeffs_s @ coeffs_s.T))
+    expected = _row_by_row_reference(coeffs_s, coeffs_t, mask + ridge * scale / mu, mu)
+    got = solve_regularised_map(torch.tensor(coeffs_s), torch.tensor(coeffs_t), torch.tensor(mask), mu, ridge)
+    np.testing.assert_allclose(got.numpy(), expected, rtol=1e-8, atol=1e-9)
+    plain = solve_regularised_map(torch.tensor(coeffs_s), torch.tensor(coeffs_t), torch.tensor(mask), mu)
+    assert np.linalg.norm(got.numpy()) < np.linalg.norm(plain.numpy())  # the ridge shrinks the map
