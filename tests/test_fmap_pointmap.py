@@ -308,31 +308,6 @@ def test_induced_fmap_of_the_identity_map_is_the_identity(creature):
     np.testing.assert_allclose(C, np.eye(40), atol=1e-10)
 
 
-def test_orientation_aware_recovery_on_isometric_copies_is_exact(blob, moved_blob):
-    """Frame rotations and eigenvector phases differ between the copies; the frame-invariant field products
-    ignore them, so C and Q fitted from descriptors give back the exact correspondence."""
-    ops_source, ops_target = blob[2], moved_blob.ops
-    features_source, features_target = wks_of(ops_source), wks_of(ops_target)
-    C = fmap.solve_functional_map(
-        ops_source.spectral_coefficients(features_source, 30), ops_target.spectral_coefficients(features_target, 30),
-        ops_source.evals[:30], ops_target.evals[:30],
-    )
-    Q = fmap.solve_complex_functional_map(
-        ops_source.gradient_coefficients(features_source, 20), ops_target.gradient_coefficients(features_target, 20),
-        ops_source.conn_evals[:20], ops_target.conn_evals[:20],
-    )
-    found = pointmap.orientation_aware_pointmap(C, Q, ops_source, ops_target)
-    assert (found == moved_blob.p2p_TS).mean() > 0.99
-
-
-def flip_rate_and_error(p2p_TS, copy, geodesics, symmetry) -> tuple[float, float]:
-    """Fraction of target vertices matched nearer to the mirror image of their truth than to their truth,
-    and the mean geodesic error (unit-area units)."""
-    error = geodesics[p2p_TS, copy.p2p_TS]
-    mirrored_error = geodesics[p2p_TS, symmetry[copy.p2p_TS]]
-    return float((mirrored_error < error).mean()), float(error.mean())
-
-
 def descriptor_maps(ops_source, ops_target) -> tuple[np.ndarray, np.ndarray]:
     """C_ST (30, 30) and Q_ST (20, 20) from WKS descriptors."""
     features_source, features_target = wks_of(ops_source), wks_of(ops_target)
@@ -345,6 +320,23 @@ def descriptor_maps(ops_source, ops_target) -> tuple[np.ndarray, np.ndarray]:
         ops_source.conn_evals[:20], ops_target.conn_evals[:20],
     )
     return C, Q
+
+
+def test_orientation_aware_recovery_on_isometric_copies_is_exact(blob, moved_blob):
+    """Frame rotations and eigenvector phases differ between the copies; the frame-invariant field products
+    ignore them, so C and Q fitted from descriptors give back the exact correspondence."""
+    ops_source, ops_target = blob[2], moved_blob.ops
+    C, Q = descriptor_maps(ops_source, ops_target)
+    found = pointmap.orientation_aware_pointmap(C, Q, ops_source, ops_target)
+    assert (found == moved_blob.p2p_TS).mean() > 0.99
+
+
+def flip_rate_and_error(p2p_TS, copy, geodesics, symmetry) -> tuple[float, float]:
+    """Fraction of target vertices matched nearer to the mirror image of their truth than to their truth,
+    and the mean geodesic error (unit-area units)."""
+    error = geodesics[p2p_TS, copy.p2p_TS]
+    mirrored_error = geodesics[p2p_TS, symmetry[copy.p2p_TS]]
+    return float((mirrored_error < error).mean()), float(error.mean())
 
 
 def test_orientation_aware_recovery_resolves_the_symmetry_better_than_C_alone(creature_rest_pose, creature, posed_creature, creature_geodesics):
