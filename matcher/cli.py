@@ -128,6 +128,8 @@ def _add_match_options(parser: argparse.ArgumentParser) -> None:
                         help="point-map recovery: orientation-aware C+Q (default) or C only")
     parser.add_argument("--adapt", type=_integer_at_least(0), default=None, metavar="N",
                         help="test-time adaptation steps of the learned features (default 0)")
+    parser.add_argument("--weights", default=None, metavar="PT",
+                        help="DiffusionNet weights file to use instead of the bundled one (with its .json and .sha256)")
     parser.add_argument("--k", type=_integer_at_least(2), default=None, metavar="K",
                         help="Laplace-Beltrami eigenpairs per mesh")
     parser.add_argument("--force", action="store_true", help="overwrite existing output files")
@@ -211,6 +213,7 @@ def _match_options(args: argparse.Namespace) -> dict:
         "refine": args.refine,
         "adapt_steps": args.adapt,
         "k": args.k,
+        "weights": args.weights,
     }
     options = {name: value for name, value in options.items() if value is not None}
     if args.k is not None:

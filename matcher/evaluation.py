@@ -431,6 +431,7 @@ def register_cli(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--no-refine", dest="refine", action="store_false", default=None)
     parser.add_argument("--recovery", choices=("cq", "c"), default=None)
     parser.add_argument("--adapt", type=int, default=None, metavar="N", help="test-time adaptation steps")
+    parser.add_argument("--weights", default=None, metavar="PT", help="DiffusionNet weights file instead of the bundled one")
     parser.set_defaults(func=_run_cli)
 
 
@@ -451,6 +452,7 @@ def _run_cli(args: argparse.Namespace) -> int:
         "refine": args.refine,
         "recovery": args.recovery,
         "adapt_steps": args.adapt,
+        "weights": args.weights,
     }
     options = {name: value for name, value in options.items() if value is not None}
     out_dir = args.out if args.out is not None else Path("runs") / "evaluate" / spec.name

@@ -41,7 +41,7 @@ INPUT_KINDS = ("wks", "hks", "xyz")
 DEFAULT_ADAPT_LR = 1e-4
 
 
-class WeightsUnavailable(RuntimeError):
+class WeightsUnavailable(ValueError):
     """The bundled weights are missing, corrupt (checksum mismatch) or do not fit their config."""
 
 

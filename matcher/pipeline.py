@@ -43,6 +43,10 @@ class MatchOptions:
         FAUST_r/SMAL_r training pairs). q_weight: weight of the Q (orientation) term in the point-map
         recovery and the refinement.
     compare_c_only: also compute the C-only map (``Correspondence.c_only_source_to_target``).
+    weights: path of a DiffusionNet weights file (``train ... --export --export-path P`` writes one, with its
+        ``.json`` config and ``.sha256`` beside it) to use instead of the bundled weights. Unlike the bundled
+        weights, an explicitly named file that cannot be loaded is an error (``WeightsUnavailable``), not a
+        fallback to WKS.
     """
 
     features: str = "learned"
@@ -56,6 +60,7 @@ class MatchOptions:
     mu: float | None = None
     q_weight: float = 1.0
     compare_c_only: bool = False
+    weights: str | None = None
 
     def __post_init__(self):
         if self.features not in ("learned", "descriptors"):
@@ -225,8 +230,10 @@ def _features(source_mesh, ops_source, target_mesh, ops_target, opts, notes, sho
         try:
             from matcher import learned
 
-            extractor = learned.load_bundled_model()
+            extractor = learned.load_bundled_model(opts.weights) if opts.weights else learned.load_bundled_model()
         except Exception as error:  # missing torch weights, checksum mismatch, ...: tell, never silently
+            if opts.weights:
+                raise
             message = f"learned features unavailable ({error}); using WKS descriptors instead"
             warnings.warn(message, RuntimeWarning, stacklevel=3)
             notes.append(message)

@@ -347,3 +347,33 @@ def test_ridge_adds_a_relative_tikhonov_term():
     np.testing.assert_allclose(got.numpy(), expected, rtol=1e-8, atol=1e-9)
     plain = solve_regularised_map(torch.tensor(coeffs_s), torch.tensor(coeffs_t), torch.tensor(mask), mu)
     assert np.linalg.norm(got.numpy()) < np.linalg.norm(plain.numpy())  # the ridge shrinks the map
+
+
+def test_match_uses_an_explicit_weights_file_and_refuses_a_bad_one(saved_model, pair_operators, tmp_path):
+    from matcher.pipeline import match
+
+    source, target = pair_operators[0]
+    result = match(source, target, weights=str(saved_model), refine=False, k=40, k_init=12, k_conn=8)
+    assert result.feature_source == "learned" and not result.warnings
+    assert result.source_to_target.shape == (len(source.input_vertices),)
+    # a named file is what the user asked for: no silent fallback to WKS
+    with pytest.raises(WeightsUnavailable, match="missing"):
+        match(source, target, weights=str(tmp_path / "absent.pt"), refine=False, k=40, k_init=12)
+
+
+def test_cli_reports_an_unusable_weights_file_in_one_line(pair_operators, tmp_path, capsys):
+    from matcher.cli import main
+
+    paths = []
+    for index, mesh in enumerate(pair_operators[0]):
+        paths.append(tmp_path / f"mesh{index}.off")
+        rows = [f"OFF\n{len(mesh.input_vertices)} {len(mesh.input_faces)} 0"]
+        rows += [" ".join(map(repr, v)) for v in mesh.input_vertices.tolist()]
+        rows += ["3 " + " ".join(map(str, f)) for f in mesh.input_faces.tolist()]
+        paths[-1].write_text("\n".join(rows) + "\n")
+    code = main(["match", str(paths[0]), str(paths[1]), "-o", str(tmp_path / "map.txt"),
+                 "--weights", str(tmp_path / "absent.pt"), "--quiet"])
+    assert code == 2
+    error = capsys.readouterr().err.strip().splitlines()
+    assert len(error) == 1 and "absent.pt" in error[0] and "missing" in error[0]
+    assert not (tmp_path / "map.txt").exists()
