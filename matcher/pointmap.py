@@ -10,6 +10,7 @@ from __future__ import annotations
 from typing import Callable
 
 import numpy as np
+import scipy.linalg
 import torch
 
 from matcher.operators import SpectralOperators
@@ -130,11 +131,15 @@ def spread_samples(vertices: np.ndarray, n_samples: int) -> np.ndarray:
     if n_samples >= n:
         return np.arange(n)
     low, high = 0.0, float(np.ptp(vertices, axis=0).max()) or 1.0
+    offset = vertices - vertices.min(axis=0)
     chosen = np.arange(n)
     for _ in range(30):
         size = 0.5 * (low + high)
-        cells = np.floor((vertices - vertices.min(axis=0)) / size).astype(np.int64)
-        _, first = np.unique(cells, axis=0, return_index=True)
+        cells = np.floor(offset / size).astype(np.int64)
+        # one integer per cell (x-major, like a lexicographic sort of the rows), so np.unique runs on 1-D keys
+        span = cells.max(axis=0) + 1
+        keys = (cells[:, 0] * span[1] + cells[:, 1]) * span[2] + cells[:, 2]
+        _, first = np.unique(keys, return_index=True)
         if len(first) > n_samples:
             low = size
         else:
@@ -184,6 +189,7 @@ def zoomout(
     samples_target = spread_samples(vertices_target, n_samples)
     basis_source = ops_source.evecs[samples_source]
     basis_target = ops_target.evecs[samples_target]
+    fit_target, fit_source = _LeadingColumnsLeastSquares(basis_target), _LeadingColumnsLeastSquares(basis_source)
 
     def nearest(C_AB, basis_from, basis_to, fields, weight, rows_from, rows_to):
         """For each row of mesh 'from' (the target side of C_AB (k_from, k_to)), the nearest row of mesh 'to'."""
@@ -199,8 +205,8 @@ def zoomout(
     for index, k in enumerate(sizes):
         check_cancelled(should_stop, "refinement")
         # C_ST fitted to the target->source samples,  Phi_T[sT] C = Phi_S[map(sT)],  and to the other direction
-        from_ts = np.linalg.lstsq(basis_target[:, :k], basis_source[position_source, :k], rcond=None)[0]
-        from_st = np.linalg.lstsq(basis_source[:, :k], basis_target[position_target, :k], rcond=None)[0]
+        from_ts = fit_target.solve(k, basis_source[position_source, :k])
+        from_st = fit_source.solve(k, basis_target[position_target, :k])
         C_ST = 0.5 * (from_ts + from_st.T)
         if index + 1 < len(sizes):
             weight = q_weight * (1.0 - (index + 1) / (len(sizes) - 1))
@@ -214,6 +220,27 @@ def zoomout(
     p2p_TS = extend_sampled_map(C_ST, ops_target, ops_source, vertices_target, vertices_source, samples_target, samples_source, position_source)
     p2p_ST = extend_sampled_map(C_ST.T, ops_source, ops_target, vertices_source, vertices_target, samples_source, samples_target, position_target)
     return p2p_TS, p2p_ST, C_ST
+
+
+class _LeadingColumnsLeastSquares:
+    """Least-squares solves ``min ||A[:, :k] X - B||`` for any leading block of columns of one matrix A (m, K):
+    one QR of A serves every k, because the QR of A's first k columns is ``Q[:, :k] R[:k, :k]``. Falls back to
+    ``np.linalg.lstsq`` when A[:, :k] is (nearly) rank-deficient."""
+
+    def __init__(self, matrix: np.ndarray):
+        self.matrix = matrix
+        self.q, self.r = np.linalg.qr(matrix)
+        diagonal = np.abs(np.diag(self.r))
+        scale = max(float(diagonal.max(initial=0.0)), 1e-300)
+        # k is well conditioned while every leading diagonal entry of R stays clear of zero
+        small = np.flatnonzero(diagonal < 1e-8 * scale)
+        self.full_rank_up_to = int(small[0]) if len(small) else diagonal.shape[0]
+
+    def solve(self, k: int, rhs: np.ndarray) -> np.ndarray:
+        """X (k, d) for right-hand sides ``rhs`` (m, d)."""
+        if k > self.full_rank_up_to:
+            return np.linalg.lstsq(self.matrix[:, :k], rhs, rcond=None)[0]
+        return scipy.linalg.solve_triangular(self.r[:k, :k], self.q[:, :k].T @ rhs)
 
 
 def extend_sampled_map(

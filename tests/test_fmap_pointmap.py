@@ -434,3 +434,20 @@ def test_zoomout_can_be_cancelled(creature):
     with pytest.raises(MatchCancelled):
         pointmap.zoomout(*initial_maps(identity, identity, ops, ops, 20), ops, ops, vertices_source=vertices,
                          vertices_target=vertices, should_stop=lambda: True)
+
+
+def test_leading_column_least_squares_match_lstsq_for_every_size():
+    from matcher.pointmap import _LeadingColumnsLeastSquares
+
+    rng = np.random.default_rng(3)
+    matrix = rng.normal(size=(200, 40))
+    rhs = rng.normal(size=(200, 7))
+    solver = _LeadingColumnsLeastSquares(matrix)
+    for k in (1, 5, 17, 40):
+        np.testing.assert_allclose(solver.solve(k, rhs), np.linalg.lstsq(matrix[:, :k], rhs, rcond=None)[0], atol=1e-10)
+    # a repeated column makes the larger blocks rank-deficient: those fall back to lstsq (minimum-norm answer)
+    matrix[:, 30] = matrix[:, 2]
+    solver = _LeadingColumnsLeastSquares(matrix)
+    assert solver.full_rank_up_to == 30
+    np.testing.assert_allclose(solver.solve(35, rhs), np.linalg.lstsq(matrix[:, :35], rhs, rcond=None)[0], atol=1e-10)
+    np.testing.assert_allclose(solver.solve(30, rhs), np.linalg.lstsq(matrix[:, :30], rhs, rcond=None)[0], atol=1e-10)
