@@ -206,3 +206,32 @@ def test_learned_features_fall_back_to_descriptors_with_a_warning(meshes, monkey
     assert result.feature_source == "descriptors"
     assert any("weights file missing" in note for note in result.warnings)
     np.testing.assert_array_equal(result.source_to_target, match(*meshes, **FAST).source_to_target)
+
+
+def test_shipped_weights_match_the_bundled_sample_pair_better_than_wks():
+    """End to end with the weights in resources/weights (checksums verified on load): the learned match of the
+    sample pair is accurate, not a left-right flip, and beats the descriptor path (measured with the final
+    4000-step weights: 0.92 learned vs 3.74 WKS, error x100; the mirrored ground truth scores ~23)."""
+    from pathlib import Path
+
+    from matcher.correspondence_io import read_vts
+    from matcher.evaluation import pair_error
+    from matcher.geodesics import ground_truth_distances
+    from matcher.mesh import load_mesh
+
+    samples = Path(__file__).resolve().parents[1] / "resources" / "samples"
+    source, target = load_mesh(samples / "creature_a.off"), load_mesh(samples / "creature_b.off")
+    source_vts = read_vts(samples / "creature_a.vts", n_vertices=len(source.input_vertices))
+    mirrored_vts = read_vts(samples / "creature_a.sym.vts", n_vertices=len(source.input_vertices))
+    target_vts = read_vts(samples / "creature_b.vts", n_vertices=len(target.input_vertices))
+    distances = ground_truth_distances(target.input_vertices, target.input_faces, target_vts, use_cache=False)
+    area = surface_area(target.input_vertices, target.input_faces)
+
+    learned_result = match(source, target)
+    assert learned_result.feature_source == "learned" and not learned_result.warnings
+    error = pair_error(learned_result.source_to_target, source_vts, target_vts, distances, area)[0]
+    mirrored = pair_error(learned_result.source_to_target, mirrored_vts, target_vts, distances, area)[0]
+    wks_result = match(source, target, features="descriptors")
+    wks_error = pair_error(wks_result.source_to_target, source_vts, target_vts, distances, area)[0]
+    assert error < 0.02 and mirrored > 5 * error
+    assert error < wks_error
