@@ -1,11 +1,14 @@
 """Matcher speed and memory: per-stage wall times of ``matcher.match`` and the peak memory of each run.
 
     .venv/bin/python benchmarks/bench_match.py [--only 5k|50k] [--features descriptors|learned|both] [--threads N]
+                                               [--adapt N]
 
 Cases (each one runs in its own child process, so that its peak resident memory, ``ru_maxrss``, is its own):
   5k   the bundled sample pair resources/samples/creature_a.off (5000 vertices) -> creature_b.off (4800),
        cold (fresh empty operator cache) then warm (the same cache again, new process).
-       Targets: cold <= 3 s, warm <= 1 s.
+       Targets: cold <= 3 s, warm <= 1 s (learned features: cold <= 2 s, warm <= 0.5 s). With ``--adapt N``
+       (learned features only) a third, warm run adapts the features for N steps and the cost per step is
+       printed (its wall time minus the plain warm run's, divided by N).
   50k  a procedural creature pair of 50000 -> 48000 vertices (matcher.synthetic.make_creature_pair, written to
        .off files first; generating it is not timed), cold. Targets: <= 30 s and <= 4 GB.
 Times are those of ``match()`` (file loading included, Python and library imports excluded). Learned features
@@ -28,6 +31,7 @@ SAMPLES = ROOT / "resources" / "samples"
 GIB = 1024**3
 RESULT_PREFIX = "BENCH-RESULT "
 TARGETS_S = {("5k", "cold"): 3.0, ("5k", "warm"): 1.0, ("50k", "cold"): 30.0}
+LEARNED_TARGETS_S = {("5k", "cold"): 2.0, ("5k", "warm"): 0.5}
 MEMORY_TARGET_BYTES = {"50k": 4 * GIB}
 STAGES = ("load", "operators", "features", "functional maps", "point map", "refinement")
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
@@ -48,7 +52,7 @@ def _child(spec: dict) -> None:
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         started = time.perf_counter()
-        result = match(spec["source"], spec["target"], features=spec["features"])
+        result = match(spec["source"], spec["target"], features=spec["features"], adapt_steps=spec.get("adapt", 0))
         wall = time.perf_counter() - started
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     peak_bytes = peak if sys.platform == "darwin" else peak * 1024  # Linux reports KiB, macOS bytes
@@ -63,12 +67,12 @@ def _child(spec: dict) -> None:
     print(RESULT_PREFIX + json.dumps(report), flush=True)
 
 
-def run_case(source: Path, target: Path, features: str, cache_dir: Path, threads: int | None) -> dict:
-    """Run one match in a child process with ``CORRVIEW_CACHE=cache_dir``; its result dict."""
+def run_case(source: Path, target: Path, features: str, cache_dir: Path, threads: int | None, adapt: int = 0) -> dict:
+    """Run one match (``adapt`` adaptation steps) in a child process with ``CORRVIEW_CACHE=cache_dir``; its result dict."""
     env = dict(os.environ, CORRVIEW_CACHE=str(cache_dir), PYTHONPATH=str(ROOT))
     if threads:
         env.update({name: str(threads) for name in THREAD_VARIABLES})
-    spec = {"source": str(source), "target": str(target), "features": features, "threads": threads}
+    spec = {"source": str(source), "target": str(target), "features": features, "threads": threads, "adapt": adapt}
     process = subprocess.run([sys.executable, __file__, "--child", json.dumps(spec)], env=env,
                              capture_output=True, text=True)
     lines = [line for line in process.stdout.splitlines() if line.startswith(RESULT_PREFIX)]
@@ -85,7 +89,8 @@ def _verdict(value: float, limit: float | None) -> str:
 
 
 def print_result(size: str, cache_state: str, features: str, result: dict) -> None:
-    target_s = TARGETS_S.get((size, cache_state))
+    targets = LEARNED_TARGETS_S if result["feature_source"] == "learned" else TARGETS_S
+    target_s = targets.get((size, cache_state), TARGETS_S.get((size, cache_state)))
     memory_limit = MEMORY_TARGET_BYTES.get(size)
     used = result["feature_source"]
     label = features if used == features else f"{features} (fell back to {used})"
@@ -101,15 +106,22 @@ def print_result(size: str, cache_state: str, features: str, result: dict) -> No
     print(f"  peak resident memory (child process): {peak_gib:.2f} GiB{memory_text}")
 
 
-def bench_5k(feature_kinds: list[str], threads: int | None) -> None:
+def bench_5k(feature_kinds: list[str], threads: int | None, adapt: int = 0) -> None:
     source, target = SAMPLES / "creature_a.off", SAMPLES / "creature_b.off"
     if not (source.is_file() and target.is_file()):
         print(f"5k: sample pair missing ({source}); regenerate it with scripts/make_samples.py")
         return
     for features in feature_kinds:
         with tempfile.TemporaryDirectory(prefix="corrview-bench-cache-") as cache_dir:
+            results = {}
             for cache_state in ("cold", "warm"):
-                print_result("5k", cache_state, features, run_case(source, target, features, Path(cache_dir), threads))
+                results[cache_state] = run_case(source, target, features, Path(cache_dir), threads)
+                print_result("5k", cache_state, features, results[cache_state])
+            if adapt and features == "learned":
+                adapted = run_case(source, target, features, Path(cache_dir), threads, adapt=adapt)
+                print_result("5k", f"warm, --adapt {adapt}", features, adapted)
+                per_step = (adapted["wall_s"] - results["warm"]["wall_s"]) / adapt
+                print(f"  adaptation: {per_step:.3f} s per step ({adapt} steps, features stage {adapted['timings']['features']:.2f} s)")
 
 
 def _write_off(path: Path, vertices, faces) -> None:
@@ -144,6 +156,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--only", choices=("5k", "50k"), help="run one case only (default: both)")
     parser.add_argument("--features", choices=("descriptors", "learned", "both"), default="both")
     parser.add_argument("--threads", type=int, default=None, help="thread count for BLAS / OpenMP / torch in the children")
+    parser.add_argument("--adapt", type=int, default=0, metavar="N", help="also time N test-time adaptation steps (learned, 5k)")
     parser.add_argument("--child", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.child:
@@ -152,7 +165,7 @@ def main(argv: list[str] | None = None) -> int:
     feature_kinds = ["descriptors", "learned"] if args.features == "both" else [args.features]
     print(f"bench_match: python {sys.version.split()[0]}, {os.cpu_count()} CPUs, threads: {args.threads or 'default'}")
     if args.only in (None, "5k"):
-        bench_5k(feature_kinds, args.threads)
+        bench_5k(feature_kinds, args.threads, args.adapt)
     if args.only in (None, "50k"):
         bench_50k(feature_kinds, args.threads)
     return 0
