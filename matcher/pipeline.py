@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from matcher import descriptors, fmap, pointmap
 from matcher.mesh import Mesh, load_mesh
@@ -125,7 +126,16 @@ def match(
     ``progress(stage, fraction)`` is called along the way (fraction of the whole job in [0, 1]);
     ``should_stop()`` is checked between stages and inside long loops, and a True answer raises
     :class:`MatchCancelled`. Options: see :class:`MatchOptions`. Bad meshes raise ``MeshError``.
+
+    BLAS runs on one thread meanwhile (restored afterwards): the dense products here are small (ZoomOut works on
+    ~1000 samples) and OpenBLAS threads spinning beside torch's thread pool made a warm 5k match 2-3x slower on a
+    2-core machine; the two meshes' operators are computed in two threads instead.
     """
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _match(source, target, progress, should_stop, options)
+
+
+def _match(source, target, progress, should_stop, options) -> Correspondence:
     opts = MatchOptions.from_kwargs(**options)
     report = progress or (lambda stage, fraction: None)
     timings: dict[str, float] = {}
