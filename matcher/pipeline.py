@@ -26,6 +26,9 @@ __all__ = ["MatchOptions", "Correspondence", "MatchCancelled", "match", "operato
 
 
 DESCRIPTOR_MU = 1.0
+# weight of the Q block in the point-map recovery and ZoomOut, per feature source (see MatchOptions.q_weight)
+DESCRIPTOR_Q_WEIGHT = 1.0
+LEARNED_Q_WEIGHT = 0.3
 
 
 @dataclass(frozen=True)
@@ -42,7 +45,9 @@ class MatchOptions:
         the feature source: the values the bundled network was trained with (its config's fmap_mu and
         complex_fmap_mu) for learned features, DESCRIPTOR_MU for the unit-norm WKS columns (tuned on
         FAUST_r/SMAL_r training pairs). q_weight: weight of the Q (orientation) term in the point-map
-        recovery and the refinement.
+        recovery and the refinement; None picks LEARNED_Q_WEIGHT (0.3) for learned features and
+        DESCRIPTOR_Q_WEIGHT (1.0) for WKS. With the learned features, 0.3 kept every FAUST_r and TOSCA_r pair
+        unflipped and lowered the error on TOSCA_r and SCAPE_a (README, Accuracy).
     compare_c_only: also compute the C-only map (``Correspondence.c_only_source_to_target``).
     weights: path of a DiffusionNet weights file (``train ... --export --export-path P`` writes one, with its
         ``.json`` config and ``.sha256`` beside it) to use instead of the bundled weights. Unlike the bundled
@@ -59,7 +64,7 @@ class MatchOptions:
     k_conn: int = 20
     refine_k: int = DEFAULT_K
     mu: float | None = None
-    q_weight: float = 1.0
+    q_weight: float | None = None
     compare_c_only: bool = False
     weights: str | None = None
 
@@ -174,6 +179,9 @@ def _match(source, target, progress, should_stop, options) -> Correspondence:
     C_ST, C_TS = _functional_maps(features_source, features_target, ops_source, ops_target, k_init, mu_c, ridge)
     Q_ST, Q_TS = _complex_functional_maps(features_source, features_target, ops_source, ops_target, opts.k_conn, mu_q, ridge)
     timings["functional maps"] = time.perf_counter() - started
+    q_weight = opts.q_weight
+    if q_weight is None:
+        q_weight = LEARNED_Q_WEIGHT if feature_source == "learned" else DESCRIPTOR_Q_WEIGHT
 
     if opts.refine:
         # ZoomOut makes its own first point maps from C (and Q) on its samples
@@ -183,7 +191,7 @@ def _match(source, target, progress, should_stop, options) -> Correspondence:
             orientation = dict(
                 fields_TS=pointmap.field_embeddings(Q_ST, ops_source, ops_target),
                 fields_ST=pointmap.field_embeddings(Q_TS, ops_target, ops_source),
-                q_weight=opts.q_weight,
+                q_weight=q_weight,
             )
 
         def refine(lo, hi, fields):
@@ -200,10 +208,10 @@ def _match(source, target, progress, should_stop, options) -> Correspondence:
     else:
         started = stage("point map", 0.65)
         C_final = C_ST
-        p2p_TS, p2p_ST = _recover(opts.recovery, C_ST, C_TS, Q_ST, Q_TS, ops_source, ops_target, opts.q_weight)
+        p2p_TS, p2p_ST = _recover(opts.recovery, C_ST, C_TS, Q_ST, Q_TS, ops_source, ops_target, q_weight)
         c_only = None
         if opts.compare_c_only and opts.recovery != "c":
-            c_only = _recover("c", C_ST, C_TS, Q_ST, Q_TS, ops_source, ops_target, opts.q_weight)
+            c_only = _recover("c", C_ST, C_TS, Q_ST, Q_TS, ops_source, ops_target, q_weight)
         timings["point map"] = time.perf_counter() - started
 
     report("done", 1.0)
