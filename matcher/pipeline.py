@@ -166,22 +166,21 @@ def _match(source, target, progress, should_stop, options) -> Correspondence:
     timings["operators"] = time.perf_counter() - started
 
     started = stage("features", 0.45)
-    features_source, features_target, feature_source, map_settings = _features(
+    features_source, features_target, feature_source, feature_settings = _features(
         source_mesh, ops_source, target_mesh, ops_target, opts, notes, should_stop
     )
     timings["features"] = time.perf_counter() - started
 
     started = stage("functional maps", 0.6)
     k_init = min(opts.k_init, ops_source.k, ops_target.k)
-    mu_c, mu_q, ridge = map_settings
+    mu_c, mu_q, ridge, q_weight = feature_settings
     if opts.mu is not None:
         mu_c = mu_q = opts.mu
+    if opts.q_weight is not None:
+        q_weight = opts.q_weight
     C_ST, C_TS = _functional_maps(features_source, features_target, ops_source, ops_target, k_init, mu_c, ridge)
     Q_ST, Q_TS = _complex_functional_maps(features_source, features_target, ops_source, ops_target, opts.k_conn, mu_q, ridge)
     timings["functional maps"] = time.perf_counter() - started
-    q_weight = opts.q_weight
-    if q_weight is None:
-        q_weight = LEARNED_Q_WEIGHT if feature_source == "learned" else DESCRIPTOR_Q_WEIGHT
 
     if opts.refine:
         # ZoomOut makes its own first point maps from C (and Q) on its samples
@@ -242,13 +241,14 @@ def to_user_numbering(p2p_internal: np.ndarray, from_mesh: Mesh, to_mesh: Mesh) 
 
 
 def _features(source_mesh, ops_source, target_mesh, ops_target, opts, notes, should_stop):
-    """Per-vertex features (n_S, d), (n_T, d), the name of the source actually used, and the map-layer
-    settings (mu_C, mu_Q, ridge) that suit them (for learned features: those they were trained with)."""
+    """Per-vertex features (n_S, d), (n_T, d), the name of the source actually used, and the settings that
+    suit them: (mu_C, mu_Q, ridge) of the map layers (for learned features: those they were trained with) and the
+    Q weight of the point-map recovery."""
     if opts.features == "learned":
         try:
             from matcher import learned
 
-            extractor = learned.load_bundled_model(opts.weights) if opts.weights else learned.load_bundled_model()
+            extractor = learned.load_bundled_model(opts.weights or learned.DEFAULT_WEIGHTS)
         except Exception as error:  # missing torch weights, checksum mismatch, ...: tell, never silently
             if opts.weights:
                 raise
@@ -265,15 +265,15 @@ def _features(source_mesh, ops_source, target_mesh, ops_target, opts, notes, sho
                 features_source = extractor.features(source_mesh.vertices, ops_source)
                 features_target = extractor.features(target_mesh.vertices, ops_target)
             trained_mu = (float(extractor.config["fmap_mu"]), float(extractor.config["complex_fmap_mu"]))
-            map_settings = (*trained_mu, float(extractor.config.get("fmap_ridge", 0.0)))
-            return np.asarray(features_source, np.float64), np.asarray(features_target, np.float64), "learned", map_settings
+            feature_settings = (*trained_mu, float(extractor.config.get("fmap_ridge", 0.0)), LEARNED_Q_WEIGHT)
+            return np.asarray(features_source, np.float64), np.asarray(features_target, np.float64), "learned", feature_settings
     elif opts.adapt_steps > 0:
         notes.append("adapt_steps ignored: test-time adaptation needs learned features")
     return (
         descriptors.wks(ops_source.evals, ops_source.evecs, ops_source.mass),
         descriptors.wks(ops_target.evals, ops_target.evecs, ops_target.mass),
         "descriptors",
-        (DESCRIPTOR_MU, DESCRIPTOR_MU, 0.0),
+        (DESCRIPTOR_MU, DESCRIPTOR_MU, 0.0, DESCRIPTOR_Q_WEIGHT),
     )
 
 
