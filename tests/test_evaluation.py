@@ -14,6 +14,7 @@ import trimesh
 from matcher import evaluation, geodesics
 from matcher.evaluation import DATASETS, evaluate, get_dataset, pair_error
 from matcher.geodesics import SourceDistances, geodesic_distances, ground_truth_distances, surface_area
+from tests.meshfiles import write_off
 
 DATA_ROOT = Path(os.environ.get("CORRVIEW_DATA", Path(__file__).resolve().parents[1].parent / "shared" / "data"))
 
@@ -164,13 +165,6 @@ def test_get_dataset_is_case_insensitive_and_rejects_unknown_names():
     assert get_dataset("faust_r").name == "FAUST_r"
     with pytest.raises(ValueError, match="unknown dataset 'NOPE'"):
         get_dataset("NOPE")
-
-
-def write_off(path, vertices, faces):
-    lines = ["OFF", f"{len(vertices)} {len(faces)} 0"]
-    lines += [" ".join(f"{c:.9g}" for c in vertex) for vertex in vertices]
-    lines += ["3 " + " ".join(str(i) for i in face) for face in faces]
-    path.write_text("\n".join(lines) + "\n")
 
 
 def write_vts(path, vertex_ids):

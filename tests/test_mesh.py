@@ -10,6 +10,7 @@ import pytest
 import trimesh
 
 from matcher.mesh import MeshError, MeshReport, inspect_mesh, load_mesh, mesh_from_arrays
+from tests.meshfiles import write_off
 
 DATA = Path(os.environ.get("CORRVIEW_DATA", Path(__file__).resolve().parents[1].parent / "shared" / "data"))
 
@@ -85,14 +86,6 @@ def moebius(n_around: int = 60, n_across: int = 3) -> tuple[np.ndarray, np.ndarr
             a, b, c, d = vid(i, j), vid(i + 1, j), vid(i + 1, j + 1), vid(i, j + 1)
             faces += [(a, b, c), (a, c, d)]
     return vertices, np.array(faces)
-
-
-def write_off(path: Path, vertices, faces, header: str = "OFF") -> Path:
-    lines = [header, f"{len(vertices)} {len(faces)} 0"]
-    lines += [" ".join(f"{x:.17g}" for x in vertex) for vertex in vertices]
-    lines += [" ".join(str(int(k)) for k in [len(face), *face]) for face in faces]
-    path.write_text("\n".join(lines) + "\n")
-    return path
 
 
 def write_obj(path: Path, vertices, faces) -> Path:

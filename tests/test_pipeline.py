@@ -13,6 +13,7 @@ from matcher.geodesics import geodesic_distances, surface_area
 from matcher.mesh import mesh_from_arrays
 from matcher.pipeline import Correspondence, MatchCancelled, MatchOptions, match
 from matcher.synthetic import make_creature_pair
+from tests.meshfiles import write_off
 
 VARIANTS = [("cq", True), ("c", True), ("cq", False), ("c", False)]
 # mean normalised geodesic error bounds (measured values in the comments of test_accuracy)
@@ -135,12 +136,7 @@ def test_maps_use_the_user_numbering_of_repaired_meshes(pair, meshes, results):
 def test_match_accepts_file_paths(tmp_path, pair):
     paths = []
     for name, vertices, faces in (("a", pair.vertices_a, pair.faces_a), ("b", pair.vertices_b, pair.faces_b)):
-        path = tmp_path / f"{name}.off"
-        lines = ["OFF", f"{len(vertices)} {len(faces)} 0"]
-        lines += [" ".join(repr(float(x)) for x in row) for row in vertices]
-        lines += ["3 " + " ".join(str(int(i)) for i in row) for row in faces]
-        path.write_text("\n".join(lines) + "\n")
-        paths.append(path)
+        paths.append(write_off(tmp_path / f"{name}.off", vertices, faces))
     result = match(*paths, **FAST)
     assert result.source.name == "a" and result.target.name == "b"
     assert result.source_to_target.shape == (1500,)

@@ -29,6 +29,7 @@ from matcher.training import (
     train_command,
     training_files,
 )
+from tests.meshfiles import write_off
 
 DATA = Path(os.environ.get("CORRVIEW_DATA", Path(__file__).resolve().parents[1].parent / "shared" / "data"))
 SMALL = ["width=16", "n_blocks=2", "out_channels=16", "input_dim=16", "k_diffusion=40", "k_fmap=12",
@@ -189,13 +190,6 @@ def test_config_overrides_and_errors(tmp_path):
         load_config(overrides=["input=normals"])
 
 
-def write_off(path: Path, mesh) -> None:
-    lines = ["OFF", f"{len(mesh.input_vertices)} {len(mesh.input_faces)} 0"]
-    lines += [" ".join(f"{value:.9g}" for value in vertex) for vertex in mesh.input_vertices]
-    lines += ["3 " + " ".join(str(index) for index in face) for face in mesh.input_faces]
-    path.write_text("\n".join(lines) + "\n")
-
-
 @pytest.fixture
 def tiny_data(tmp_path):
     """A data folder with a SMAL_r-like training split of three synthetic meshes."""
@@ -203,10 +197,10 @@ def tiny_data(tmp_path):
     folder.mkdir(parents=True)
     meshes = sphere_pair()
     for mesh in meshes:
-        write_off(folder / f"{mesh.name}.off", mesh)
+        write_off(folder / f"{mesh.name}.off", mesh.input_vertices, mesh.input_faces)
     trimesh = pytest.importorskip("trimesh")
-    write_off(folder / "capsule.off", mesh_from_arrays(*_arrays(trimesh.creation.capsule(count=[12, 12])),
-                                                      name="capsule"))
+    capsule = mesh_from_arrays(*_arrays(trimesh.creation.capsule(count=[12, 12])), name="capsule")
+    write_off(folder / "capsule.off", capsule.input_vertices, capsule.input_faces)
     return tmp_path / "data"
 
 
@@ -364,13 +358,8 @@ def test_match_uses_an_explicit_weights_file_and_refuses_a_bad_one(saved_model, 
 def test_cli_reports_an_unusable_weights_file_in_one_line(pair_operators, tmp_path, capsys):
     from matcher.cli import main
 
-    paths = []
-    for index, mesh in enumerate(pair_operators[0]):
-        paths.append(tmp_path / f"mesh{index}.off")
-        rows = [f"OFF\n{len(mesh.input_vertices)} {len(mesh.input_faces)} 0"]
-        rows += [" ".join(map(repr, v)) for v in mesh.input_vertices.tolist()]
-        rows += ["3 " + " ".join(map(str, f)) for f in mesh.input_faces.tolist()]
-        paths[-1].write_text("\n".join(rows) + "\n")
+    paths = [write_off(tmp_path / f"mesh{index}.off", mesh.input_vertices, mesh.input_faces)
+             for index, mesh in enumerate(pair_operators[0])]
     code = main(["match", str(paths[0]), str(paths[1]), "-o", str(tmp_path / "map.txt"),
                  "--weights", str(tmp_path / "absent.pt"), "--quiet"])
     assert code == 2

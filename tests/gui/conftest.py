@@ -14,6 +14,8 @@ import numpy as np
 import pytest
 import trimesh
 
+from tests.meshfiles import write_off
+
 TORUS_SECTIONS = (48, 32)   # 1536 vertices
 
 
@@ -38,14 +40,6 @@ def torus_arrays() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     bent[:, 2] += 0.3 * np.sin(2.0 * bent[:, 0])
     bent[:, 0] *= 1.3
     return torus.vertices, torus.faces, bent
-
-
-def write_off(path: Path, vertices: np.ndarray, faces: np.ndarray) -> Path:
-    lines = ["OFF", f"{len(vertices)} {len(faces)} 0"]
-    lines += [f"{x:.9g} {y:.9g} {z:.9g}" for x, y, z in vertices]
-    lines += [f"3 {a} {b} {c}" for a, b, c in faces]
-    path.write_text("\n".join(lines) + "\n")
-    return path
 
 
 @pytest.fixture(scope="session")
