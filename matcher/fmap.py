@@ -9,10 +9,15 @@ orientation-preserving maps (a reflection acts as complex conjugation in the tan
 Both solve ``min_X ||X D_S - D_T||^2 + mu * sum_ij mask_ij |X_ij|^2`` with the resolvent (or plain Laplacian)
 commutativity mask. The formulas live once, in the differentiable layers of :mod:`matcher.fmap_torch`, which
 training uses too; this module only converts arrays.
+
+:func:`solve_functional_map_with_operators` (descriptor path only) adds terms that couple the rows of C: C
+should commute with pairs of operators built from the descriptors (multiplication and orientation operators,
+see ``SpectralOperators``), solved by conjugate gradients.
 """
 from __future__ import annotations
 
 import numpy as np
+import scipy.sparse.linalg as spla
 import torch
 
 from matcher import fmap_torch
@@ -31,6 +36,56 @@ def solve_functional_map(
     """C_ST (k_T, k_S) from descriptor coefficients ``coeffs_source`` (k_S, d) = Phi_S^T M_S F_S and
     ``coeffs_target`` (k_T, d), with the eigenvalues (k_S,), (k_T,) for the commutativity regulariser."""
     return _solve(coeffs_source, coeffs_target, evals_source, evals_target, mu, regulariser, ridge).real
+
+
+def solve_functional_map_with_operators(
+    coeffs_source: np.ndarray,
+    coeffs_target: np.ndarray,
+    evals_source: np.ndarray,
+    evals_target: np.ndarray,
+    operators_source: np.ndarray,
+    operators_target: np.ndarray,
+    weights: np.ndarray,
+    *,
+    mu: float = 1e-3,
+    regulariser: str = "resolvent",
+) -> np.ndarray:
+    """C_ST (k_T, k_S) minimising ``||C A - B||^2 + mu sum_ij mask_ij C_ij^2 + sum_j w_j ||C O_S,j - O_T,j C||^2``.
+
+    ``coeffs_source`` A (k_S, d), ``coeffs_target`` B (k_T, d) as in :func:`solve_functional_map`;
+    ``operators_source`` (m, k_S, k_S) and ``operators_target`` (m, k_T, k_T) are corresponding operator pairs (e.g.
+    ``SpectralOperators.multiplication_operators`` and ``orientation_operators`` of matching descriptors), each
+    pair divided by the mean of its two Frobenius norms here so that ``weights`` (m,) are relative. The quadratic
+    problem couples all entries of C, so it is solved by conjugate gradients on its normal equations (each step a
+    few batched (m, k, k) products), started from the row-wise solution without the operator terms.
+    """
+    mask = fmap_torch.commutativity_mask(
+        torch.from_numpy(np.asarray(evals_source, np.float64)), torch.from_numpy(np.asarray(evals_target, np.float64)), regulariser
+    ).numpy()
+    k_target, k_source = mask.shape
+    if operators_source.shape[1:] != (k_source, k_source) or operators_target.shape[1:] != (k_target, k_target):
+        raise ValueError(
+            f"operators of shape {operators_source.shape[1:]} and {operators_target.shape[1:]} do not fit a "
+            f"({k_target}, {k_source}) functional map"
+        )
+    scale = 0.5 * (np.linalg.norm(operators_source, axis=(1, 2)) + np.linalg.norm(operators_target, axis=(1, 2)))
+    scale = np.maximum(scale, 1e-30)[:, None, None]
+    op_source, op_target = operators_source / scale, operators_target / scale
+    op_source_t, op_target_t = op_source.transpose(0, 2, 1), op_target.transpose(0, 2, 1)
+    weights = np.asarray(weights, np.float64)[:, None, None]
+    gram = coeffs_source @ coeffs_source.T  # (k_S, k_S)
+
+    def normal_operator(flat: np.ndarray) -> np.ndarray:
+        C = flat.reshape(k_target, k_source)
+        residual = weights * (C[None] @ op_source - op_target @ C[None])  # (m, k_T, k_S)
+        result = C @ gram + mu * mask * C + (residual @ op_source_t).sum(axis=0) - (op_target_t @ residual).sum(axis=0)
+        return result.ravel()
+
+    size = k_target * k_source
+    system = spla.LinearOperator((size, size), matvec=normal_operator, dtype=np.float64)
+    start = solve_functional_map(coeffs_source, coeffs_target, evals_source, evals_target, mu=mu, regulariser=regulariser)
+    solution, _ = spla.cg(system, (coeffs_target @ coeffs_source.T).ravel(), x0=start.ravel(), rtol=1e-8, maxiter=10 * size)
+    return solution.reshape(k_target, k_source)
 
 
 def solve_complex_functional_map(

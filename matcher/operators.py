@@ -63,6 +63,24 @@ class SpectralOperators:
         """Gradients of scalar features (n, d) as complex tangent vectors (n, d): ``grad_x F + i grad_y F``."""
         return self.grad_x @ features + 1j * (self.grad_y @ features)
 
+    def multiplication_operators(self, features: np.ndarray, k: int) -> np.ndarray:
+        """Spectral multiplication operators (d, k, k) of scalar features (n, d): ``Phi^T M diag(f_j) Phi``, the
+        operator ``h -> f_j h`` in the first k eigenfunctions (descriptor commutativity, Nogneng & Ovsjanikov 2017)."""
+        basis = self.evecs[:, :k]
+        return np.einsum("na,nd,nb->dab", basis, self.mass[:, None] * features, basis, optimize=True)
+
+    def orientation_operators(self, features: np.ndarray, k: int) -> np.ndarray:
+        """Spectral orientation operators (d, k, k) of scalar features (n, d) (Ren et al. 2018):
+        ``h -> <n x grad f_j, grad h>``, the derivative of h along the gradient of f_j turned by +90 degrees about the
+        normal, in the first k eigenfunctions. With complex tangent vectors this is ``Im(conj(grad f_j) grad h)``.
+        An orientation-preserving map commutes with it (``C O_S = O_T C``); a reflection flips its sign."""
+        basis = self.evecs[:, :k]
+        basis_gradients = self.gradient_fields(basis)  # (n, k)
+        feature_gradients = self.gradient_fields(features)  # (n, d)
+        return np.einsum(
+            "na,nd,nb->dab", self.mass[:, None] * basis, np.conj(feature_gradients), basis_gradients, optimize=True
+        ).imag
+
     def gradient_coefficients(self, features: np.ndarray, k_conn: int | None = None) -> np.ndarray:
         """Complex spectral coefficients (kc, d) of the gradient fields of features (n, d) in the
         connection-Laplacian eigenbasis: ``conn_evecs^H M (grad_x F + i grad_y F)``. Input of Q."""

@@ -25,10 +25,30 @@ from matcher.progress import MatchCancelled, ProgressCallback, StopCallback, che
 __all__ = ["MatchOptions", "Correspondence", "MatchCancelled", "match", "operators_for"]
 
 
-DESCRIPTOR_MU = 1.0
-# weight of the Q block in the point-map recovery and ZoomOut, per feature source (see MatchOptions.q_weight)
-DESCRIPTOR_Q_WEIGHT = 1.0
+# Settings of the descriptor (WKS) path, tuned on 24 FAUST_r training pairs (tr_reg_005/017/029/033/046/058/062/074;
+# mean error 38.9 -> 15.9 with all of them, see README, Accuracy): commutativity weight mu of C and Q, weight of the Q
+# block in the point-map recovery and ZoomOut, ZoomOut's final size, and the operator terms of C: C commutes with
+# the multiplication and the orientation operators of DESCRIPTOR_OPERATOR_COUNT evenly spread WKS columns.
+DESCRIPTOR_MU = 30.0
+DESCRIPTOR_Q_WEIGHT = 0.1
+DESCRIPTOR_REFINE_K = 60
+DESCRIPTOR_OPERATOR_COUNT = 10
+DESCRIPTOR_MULTIPLICATION_WEIGHT = 1.0
+DESCRIPTOR_ORIENTATION_WEIGHT = 0.1
 LEARNED_Q_WEIGHT = 0.3
+
+
+@dataclass(frozen=True)
+class _FeatureSettings:
+    """What suits one feature source: mu of C and of Q, the ridge of both solves, the Q weight, ZoomOut's final
+    size and whether C gets the descriptor operator terms (see the DESCRIPTOR_* constants)."""
+
+    mu_c: float
+    mu_q: float
+    ridge: float
+    q_weight: float
+    refine_k: int
+    operator_terms: bool
 
 
 @dataclass(frozen=True)
@@ -38,15 +58,16 @@ class MatchOptions:
     features: 'learned' (bundled DiffusionNet weights; falls back to 'descriptors' with a warning when they
         cannot be loaded) or 'descriptors' (WKS).
     recovery: 'cq' (orientation-aware, C and Q together) or 'c' (nearest neighbours of C only).
-    refine: run ZoomOut up to ``refine_k`` eigenfunctions.
+    refine: run ZoomOut up to ``refine_k`` eigenfunctions (None: DEFAULT_K (128) for learned features,
+        DESCRIPTOR_REFINE_K (60) for WKS, where larger sizes were worse on FAUST_r training pairs).
     adapt_steps: test-time adaptation steps of the learned features on this pair (0 = off).
     k: Laplace-Beltrami eigenpairs computed per mesh. k_init: size of the initial C. k_conn: size of Q.
     mu: weight of the commutativity (resolvent) regulariser of C and Q; None picks the value that suits
         the feature source: the values the bundled network was trained with (its config's fmap_mu and
         complex_fmap_mu) for learned features, DESCRIPTOR_MU for the unit-norm WKS columns (tuned on
-        FAUST_r/SMAL_r training pairs). q_weight: weight of the Q (orientation) term in the point-map
+        FAUST_r training pairs). q_weight: weight of the Q (orientation) term in the point-map
         recovery and the refinement; None picks LEARNED_Q_WEIGHT (0.3) for learned features and
-        DESCRIPTOR_Q_WEIGHT (1.0) for WKS. With the learned features, 0.3 kept every FAUST_r and TOSCA_r pair
+        DESCRIPTOR_Q_WEIGHT (0.1) for WKS (whose C carries orientation operator terms of its own). With the learned features, 0.3 kept every FAUST_r and TOSCA_r pair
         unflipped and lowered the error on TOSCA_r and SCAPE_a (README, Accuracy).
     compare_c_only: also compute the C-only map (``Correspondence.c_only_source_to_target``).
     weights: path of a DiffusionNet weights file (``train ... --export --export-path P`` writes one, with its
@@ -62,7 +83,7 @@ class MatchOptions:
     k: int = DEFAULT_K
     k_init: int = 30
     k_conn: int = 20
-    refine_k: int = DEFAULT_K
+    refine_k: int | None = None
     mu: float | None = None
     q_weight: float | None = None
     compare_c_only: bool = False
@@ -75,7 +96,7 @@ class MatchOptions:
             raise ValueError(f"recovery must be 'cq' or 'c', not {self.recovery!r}")
         if self.adapt_steps < 0:
             raise ValueError(f"adapt_steps must be >= 0, not {self.adapt_steps}")
-        if not (2 <= self.k_init <= self.k and 2 <= self.k_conn and 2 <= self.refine_k):
+        if not (2 <= self.k_init <= self.k and 2 <= self.k_conn and (self.refine_k is None or 2 <= self.refine_k)):
             raise ValueError("need 2 <= k_init <= k, k_conn >= 2 and refine_k >= 2")
 
     @classmethod
@@ -96,7 +117,8 @@ class Correspondence:
     c_only_source_to_target: (n_S_input,) int64 C-only map, when ``compare_c_only`` was set, else None.
     C: (k_T, k_S) functional map C_ST (source functions -> target functions), internal eigenbases.
     Q: (kc_T, kc_S) complex functional map Q_ST (source tangent fields -> target tangent fields).
-    timings: seconds per stage. options: the MatchOptions used. warnings: everything worth telling the user.
+    timings: seconds per stage. options: the MatchOptions used, with q_weight and refine_k resolved to the
+    values that were applied. warnings: everything worth telling the user.
     """
 
     source: Mesh
@@ -166,20 +188,20 @@ def _match(source, target, progress, should_stop, options) -> Correspondence:
     timings["operators"] = time.perf_counter() - started
 
     started = stage("features", 0.45)
-    features_source, features_target, feature_source, feature_settings = _features(
+    features_source, features_target, feature_source, settings = _features(
         source_mesh, ops_source, target_mesh, ops_target, opts, notes, should_stop
     )
     timings["features"] = time.perf_counter() - started
 
     started = stage("functional maps", 0.6)
     k_init = min(opts.k_init, ops_source.k, ops_target.k)
-    mu_c, mu_q, ridge, q_weight = feature_settings
     if opts.mu is not None:
-        mu_c = mu_q = opts.mu
-    if opts.q_weight is not None:
-        q_weight = opts.q_weight
-    C_ST, C_TS = _functional_maps(features_source, features_target, ops_source, ops_target, k_init, mu_c, ridge)
-    Q_ST, Q_TS = _complex_functional_maps(features_source, features_target, ops_source, ops_target, opts.k_conn, mu_q, ridge)
+        settings = dataclasses.replace(settings, mu_c=opts.mu, mu_q=opts.mu)
+    q_weight = settings.q_weight if opts.q_weight is None else opts.q_weight
+    refine_k = settings.refine_k if opts.refine_k is None else opts.refine_k
+    opts = dataclasses.replace(opts, q_weight=q_weight, refine_k=refine_k)  # the options as used, for the result
+    C_ST, C_TS = _functional_maps(features_source, features_target, ops_source, ops_target, k_init, settings)
+    Q_ST, Q_TS = _complex_functional_maps(features_source, features_target, ops_source, ops_target, opts.k_conn, settings)
     timings["functional maps"] = time.perf_counter() - started
 
     if opts.refine:
@@ -196,7 +218,7 @@ def _match(source, target, progress, should_stop, options) -> Correspondence:
         def refine(lo, hi, fields):
             return pointmap.zoomout(
                 C_ST, C_TS, ops_source, ops_target, vertices_source=source_mesh.vertices,
-                vertices_target=target_mesh.vertices, k_end=opts.refine_k, should_stop=should_stop,
+                vertices_target=target_mesh.vertices, k_end=refine_k, should_stop=should_stop,
                 progress=lambda f: report("refinement", lo + (hi - lo) * f), **fields,
             )
 
@@ -241,9 +263,8 @@ def to_user_numbering(p2p_internal: np.ndarray, from_mesh: Mesh, to_mesh: Mesh) 
 
 
 def _features(source_mesh, ops_source, target_mesh, ops_target, opts, notes, should_stop):
-    """Per-vertex features (n_S, d), (n_T, d), the name of the source actually used, and the settings that
-    suit them: (mu_C, mu_Q, ridge) of the map layers (for learned features: those they were trained with) and the
-    Q weight of the point-map recovery."""
+    """Per-vertex features (n_S, d), (n_T, d), the name of the source actually used, and the
+    :class:`_FeatureSettings` that suit them (for learned features: the mu and ridge they were trained with)."""
     if opts.features == "learned":
         try:
             from matcher import learned
@@ -264,37 +285,59 @@ def _features(source_mesh, ops_source, target_mesh, ops_target, opts, notes, sho
             else:
                 features_source = extractor.features(source_mesh.vertices, ops_source)
                 features_target = extractor.features(target_mesh.vertices, ops_target)
-            trained_mu = (float(extractor.config["fmap_mu"]), float(extractor.config["complex_fmap_mu"]))
-            feature_settings = (*trained_mu, float(extractor.config.get("fmap_ridge", 0.0)), LEARNED_Q_WEIGHT)
-            return np.asarray(features_source, np.float64), np.asarray(features_target, np.float64), "learned", feature_settings
+            settings = _FeatureSettings(
+                mu_c=float(extractor.config["fmap_mu"]),
+                mu_q=float(extractor.config["complex_fmap_mu"]),
+                ridge=float(extractor.config.get("fmap_ridge", 0.0)),
+                q_weight=LEARNED_Q_WEIGHT,
+                refine_k=DEFAULT_K,
+                operator_terms=False,
+            )
+            return np.asarray(features_source, np.float64), np.asarray(features_target, np.float64), "learned", settings
     elif opts.adapt_steps > 0:
         notes.append("adapt_steps ignored: test-time adaptation needs learned features")
     return (
         descriptors.wks(ops_source.evals, ops_source.evecs, ops_source.mass),
         descriptors.wks(ops_target.evals, ops_target.evecs, ops_target.mass),
         "descriptors",
-        (DESCRIPTOR_MU, DESCRIPTOR_MU, 0.0, DESCRIPTOR_Q_WEIGHT),
+        _FeatureSettings(
+            mu_c=DESCRIPTOR_MU, mu_q=DESCRIPTOR_MU, ridge=0.0, q_weight=DESCRIPTOR_Q_WEIGHT,
+            refine_k=DESCRIPTOR_REFINE_K, operator_terms=True,
+        ),
     )
 
 
-def _functional_maps(features_source, features_target, ops_source, ops_target, k, mu, ridge):
-    """C_ST (k, k) and C_TS (k, k) from the features' spectral coefficients."""
+def _functional_maps(features_source, features_target, ops_source, ops_target, k, settings):
+    """C_ST (k, k) and C_TS (k, k) from the features' spectral coefficients (plus, when
+    ``settings.operator_terms``, commutativity with the descriptors' multiplication and orientation operators)."""
     coeffs_source = ops_source.spectral_coefficients(features_source, k)
     coeffs_target = ops_target.spectral_coefficients(features_target, k)
     evals_source, evals_target = ops_source.evals[:k], ops_target.evals[:k]
-    C_ST = fmap.solve_functional_map(coeffs_source, coeffs_target, evals_source, evals_target, mu=mu, ridge=ridge)
-    C_TS = fmap.solve_functional_map(coeffs_target, coeffs_source, evals_target, evals_source, mu=mu, ridge=ridge)
+    if not settings.operator_terms:
+        solve = lambda a, b, ea, eb: fmap.solve_functional_map(a, b, ea, eb, mu=settings.mu_c, ridge=settings.ridge)  # noqa: E731
+        return solve(coeffs_source, coeffs_target, evals_source, evals_target), solve(coeffs_target, coeffs_source, evals_target, evals_source)
+    columns = np.unique(np.linspace(0, features_source.shape[1] - 1, DESCRIPTOR_OPERATOR_COUNT).round().astype(int))
+    operators = []
+    for ops, features in ((ops_source, features_source), (ops_target, features_target)):
+        chosen = features[:, columns]
+        operators.append(np.concatenate([ops.multiplication_operators(chosen, k), ops.orientation_operators(chosen, k)]))
+    weights = np.repeat([DESCRIPTOR_MULTIPLICATION_WEIGHT, DESCRIPTOR_ORIENTATION_WEIGHT], len(columns))
+    C_ST = fmap.solve_functional_map_with_operators(
+        coeffs_source, coeffs_target, evals_source, evals_target, operators[0], operators[1], weights, mu=settings.mu_c
+    )
+    C_TS = fmap.solve_functional_map_with_operators(
+        coeffs_target, coeffs_source, evals_target, evals_source, operators[1], operators[0], weights, mu=settings.mu_c
+    )
     return C_ST, C_TS
 
 
-def _complex_functional_maps(features_source, features_target, ops_source, ops_target, k_conn, mu, ridge):
+def _complex_functional_maps(features_source, features_target, ops_source, ops_target, k_conn, settings):
     """Q_ST (kc, kc) and Q_TS from the complex spectral coefficients of the features' gradient fields."""
     grads_source = ops_source.gradient_coefficients(features_source, k_conn)
     grads_target = ops_target.gradient_coefficients(features_target, k_conn)
     evals_source, evals_target = ops_source.conn_evals[:k_conn], ops_target.conn_evals[:k_conn]
-    Q_ST = fmap.solve_complex_functional_map(grads_source, grads_target, evals_source, evals_target, mu=mu, ridge=ridge)
-    Q_TS = fmap.solve_complex_functional_map(grads_target, grads_source, evals_target, evals_source, mu=mu, ridge=ridge)
-    return Q_ST, Q_TS
+    solve = lambda a, b, ea, eb: fmap.solve_complex_functional_map(a, b, ea, eb, mu=settings.mu_q, ridge=settings.ridge)  # noqa: E731
+    return solve(grads_source, grads_target, evals_source, evals_target), solve(grads_target, grads_source, evals_target, evals_source)
 
 
 def _recover(recovery, C_ST, C_TS, Q_ST, Q_TS, ops_source, ops_target, q_weight):

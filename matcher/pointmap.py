@@ -17,6 +17,9 @@ from matcher.operators import SpectralOperators
 from matcher.progress import StopCallback, check_cancelled
 
 _RERANKED_CANDIDATES = 4
+FULL_ITERATION_MAX_VERTICES = 20_000
+"""Meshes up to this size get ZoomOut's final all-vertex iterations (an all-pairs nearest-neighbour query
+each, quadratic in n: ~0.3 s per 5k-vertex pair, ~30 s at 50k), larger ones stop at the sampled stage."""
 
 
 def knn(query: np.ndarray, database: np.ndarray, *, chunk_size: int | None = None) -> np.ndarray:
@@ -164,6 +167,7 @@ def zoomout(
     fields_TS: tuple[np.ndarray, np.ndarray] | None = None,
     fields_ST: tuple[np.ndarray, np.ndarray] | None = None,
     q_weight: float = 1.0,
+    full_iterations: int = 1,
     should_stop: StopCallback | None = None,
     progress: Callable[[float], None] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -181,6 +185,11 @@ def zoomout(
     (query (n_T, e), database (n_S, e)) and ``fields_ST`` those of Q_TS make the queries orientation-aware:
     their weight is ``q_weight`` for the first point maps and fades linearly to 0 at the last size, so they
     hold the map in the right orientation while C is small and leave the final, precise maps to C alone.
+    Then ``full_iterations`` all-vertex ZoomOut iterations at ``k_end`` (C_ST from both full point maps by the
+    pullback projection, then all-pairs nearest neighbours), skipped when a mesh has more than
+    FULL_ITERATION_MAX_VERTICES vertices. One such iteration lowered the mean error of the learned matcher on
+    24 FAUST_r training pairs from 3.16 to 2.60 and on 24 SMAL_r training pairs from 7.78 to 7.51: the sampled
+    stage's C is fitted on ~1000 samples and its final maps are a local search around the samples' matches.
     """
     k_start = C_ST.shape[0]
     k_end = int(min(k_end, ops_source.k, ops_target.k))
@@ -219,6 +228,14 @@ def zoomout(
     position_target = nearest(C_ST.T, basis_source, basis_target, None, 0.0, samples_source, samples_target)
     p2p_TS = extend_sampled_map(C_ST, ops_target, ops_source, vertices_target, vertices_source, samples_target, samples_source, position_source)
     p2p_ST = extend_sampled_map(C_ST.T, ops_source, ops_target, vertices_source, vertices_target, samples_source, samples_target, position_target)
+    if max(ops_source.n_vertices, ops_target.n_vertices) > FULL_ITERATION_MAX_VERTICES:
+        full_iterations = 0
+    for _ in range(full_iterations):
+        check_cancelled(should_stop, "refinement")
+        C_ST = 0.5 * (fmap_from_pointmap(p2p_TS, ops_source, ops_target, k_end, k_end)
+                      + fmap_from_pointmap(p2p_ST, ops_target, ops_source, k_end, k_end).T)
+        p2p_TS = pointmap_from_fmap(C_ST, ops_source, ops_target)
+        p2p_ST = pointmap_from_fmap(C_ST.T, ops_target, ops_source)
     return p2p_TS, p2p_ST, C_ST
 
 

@@ -252,6 +252,69 @@ def test_Q_cannot_fit_a_mirror_image(blob, moved_blob, mirrored_blob):
     assert residual(mirrored_blob, conjugate=True) < 1e-6
 
 
+# ------------------------------------------------------------------------------------------------ operator terms
+
+
+def test_multiplication_operator_of_the_constant_is_the_identity(blob):
+    ops = blob[2]
+    constant = np.ones((ops.n_vertices, 1))
+    assert np.allclose(ops.multiplication_operators(constant, 20)[0], np.eye(20), atol=1e-8)
+
+
+def test_orientation_operators_agree_on_a_moved_copy_and_change_sign_on_a_mirror_copy(blob, moved_blob, mirrored_blob):
+    """The orientation operator ``h -> <n x grad f, grad h>`` is intrinsic up to orientation: the rigidly moved,
+    renumbered copy has the same operator in its own eigenbasis, up to the eigenfunctions' signs (f = squared
+    eigenfunctions, sign-free); the mirror copy, whose Laplacian and eigenbasis are exactly the blob's, has minus it."""
+    ops, k = blob[2], 12
+    features = squared_eigenfunctions(ops)[:, :5]
+    operators = ops.orientation_operators(features, k)
+    assert np.linalg.norm(operators) > 1.0
+    mirrored = mirrored_blob.ops.orientation_operators(squared_eigenfunctions(mirrored_blob.ops)[:, :5], k)
+    assert np.allclose(mirrored, -operators, atol=1e-6 * np.abs(operators).max())
+    moved_ops = moved_blob.ops
+    moved = moved_ops.orientation_operators(squared_eigenfunctions(moved_ops)[:, :5], k)
+    signs = np.sign(np.sum(moved_ops.evecs[:, :k] * ops.evecs[moved_blob.p2p_TS, :k] * moved_ops.mass[:, None], axis=0))
+    aligned = signs[None, :, None] * moved * signs[None, None, :]
+    assert np.linalg.norm(aligned - operators) < 0.05 * np.linalg.norm(operators)
+
+
+def test_operator_terms_vanish_with_zero_weights(creature, posed_creature):
+    ops_source, ops_target = creature[2], posed_creature.ops
+    features_source, features_target = wks_of(ops_source), wks_of(ops_target)
+    coeffs = ops_source.spectral_coefficients(features_source, 20), ops_target.spectral_coefficients(features_target, 20)
+    evals = ops_source.evals[:20], ops_target.evals[:20]
+    operators = ops_source.orientation_operators(features_source[:, :3], 20), ops_target.orientation_operators(features_target[:, :3], 20)
+    plain = fmap.solve_functional_map(*coeffs, *evals, mu=1.0)
+    with_zero_weights = fmap.solve_functional_map_with_operators(*coeffs, *evals, *operators, np.zeros(3), mu=1.0)
+    assert np.allclose(with_zero_weights, plain, atol=1e-6 * np.abs(plain).max())
+    with pytest.raises(ValueError, match="do not fit"):
+        fmap.solve_functional_map_with_operators(*coeffs, *evals, operators[0][:, :10, :10], operators[1], np.ones(3))
+
+
+def test_orientation_operator_terms_turn_a_flipped_C_the_right_way(creature_rest_pose, creature, posed_creature, creature_geodesics):
+    """On the left-right symmetric creature WKS cannot tell the map from its mirror image; with the descriptors'
+    orientation (and multiplication) operators in the solve, C's point map is flipped far less often."""
+    ops_source, ops_target = creature[2], posed_creature.ops
+    features_source, features_target = wks_of(ops_source), wks_of(ops_target)
+    k = 30
+    coeffs = ops_source.spectral_coefficients(features_source, k), ops_target.spectral_coefficients(features_target, k)
+    evals = ops_source.evals[:k], ops_target.evals[:k]
+    columns = np.linspace(0, features_source.shape[1] - 1, 10).round().astype(int)
+    operators = [
+        np.concatenate([ops.multiplication_operators(f[:, columns], k), ops.orientation_operators(f[:, columns], k)])
+        for ops, f in ((ops_source, features_source), (ops_target, features_target))
+    ]
+    weights = np.repeat([1.0, 0.1], len(columns))
+    symmetry = mirror_correspondence(creature_rest_pose[0])
+    plain = fmap.solve_functional_map(*coeffs, *evals, mu=30.0)
+    oriented = fmap.solve_functional_map_with_operators(*coeffs, *evals, *operators, weights, mu=30.0)
+    plain_flips, plain_error = flip_rate_and_error(pointmap.pointmap_from_fmap(plain, ops_source, ops_target), posed_creature, creature_geodesics, symmetry)
+    flips, error = flip_rate_and_error(pointmap.pointmap_from_fmap(oriented, ops_source, ops_target), posed_creature, creature_geodesics, symmetry)
+    print(f"plain: {plain_flips:.2f} flipped, error {plain_error:.3f}; with operators: {flips:.2f}, {error:.3f}")
+    assert flips < 0.5 * plain_flips
+    assert error < plain_error
+
+
 # ------------------------------------------------------------------------------------------------ knn
 
 
@@ -395,6 +458,24 @@ def test_zoomout_repairs_a_noisy_map(creature, posed_creature, creature_geodesic
     print(f"before {before:.3f} after T->S {after_TS:.3f} S->T {after_ST:.3f}")
     assert after_TS < 0.25 * before and after_ST < 0.25 * before and after_TS < 0.03
     assert fractions == sorted(fractions) and fractions[-1] == 1.0
+
+
+def test_final_all_vertex_iteration_helps_and_is_skipped_on_large_meshes(creature, posed_creature, creature_geodesics, monkeypatch):
+    vertices, _, ops_source = creature
+    truth_TS = posed_creature.p2p_TS
+    start = initial_maps(truth_TS, np.argsort(truth_TS), ops_source, posed_creature.ops, 10)
+
+    def error(**options):
+        p2p_TS, _, _ = pointmap.zoomout(*start, ops_source, posed_creature.ops, vertices_source=vertices,
+                                        vertices_target=posed_creature.vertices, k_end=50, **options)
+        return creature_geodesics[p2p_TS, truth_TS].mean(), p2p_TS
+
+    sampled_only, sampled_map = error(full_iterations=0)
+    with_full, _ = error(full_iterations=1)
+    print(f"sampled stage only {sampled_only:.4f}, with one all-vertex iteration {with_full:.4f}")
+    assert with_full <= sampled_only
+    monkeypatch.setattr(pointmap, "FULL_ITERATION_MAX_VERTICES", ops_source.n_vertices - 1)
+    assert np.array_equal(error(full_iterations=1)[1], sampled_map)
 
 
 def test_orientation_aware_zoomout_keeps_the_identity(creature):
