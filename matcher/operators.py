@@ -31,6 +31,12 @@ DEFAULT_K = 128
 DEFAULT_K_CONN = 30
 
 
+def _weighted_gram(left: np.ndarray, right: np.ndarray) -> np.ndarray:
+    """``out[j] = left.T @ right[:, j, :]`` for left (n, k) and right (n, d, k): (d, k, k), in one matrix product."""
+    n, d, k = right.shape
+    return (left.T @ right.reshape(n, d * k)).reshape(left.shape[1], d, k).transpose(1, 0, 2)
+
+
 @dataclass(frozen=True)
 class SpectralOperators:
     """Per-mesh operators (see the module docstring for the meaning and shape of each field)."""
@@ -67,7 +73,7 @@ class SpectralOperators:
         """Spectral multiplication operators (d, k, k) of scalar features (n, d): ``Phi^T M diag(f_j) Phi``, the
         operator ``h -> f_j h`` in the first k eigenfunctions (descriptor commutativity, Nogneng & Ovsjanikov 2017)."""
         basis = self.evecs[:, :k]
-        return np.einsum("na,nd,nb->dab", basis, self.mass[:, None] * features, basis, optimize=True)
+        return _weighted_gram(self.mass[:, None] * basis, features[:, :, None] * basis[:, None, :])
 
     def orientation_operators(self, features: np.ndarray, k: int) -> np.ndarray:
         """Spectral orientation operators (d, k, k) of scalar features (n, d) (Ren et al. 2018):
@@ -77,9 +83,8 @@ class SpectralOperators:
         basis = self.evecs[:, :k]
         basis_gradients = self.gradient_fields(basis)  # (n, k)
         feature_gradients = self.gradient_fields(features)  # (n, d)
-        return np.einsum(
-            "na,nd,nb->dab", self.mass[:, None] * basis, np.conj(feature_gradients), basis_gradients, optimize=True
-        ).imag
+        derivatives = (np.conj(feature_gradients)[:, :, None] * basis_gradients[:, None, :]).imag  # (n, d, k)
+        return _weighted_gram(self.mass[:, None] * basis, derivatives)
 
     def gradient_coefficients(self, features: np.ndarray, k_conn: int | None = None) -> np.ndarray:
         """Complex spectral coefficients (kc, d) of the gradient fields of features (n, d) in the
