@@ -120,6 +120,14 @@ def _add_match_options(parser: argparse.ArgumentParser) -> None:
         "--format", choices=FORMATS, default=None,
         help="output format (default: from the output extension; txt for batch)",
     )
+    add_matcher_options(parser)
+    parser.add_argument("--force", action="store_true", help="overwrite existing output files")
+    parser.add_argument("--quiet", action="store_true", help="no progress or summary, only warnings and errors")
+
+
+def add_matcher_options(parser: argparse.ArgumentParser) -> None:
+    """The options of the matcher itself (shared by ``match``, ``batch`` and ``evaluate``); read them back with
+    :func:`matcher_options`."""
     parser.add_argument("--no-refine", dest="refine", action="store_const", const=False, default=None,
                         help="skip the ZoomOut refinement")
     parser.add_argument("--features", choices=("learned", "descriptors"), default=None,
@@ -132,8 +140,6 @@ def _add_match_options(parser: argparse.ArgumentParser) -> None:
                         help="DiffusionNet weights file to use instead of the bundled one (with its .json and .sha256)")
     parser.add_argument("--k", type=_integer_at_least(2), default=None, metavar="K",
                         help="Laplace-Beltrami eigenpairs per mesh")
-    parser.add_argument("--force", action="store_true", help="overwrite existing output files")
-    parser.add_argument("--quiet", action="store_true", help="no progress or summary, only warnings and errors")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -205,8 +211,9 @@ def _file_label(mesh) -> str:
     return Path(mesh.path).name if mesh.path else mesh.name
 
 
-def _match_options(args: argparse.Namespace) -> dict:
-    """The options given on the command line, as ``matcher.pipeline.match`` keyword arguments."""
+def matcher_options(args: argparse.Namespace) -> dict:
+    """The options of :func:`add_matcher_options` given on the command line, as ``matcher.pipeline.match``
+    keyword arguments."""
     options = {
         "features": args.features,
         "recovery": args.recovery,
@@ -271,7 +278,7 @@ def _run_match(args: argparse.Namespace) -> int:
     started = time.perf_counter()
     with _StageProgress(not args.quiet) as progress:
         correspondence, messages = _match_collecting_warnings(
-            args.source, args.target, progress=progress, **_match_options(args)
+            args.source, args.target, progress=progress, **matcher_options(args)
         )
     elapsed = time.perf_counter() - started
     write_correspondence(output, correspondence, fmt=fmt)
@@ -338,7 +345,7 @@ def _run_batch(args: argparse.Namespace) -> int:
     out_dir = Path(args.output)
     outputs = _output_names(pairs, out_dir, fmt, pairs_path)
     out_dir.mkdir(parents=True, exist_ok=True)
-    options = _match_options(args)
+    options = matcher_options(args)
 
     # Each mesh is loaded once (its operators then come from the disk cache) and dropped after its last pair.
     last_use = {}

@@ -25,6 +25,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from matcher.cli import add_matcher_options, matcher_options
 from matcher.correspondence_io import read_vts
 from matcher.geodesics import GEODESIC_METHOD, SourceDistances, ground_truth_distances, surface_area
 from matcher.mesh import Mesh, load_mesh
@@ -427,11 +428,7 @@ def register_cli(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--pairs", type=int, default=None, help="evaluate only N protocol pairs, spread evenly over the protocol's list")
     parser.add_argument("--out", type=Path, default=None, help="output folder (default: runs/evaluate/<dataset>)")
-    parser.add_argument("--features", choices=("learned", "descriptors"), default=None)
-    parser.add_argument("--no-refine", dest="refine", action="store_false", default=None)
-    parser.add_argument("--recovery", choices=("cq", "c"), default=None)
-    parser.add_argument("--adapt", type=int, default=None, metavar="N", help="test-time adaptation steps")
-    parser.add_argument("--weights", default=None, metavar="PT", help="DiffusionNet weights file instead of the bundled one")
+    add_matcher_options(parser)
     parser.set_defaults(func=_run_cli)
 
 
@@ -447,14 +444,7 @@ def _run_cli(args: argparse.Namespace) -> int:
     if args.pairs is not None and args.pairs < 1:
         print(f"error: --pairs must be at least 1, got {args.pairs}", file=sys.stderr)
         return 2
-    options = {
-        "features": args.features,
-        "refine": args.refine,
-        "recovery": args.recovery,
-        "adapt_steps": args.adapt,
-        "weights": args.weights,
-    }
-    options = {name: value for name, value in options.items() if value is not None}
+    options = matcher_options(args)
     out_dir = args.out if args.out is not None else Path("runs") / "evaluate" / spec.name
     try:
         evaluate(spec.name, args.data, pairs=args.pairs, out_dir=out_dir, match_options=options)
