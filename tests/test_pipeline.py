@@ -207,7 +207,8 @@ def test_learned_features_fall_back_to_descriptors_with_a_warning(meshes, monkey
 def test_shipped_weights_match_the_bundled_sample_pair_better_than_wks():
     """End to end with the weights in resources/weights (checksums verified on load): the learned match of the
     sample pair is accurate, not a left-right flip, and beats the descriptor path (measured with the shipped
-    6000-step weights, Q weight 0.3: 0.96 learned vs 3.74 WKS, error x100; the mirrored ground truth scores ~23)."""
+    4000-step C+Q-orthogonality weights, Q weight 0.3: 0.78 learned vs 1.29 WKS, error x100; the mirrored ground
+    truth scores ~23)."""
     from pathlib import Path
 
     from matcher.correspondence_io import read_vts
