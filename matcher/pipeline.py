@@ -26,7 +26,7 @@ __all__ = ["MatchOptions", "Correspondence", "MatchCancelled", "match", "operato
 
 
 # Settings of the descriptor (WKS) path, tuned on 24 FAUST_r training pairs (tr_reg_005/017/029/033/046/058/062/074;
-# mean error 38.9 -> 15.9 with all of them, see README, Accuracy): commutativity weight mu of C and Q, weight of the Q
+# mean error 38.9 -> 16.4 with all of them, see README, Accuracy): commutativity weight mu of C and Q, weight of the Q
 # block in the point-map recovery and ZoomOut, ZoomOut's final size, and the operator terms of C: C commutes with
 # the multiplication and the orientation operators of DESCRIPTOR_OPERATOR_COUNT evenly spread WKS columns.
 DESCRIPTOR_MU = 30.0
