@@ -59,9 +59,7 @@ def solve_functional_map_with_operators(
     problem couples all entries of C, so it is solved by conjugate gradients on its normal equations (each step a
     few batched (m, k, k) products), started from the row-wise solution without the operator terms.
     """
-    mask = fmap_torch.commutativity_mask(
-        torch.from_numpy(np.asarray(evals_source, np.float64)), torch.from_numpy(np.asarray(evals_target, np.float64)), regulariser
-    ).numpy()
+    mask = _mask(evals_source, evals_target, regulariser).numpy()
     k_target, k_source = mask.shape
     if operators_source.shape[1:] != (k_source, k_source) or operators_target.shape[1:] != (k_target, k_target):
         raise ValueError(
@@ -103,9 +101,19 @@ def solve_complex_functional_map(
     return _solve(grad_coeffs_source, grad_coeffs_target, conn_evals_source, conn_evals_target, mu, regulariser, ridge)
 
 
+def _as_tensor(array) -> torch.Tensor:
+    return torch.from_numpy(np.ascontiguousarray(array))
+
+
+def _mask(evals_source, evals_target, regulariser) -> torch.Tensor:
+    """The commutativity mask (k_T, k_S) of :mod:`matcher.fmap_torch` for NumPy eigenvalues (k_S,), (k_T,)."""
+    return fmap_torch.commutativity_mask(
+        _as_tensor(np.asarray(evals_source, np.float64)), _as_tensor(np.asarray(evals_target, np.float64)), regulariser
+    )
+
+
 def _solve(coeffs_source, coeffs_target, evals_source, evals_target, mu, regulariser, ridge) -> np.ndarray:
-    as_tensor = lambda array: torch.from_numpy(np.ascontiguousarray(array))  # noqa: E731
-    mask = fmap_torch.commutativity_mask(as_tensor(np.asarray(evals_source, np.float64)), as_tensor(np.asarray(evals_target, np.float64)), regulariser)
+    mask = _mask(evals_source, evals_target, regulariser)
     with torch.no_grad():
-        solution = fmap_torch.solve_regularised_map(as_tensor(coeffs_source), as_tensor(coeffs_target), mask, mu, ridge)
+        solution = fmap_torch.solve_regularised_map(_as_tensor(coeffs_source), _as_tensor(coeffs_target), mask, mu, ridge)
     return solution.numpy()

@@ -7,6 +7,7 @@ or WKS descriptors) -> functional maps C and complex functional maps Q in both d
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
 import time
 import warnings
@@ -67,8 +68,9 @@ class MatchOptions:
         complex_fmap_mu) for learned features, DESCRIPTOR_MU for the unit-norm WKS columns (tuned on
         FAUST_r training pairs). q_weight: weight of the Q (orientation) term in the point-map
         recovery and the refinement; None picks LEARNED_Q_WEIGHT (0.3) for learned features and
-        DESCRIPTOR_Q_WEIGHT (0.1) for WKS (whose C carries orientation operator terms of its own). With the learned features, 0.3 kept every FAUST_r and TOSCA_r pair
-        unflipped and lowered the error on TOSCA_r and SCAPE_a (README, Accuracy).
+        DESCRIPTOR_Q_WEIGHT (0.1) for WKS (whose C carries orientation operator terms of its own). With the
+        session-2 learned features, 0.3 kept every FAUST_r and TOSCA_r pair unflipped and lowered the error on
+        TOSCA_r and SCAPE_a (README, Accuracy).
     compare_c_only: also compute the C-only map (``Correspondence.c_only_source_to_target``).
     weights: path of a DiffusionNet weights file (``train ... --export --export-path P`` writes one, with its
         ``.json`` config and ``.sha256`` beside it) to use instead of the bundled weights. Unlike the bundled
@@ -197,9 +199,12 @@ def _match(source, target, progress, should_stop, options) -> Correspondence:
     k_init = min(opts.k_init, ops_source.k, ops_target.k)
     if opts.mu is not None:
         settings = dataclasses.replace(settings, mu_c=opts.mu, mu_q=opts.mu)
-    q_weight = settings.q_weight if opts.q_weight is None else opts.q_weight
-    refine_k = settings.refine_k if opts.refine_k is None else opts.refine_k
-    opts = dataclasses.replace(opts, q_weight=q_weight, refine_k=refine_k)  # the options as used, for the result
+    # the options as used (also what the result reports): None picks the feature source's setting
+    opts = dataclasses.replace(
+        opts,
+        q_weight=settings.q_weight if opts.q_weight is None else opts.q_weight,
+        refine_k=settings.refine_k if opts.refine_k is None else opts.refine_k,
+    )
     C_ST, C_TS = _functional_maps(features_source, features_target, ops_source, ops_target, k_init, settings)
     Q_ST, Q_TS = _complex_functional_maps(features_source, features_target, ops_source, ops_target, opts.k_conn, settings)
     timings["functional maps"] = time.perf_counter() - started
@@ -212,13 +217,13 @@ def _match(source, target, progress, should_stop, options) -> Correspondence:
             orientation = dict(
                 fields_TS=pointmap.field_embeddings(Q_ST, ops_source, ops_target),
                 fields_ST=pointmap.field_embeddings(Q_TS, ops_target, ops_source),
-                q_weight=q_weight,
+                q_weight=opts.q_weight,
             )
 
         def refine(lo, hi, fields):
             return pointmap.zoomout(
                 C_ST, C_TS, ops_source, ops_target, vertices_source=source_mesh.vertices,
-                vertices_target=target_mesh.vertices, k_end=refine_k, should_stop=should_stop,
+                vertices_target=target_mesh.vertices, k_end=opts.refine_k, should_stop=should_stop,
                 progress=lambda f: report("refinement", lo + (hi - lo) * f), **fields,
             )
 
@@ -229,10 +234,10 @@ def _match(source, target, progress, should_stop, options) -> Correspondence:
     else:
         started = stage("point map", 0.65)
         C_final = C_ST
-        p2p_TS, p2p_ST = _recover(opts.recovery, C_ST, C_TS, Q_ST, Q_TS, ops_source, ops_target, q_weight)
+        p2p_TS, p2p_ST = _recover(opts.recovery, C_ST, C_TS, Q_ST, Q_TS, ops_source, ops_target, opts.q_weight)
         c_only = None
         if opts.compare_c_only and opts.recovery != "c":
-            c_only = _recover("c", C_ST, C_TS, Q_ST, Q_TS, ops_source, ops_target, q_weight)
+            c_only = _recover("c", C_ST, C_TS, Q_ST, Q_TS, ops_source, ops_target, opts.q_weight)
         timings["point map"] = time.perf_counter() - started
 
     report("done", 1.0)
@@ -314,7 +319,7 @@ def _functional_maps(features_source, features_target, ops_source, ops_target, k
     coeffs_target = ops_target.spectral_coefficients(features_target, k)
     evals_source, evals_target = ops_source.evals[:k], ops_target.evals[:k]
     if not settings.operator_terms:
-        solve = lambda a, b, ea, eb: fmap.solve_functional_map(a, b, ea, eb, mu=settings.mu_c, ridge=settings.ridge)  # noqa: E731
+        solve = functools.partial(fmap.solve_functional_map, mu=settings.mu_c, ridge=settings.ridge)
         return solve(coeffs_source, coeffs_target, evals_source, evals_target), solve(coeffs_target, coeffs_source, evals_target, evals_source)
     columns = np.unique(np.linspace(0, features_source.shape[1] - 1, DESCRIPTOR_OPERATOR_COUNT).round().astype(int))
     operators = []
@@ -336,7 +341,7 @@ def _complex_functional_maps(features_source, features_target, ops_source, ops_t
     grads_source = ops_source.gradient_coefficients(features_source, k_conn)
     grads_target = ops_target.gradient_coefficients(features_target, k_conn)
     evals_source, evals_target = ops_source.conn_evals[:k_conn], ops_target.conn_evals[:k_conn]
-    solve = lambda a, b, ea, eb: fmap.solve_complex_functional_map(a, b, ea, eb, mu=settings.mu_q, ridge=settings.ridge)  # noqa: E731
+    solve = functools.partial(fmap.solve_complex_functional_map, mu=settings.mu_q, ridge=settings.ridge)
     return solve(grads_source, grads_target, evals_source, evals_target), solve(grads_target, grads_source, evals_target, evals_source)
 
 
