@@ -216,11 +216,16 @@ class MainWindow(QtWidgets.QMainWindow):
         self.compare_box = QtWidgets.QCheckBox("Also compute the C-only map")
         self.compare_box.setChecked(True)
         self.compare_box.setToolTip("Needed for the 'C vs C+Q disagreement' view")
+        self.wks_check_box = QtWidgets.QCheckBox("Cross-check learned maps with WKS")
+        self.wks_check_box.setChecked(True)
+        self.wks_check_box.setToolTip("Also match with WKS descriptors and keep the map with the lower round-trip "
+                                      "inconsistency (catches shapes the network handles badly; about 0.5 s more)")
         form.addRow("Features", self.features_box)
         form.addRow("Recovery", self.recovery_box)
         form.addRow("", self.refine_box)
         form.addRow("Adaptation steps", self.adapt_box)
         form.addRow("", self.compare_box)
+        form.addRow("", self.wks_check_box)
         match_button = QtWidgets.QPushButton("Match (Ctrl+M)")
         match_button.clicked.connect(self.start_match)
         form.addRow(match_button)
@@ -298,6 +303,7 @@ class MainWindow(QtWidgets.QMainWindow):
                 box.setCurrentIndex(index)
         self.refine_box.setChecked(_as_bool(self.settings.value("match/refine", True)))
         self.compare_box.setChecked(_as_bool(self.settings.value("match/compare_c_only", True)))
+        self.wks_check_box.setChecked(_as_bool(self.settings.value("match/wks_check", True)))
         self.adapt_box.setValue(int(self.settings.value("match/adapt_steps", 0)))
         self.geodesic_box.setChecked(_as_bool(self.settings.value("view/geodesic_error", False)))
         self._rebuild_recent_menu()
@@ -308,7 +314,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.settings.setValue("view/linked", self.cameras_linked)
         self.settings.setValue("view/geodesic_error", self.geodesic_box.isChecked())
         options = self.match_options()
-        for key in ("features", "recovery", "refine", "adapt_steps", "compare_c_only"):
+        for key in ("features", "recovery", "refine", "adapt_steps", "compare_c_only", "wks_check"):
             self.settings.setValue(f"match/{key}", options[key])
         self.settings.sync()
 
@@ -509,6 +515,7 @@ class MainWindow(QtWidgets.QMainWindow):
             "refine": self.refine_box.isChecked(),
             "adapt_steps": self.adapt_box.value(),
             "compare_c_only": self.compare_box.isChecked() and self.recovery_box.currentData() == "cq",
+            "wks_check": self.wks_check_box.isChecked(),
         }
 
     @property

@@ -140,6 +140,9 @@ def add_matcher_options(parser: argparse.ArgumentParser) -> None:
                         help="DiffusionNet weights file to use instead of the bundled one (with its .json and .sha256)")
     parser.add_argument("--k", type=_integer_at_least(2), default=None, metavar="K",
                         help="Laplace-Beltrami eigenpairs per mesh")
+    parser.add_argument("--no-wks-check", dest="wks_check", action="store_const", const=False, default=None,
+                        help="keep the learned map even when its round-trip inconsistency is high (default: "
+                             "such maps are checked against the WKS-descriptor map and the more consistent is kept)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -221,6 +224,7 @@ def matcher_options(args: argparse.Namespace) -> dict:
         "adapt_steps": args.adapt,
         "k": args.k,
         "weights": args.weights,
+        "wks_check": args.wks_check,
     }
     options = {name: value for name, value in options.items() if value is not None}
     if args.k is not None:
@@ -289,7 +293,9 @@ def _run_match(args: argparse.Namespace) -> int:
         source, target = correspondence.source, correspondence.target
         print(
             f"matched {_file_label(source)} ({source.n_input_vertices} vertices) -> "
-            f"{_file_label(target)} ({target.n_input_vertices} vertices) in {elapsed:.1f} s; wrote {output}"
+            f"{_file_label(target)} ({target.n_input_vertices} vertices) in {elapsed:.1f} s with "
+            f"{correspondence.feature_source} features (round-trip inconsistency {correspondence.inconsistency:.3f}); "
+            f"wrote {output}"
         )
     return EXIT_OK
 

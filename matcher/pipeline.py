@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from matcher import descriptors, fmap, pointmap
+from matcher import descriptors, fmap, map_quality, pointmap
 from matcher.mesh import Mesh, load_mesh
 from matcher.operators import DEFAULT_K, DEFAULT_K_CONN, SpectralOperators, compute_operators
 from matcher.progress import MatchCancelled, ProgressCallback, StopCallback, check_cancelled
@@ -72,6 +72,12 @@ class MatchOptions:
         session-2 learned features, 0.3 kept every FAUST_r and TOSCA_r pair unflipped and lowered the error on
         TOSCA_r and SCAPE_a (README, Accuracy).
     compare_c_only: also compute the C-only map (``Correspondence.c_only_source_to_target``).
+    wks_check: with learned features, also match with WKS descriptors and keep the map with the lower
+        round-trip inconsistency (:mod:`matcher.map_quality`; a note says when the WKS map is kept and
+        ``Correspondence.feature_source`` names the features of the map returned). Learned features fail on
+        some shapes unlike their training shapes (TOSCA_r's david10) where WKS does not; on 48 FAUST_r and
+        SMAL_r training pairs the lower score picked the map with the lower error every time. Costs a WKS
+        match (README, Speed). Off: the learned map alone.
     weights: path of a DiffusionNet weights file (``train ... --export --export-path P`` writes one, with its
         ``.json`` config and ``.sha256`` beside it) to use instead of the bundled weights. Unlike the bundled
         weights, an explicitly named file that cannot be loaded is an error (``WeightsUnavailable``), not a
@@ -89,6 +95,7 @@ class MatchOptions:
     mu: float | None = None
     q_weight: float | None = None
     compare_c_only: bool = False
+    wks_check: bool = True
     weights: str | None = None
 
     def __post_init__(self):
@@ -120,7 +127,9 @@ class Correspondence:
     C: (k_T, k_S) functional map C_ST (source functions -> target functions), internal eigenbases.
     Q: (kc_T, kc_S) complex functional map Q_ST (source tangent fields -> target tangent fields).
     timings: seconds per stage. options: the MatchOptions used, with q_weight and refine_k resolved to the
-    values that were applied. warnings: everything worth telling the user.
+    values that were applied. warnings: everything worth telling the user. feature_source: 'learned' or
+    'descriptors', the features of the maps returned. inconsistency: their round-trip inconsistency
+    (:func:`matcher.map_quality.cycle_inconsistency`; 0 for a bijection, good maps score below ~0.1).
     """
 
     source: Mesh
@@ -134,6 +143,7 @@ class Correspondence:
     warnings: list[str] = field(default_factory=list)
     c_only_source_to_target: np.ndarray | None = None
     feature_source: str = "descriptors"
+    inconsistency: float = float("nan")
 
 
 def operators_for(mesh: Mesh, k: int = DEFAULT_K, k_conn: int = DEFAULT_K_CONN) -> SpectralOperators:
@@ -195,62 +205,37 @@ def _match(source, target, progress, should_stop, options) -> Correspondence:
     )
     timings["features"] = time.perf_counter() - started
 
-    started = stage("functional maps", 0.6)
-    k_init = min(opts.k_init, ops_source.k, ops_target.k)
-    if opts.mu is not None:
-        settings = dataclasses.replace(settings, mu_c=opts.mu, mu_q=opts.mu)
-    # the options as used (also what the result reports): None picks the feature source's setting
-    opts = dataclasses.replace(
-        opts,
-        q_weight=settings.q_weight if opts.q_weight is None else opts.q_weight,
-        refine_k=settings.refine_k if opts.refine_k is None else opts.refine_k,
+    maps = _maps_from_features(
+        features_source, features_target, settings, opts, source_mesh, ops_source, target_mesh, ops_target,
+        stage, report, timings, should_stop, span=(0.6, 0.9 if opts.wks_check and feature_source == "learned" else 0.98),
     )
-    C_ST, C_TS = _functional_maps(features_source, features_target, ops_source, ops_target, k_init, settings)
-    Q_ST, Q_TS = _complex_functional_maps(features_source, features_target, ops_source, ops_target, opts.k_conn, settings)
-    timings["functional maps"] = time.perf_counter() - started
-
-    if opts.refine:
-        # ZoomOut makes its own first point maps from C (and Q) on its samples
-        started = stage("refinement", 0.65)
-        orientation = {}
-        if opts.recovery == "cq":
-            orientation = dict(
-                fields_TS=pointmap.field_embeddings(Q_ST, ops_source, ops_target),
-                fields_ST=pointmap.field_embeddings(Q_TS, ops_target, ops_source),
-                q_weight=opts.q_weight,
+    if feature_source == "learned" and opts.wks_check:
+        started = stage("WKS check", 0.9)
+        features_source, features_target, _, wks_settings = _descriptor_features(ops_source, ops_target)
+        check = _maps_from_features(
+            features_source, features_target, wks_settings, opts, source_mesh, ops_source, target_mesh, ops_target,
+            stage, report, {}, should_stop, span=(0.9, 0.99), apply_user_overrides=False, stage_prefix="WKS check: ",
+        )
+        if check.inconsistency < maps.inconsistency:
+            notes.append(
+                f"kept the WKS-descriptor map: its round-trip inconsistency {check.inconsistency:.3f} is below the "
+                f"learned map's {maps.inconsistency:.3f}"
             )
-
-        def refine(lo, hi, fields):
-            return pointmap.zoomout(
-                C_ST, C_TS, ops_source, ops_target, vertices_source=source_mesh.vertices,
-                vertices_target=target_mesh.vertices, k_end=opts.refine_k, should_stop=should_stop,
-                progress=lambda f: report("refinement", lo + (hi - lo) * f), **fields,
-            )
-
-        compare = opts.compare_c_only and opts.recovery != "c"
-        p2p_TS, p2p_ST, C_final = refine(0.65, 0.98 if not compare else 0.82, orientation)
-        c_only = refine(0.82, 0.98, {})[:2] if compare else None
-        timings["refinement"] = time.perf_counter() - started
-    else:
-        started = stage("point map", 0.65)
-        C_final = C_ST
-        p2p_TS, p2p_ST = _recover(opts.recovery, C_ST, C_TS, Q_ST, Q_TS, ops_source, ops_target, opts.q_weight)
-        c_only = None
-        if opts.compare_c_only and opts.recovery != "c":
-            c_only = _recover("c", C_ST, C_TS, Q_ST, Q_TS, ops_source, ops_target, opts.q_weight)
-        timings["point map"] = time.perf_counter() - started
+            maps, feature_source = check, "descriptors"
+        timings["WKS check"] = time.perf_counter() - started
 
     report("done", 1.0)
     timings["total"] = sum(timings.values())
     return Correspondence(
         source=source_mesh,
         target=target_mesh,
-        source_to_target=to_user_numbering(p2p_ST, source_mesh, target_mesh),
-        target_to_source=to_user_numbering(p2p_TS, target_mesh, source_mesh),
-        c_only_source_to_target=None if c_only is None else to_user_numbering(c_only[1], source_mesh, target_mesh),
-        C=C_final,
-        Q=Q_ST,
-        options=opts,
+        source_to_target=to_user_numbering(maps.p2p_ST, source_mesh, target_mesh),
+        target_to_source=to_user_numbering(maps.p2p_TS, target_mesh, source_mesh),
+        c_only_source_to_target=None if maps.c_only_ST is None else to_user_numbering(maps.c_only_ST, source_mesh, target_mesh),
+        C=maps.C,
+        Q=maps.Q,
+        options=maps.options,
+        inconsistency=maps.inconsistency,
         timings=timings,
         warnings=notes,
         feature_source=feature_source,
@@ -265,6 +250,83 @@ def to_user_numbering(p2p_internal: np.ndarray, from_mesh: Mesh, to_mesh: Mesh) 
 
 
 # --------------------------------------------------------------------------------------------- stages
+
+
+@dataclass
+class _Maps:
+    """What one feature source gave: the point maps p2p_TS (n_T,) and p2p_ST (n_S,) (internal numbering), the
+    final C_ST, Q_ST, the C-only p2p_ST when asked for, the options as applied and the maps' round-trip
+    inconsistency (:func:`matcher.map_quality.cycle_inconsistency`)."""
+
+    p2p_TS: np.ndarray
+    p2p_ST: np.ndarray
+    C: np.ndarray
+    Q: np.ndarray
+    c_only_ST: np.ndarray | None
+    options: MatchOptions
+    inconsistency: float
+
+
+def _maps_from_features(
+    features_source, features_target, settings, opts, source_mesh, ops_source, target_mesh, ops_target,
+    stage, report, timings, should_stop, *, span, apply_user_overrides=True, stage_prefix="",
+) -> _Maps:
+    """Functional maps C and Q of per-vertex features (n_S, d) / (n_T, d), then the point maps (ZoomOut or plain
+    recovery); progress runs over ``span`` (from, to) of the whole job. ``apply_user_overrides``: the options'
+    mu / q_weight / refine_k replace the feature source's ``settings`` (off for the WKS check, which keeps the
+    descriptor path's own settings). ``stage_prefix`` goes before the stage names reported."""
+    lo, hi = span
+    started = stage(stage_prefix + "functional maps", lo)
+    k_init = min(opts.k_init, ops_source.k, ops_target.k)
+    if apply_user_overrides and opts.mu is not None:
+        settings = dataclasses.replace(settings, mu_c=opts.mu, mu_q=opts.mu)
+    # the options as used (also what the result reports): None picks the feature source's setting
+    opts = dataclasses.replace(
+        opts,
+        q_weight=settings.q_weight if opts.q_weight is None or not apply_user_overrides else opts.q_weight,
+        refine_k=settings.refine_k if opts.refine_k is None or not apply_user_overrides else opts.refine_k,
+    )
+    C_ST, C_TS = _functional_maps(features_source, features_target, ops_source, ops_target, k_init, settings)
+    Q_ST, Q_TS = _complex_functional_maps(features_source, features_target, ops_source, ops_target, opts.k_conn, settings)
+    timings["functional maps"] = time.perf_counter() - started
+
+    compare = opts.compare_c_only and opts.recovery != "c"
+    c_only = None
+    if opts.refine:
+        # ZoomOut makes its own first point maps from C (and Q) on its samples
+        start_refine = lo + 0.05 * (hi - lo)
+        started = stage(stage_prefix + "refinement", start_refine)
+        orientation = {}
+        if opts.recovery == "cq":
+            orientation = dict(
+                fields_TS=pointmap.field_embeddings(Q_ST, ops_source, ops_target),
+                fields_ST=pointmap.field_embeddings(Q_TS, ops_target, ops_source),
+                q_weight=opts.q_weight,
+            )
+
+        def refine(a, b, fields):
+            return pointmap.zoomout(
+                C_ST, C_TS, ops_source, ops_target, vertices_source=source_mesh.vertices,
+                vertices_target=target_mesh.vertices, k_end=opts.refine_k, should_stop=should_stop,
+                progress=lambda f: report(stage_prefix + "refinement", a + (b - a) * f), **fields,
+            )
+
+        middle = hi if not compare else start_refine + 0.5 * (hi - start_refine)
+        p2p_TS, p2p_ST, C_final = refine(start_refine, middle, orientation)
+        if compare:
+            c_only = refine(middle, hi, {})[1]
+        timings["refinement"] = time.perf_counter() - started
+    else:
+        started = stage(stage_prefix + "point map", lo + 0.05 * (hi - lo))
+        C_final = C_ST
+        p2p_TS, p2p_ST = _recover(opts.recovery, C_ST, C_TS, Q_ST, Q_TS, ops_source, ops_target, opts.q_weight)
+        if compare:
+            c_only = _recover("c", C_ST, C_TS, Q_ST, Q_TS, ops_source, ops_target, opts.q_weight)[1]
+        timings["point map"] = time.perf_counter() - started
+    inconsistency = map_quality.cycle_inconsistency(
+        ops_source, ops_target, p2p_ST, p2p_TS, vertices_source=source_mesh.vertices, vertices_target=target_mesh.vertices
+    )
+    return _Maps(p2p_TS, p2p_ST, C_final, Q_ST, c_only, opts, inconsistency)
 
 
 def _features(source_mesh, ops_source, target_mesh, ops_target, opts, notes, should_stop):
@@ -301,6 +363,11 @@ def _features(source_mesh, ops_source, target_mesh, ops_target, opts, notes, sho
             return np.asarray(features_source, np.float64), np.asarray(features_target, np.float64), "learned", settings
     elif opts.adapt_steps > 0:
         notes.append("adapt_steps ignored: test-time adaptation needs learned features")
+    return _descriptor_features(ops_source, ops_target)
+
+
+def _descriptor_features(ops_source, ops_target):
+    """WKS descriptors (n_S, 100), (n_T, 100), 'descriptors' and the descriptor path's :class:`_FeatureSettings`."""
     return (
         descriptors.wks(ops_source.evals, ops_source.evecs, ops_source.mass),
         descriptors.wks(ops_target.evals, ops_target.evecs, ops_target.mass),

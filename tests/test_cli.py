@@ -76,6 +76,7 @@ def test_match_writes_a_readable_txt_with_header(meshes, tmp_path, capsys):
                    "--k", "30", "--no-refine") == 0
     out = capsys.readouterr().out
     assert out.startswith("matched sphere.off (642 vertices) -> bumpy shape.off (642 vertices)")
+    assert "with descriptors features (round-trip inconsistency " in out
     assert f"wrote {output}" in out
     n_source, n_target = n_vertices(meshes["sphere"]), n_vertices(meshes["bumpy"])
     loaded = read_correspondence(output, source_vertices=n_source, target_vertices=n_target)
@@ -83,6 +84,15 @@ def test_match_writes_a_readable_txt_with_header(meshes, tmp_path, capsys):
     assert loaded.header["source"] == "sphere.off"
     assert loaded.header["target"] == "bumpy shape.off"
     assert loaded.header["direction"] == "source_to_target"
+
+
+def test_matcher_options_from_the_command_line():
+    from matcher.cli import build_parser, matcher_options
+
+    parse = build_parser().parse_args
+    assert matcher_options(parse(["match", "a.off", "b.off", "-o", "m.txt"])) == {}
+    options = matcher_options(parse(["match", "a.off", "b.off", "-o", "m.txt", "--no-wks-check", "--no-refine", "--k", "20"]))
+    assert options == {"wks_check": False, "refine": False, "k": 20, "k_init": 20}
 
 
 @pytest.mark.parametrize("name, fmt", [("out.npy", None), ("out.mat", None), ("out.bin", "map")])

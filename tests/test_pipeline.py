@@ -204,6 +204,29 @@ def test_learned_features_fall_back_to_descriptors_with_a_warning(meshes, monkey
     np.testing.assert_array_equal(result.source_to_target, match(*meshes, **FAST).source_to_target)
 
 
+class _NoiseExtractor:
+    """Stands in for the bundled network: features of random noise, so the learned map is garbage."""
+
+    config = {"fmap_mu": 1e-3, "complex_fmap_mu": 1e-3, "fmap_ridge": 1e-2}
+
+    def features(self, vertices, ops):
+        return np.random.default_rng(len(vertices)).standard_normal((len(vertices), 32))
+
+
+def test_wks_check_replaces_an_inconsistent_learned_map(meshes, geodesic_error, monkeypatch):
+    monkeypatch.setattr(learned, "load_bundled_model", lambda *args, **kwargs: _NoiseExtractor())
+    unchecked = match(*meshes, wks_check=False)
+    checked = match(*meshes)
+    wks = match(*meshes, features="descriptors")
+    assert unchecked.feature_source == "learned" and "WKS check" not in unchecked.timings
+    assert checked.feature_source == "descriptors" and checked.timings["WKS check"] > 0
+    assert any("kept the WKS-descriptor map" in note for note in checked.warnings)
+    np.testing.assert_array_equal(checked.source_to_target, wks.source_to_target)
+    assert checked.inconsistency == pytest.approx(wks.inconsistency) and checked.inconsistency < unchecked.inconsistency
+    assert checked.options.refine_k == wks.options.refine_k  # the WKS map was made with the WKS path's settings
+    assert geodesic_error(checked.source_to_target)[0].mean() < 0.5 * geodesic_error(unchecked.source_to_target)[0].mean()
+
+
 def test_shipped_weights_match_the_bundled_sample_pair_better_than_wks():
     """End to end with the weights in resources/weights (checksums verified on load): the learned match of the
     sample pair is accurate, not a left-right flip, and beats the descriptor path (measured with the shipped

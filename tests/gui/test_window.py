@@ -213,6 +213,8 @@ def test_cameras_link_and_settings_persist(matched_window, settings, torus_files
     source.camera.Azimuth(40)
     assert not np.allclose(target.camera.position, source.camera.position)
     window.set_cameras_linked(True)
+    window.wks_check_box.setChecked(False)
+    assert window.match_options()["wks_check"] is False
 
     window.open_mesh(Side.SOURCE, torus_files["source"])
     assert window.recent_files()[0] == ("source", str(torus_files["source"].resolve()))
@@ -224,6 +226,7 @@ def test_cameras_link_and_settings_persist(matched_window, settings, torus_files
     reopened = MainWindow(settings=settings)
     qtbot.addWidget(reopened)
     assert reopened.recent_files()[0][0] == "source" and reopened.features_box.currentData() == "descriptors"
+    assert not reopened.wks_check_box.isChecked()
     reopened.open_recent("source", str(torus_files["source"]))
     assert reopened.state.source is not None
     reopened.close()

@@ -1,0 +1,56 @@
+"""Tests of matcher.map_quality: the round-trip inconsistency of a pair of point maps."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from matcher import map_quality
+from matcher.mesh import mesh_from_arrays
+from matcher.operators import compute_operators
+from matcher.synthetic import make_creature_pair
+
+
+@pytest.fixture(scope="module")
+def mesh_and_ops():
+    pair = make_creature_pair(1200, 1300, seed=3)
+    mesh = mesh_from_arrays(pair.vertices_a, pair.faces_a, name="creature_a")
+    return mesh, compute_operators(mesh.vertices, mesh.faces, k=60, k_conn=10, use_cache=False)
+
+
+def score(mesh, ops, p2p_ST, p2p_TS):
+    return map_quality.cycle_inconsistency(
+        ops, ops, p2p_ST, p2p_TS, vertices_source=mesh.vertices, vertices_target=mesh.vertices
+    )
+
+
+def test_a_bijection_scores_zero_whatever_the_permutation(mesh_and_ops):
+    mesh, ops = mesh_and_ops
+    permutation = np.random.default_rng(0).permutation(mesh.n_vertices)
+    assert score(mesh, ops, np.arange(mesh.n_vertices), np.arange(mesh.n_vertices)) == 0.0
+    assert score(mesh, ops, permutation, np.argsort(permutation)) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_random_maps_score_far_above_nearly_consistent_ones(mesh_and_ops):
+    mesh, ops = mesh_and_ops
+    n = mesh.n_vertices
+    rng = np.random.default_rng(1)
+    identity = np.arange(n)
+    # a round trip that lands on a mesh neighbour instead of the start vertex
+    neighbour = identity.copy()
+    neighbour[mesh.faces[:, 0]] = mesh.faces[:, 1]
+    assert (neighbour != identity).mean() > 0.9
+    nearly = score(mesh, ops, identity, neighbour)
+    random = score(mesh, ops, rng.integers(0, n, n), rng.integers(0, n, n))
+    # measured: 0.13 for the one-ring round trips (0.064 each way), 2.2 for the random maps
+    assert 0.0 < nearly < 0.2
+    assert random > 1.0 and random > 10 * nearly
+
+
+def test_the_score_does_not_depend_on_the_mesh_scale(mesh_and_ops):
+    mesh, ops = mesh_and_ops
+    rng = np.random.default_rng(2)
+    p2p = rng.integers(0, mesh.n_vertices, mesh.n_vertices)
+    big = compute_operators(3.0 * mesh.vertices, mesh.faces, k=60, k_conn=10, use_cache=False)
+    assert map_quality.cycle_inconsistency(
+        big, big, p2p, p2p, vertices_source=3.0 * mesh.vertices, vertices_target=3.0 * mesh.vertices
+    ) == pytest.approx(score(mesh, ops, p2p, p2p), rel=1e-5)
