@@ -7,8 +7,9 @@ Cases (each one runs in its own child process, so that its peak resident memory,
   5k   the bundled sample pair resources/samples/creature_a.off (5000 vertices) -> creature_b.off (4800),
        cold (fresh empty operator cache) then warm (the same cache again, new process).
        Targets: cold <= 3 s, warm <= 1 s (learned features: cold <= 2 s, warm <= 0.5 s). With ``--adapt N``
-       (learned features only) a third, warm run adapts the features for N steps and the cost per step is
-       printed (its wall time minus the plain warm run's, divided by N).
+       (learned features only) another warm run adapts the features for N steps and the cost per step is
+       printed (its wall time minus the plain warm run's, divided by N). Learned features also get a warm run
+       without the WKS check (``wks_check=False``), to show what the check costs.
   50k  a procedural creature pair of 50000 -> 48000 vertices (matcher.synthetic.make_creature_pair, written to
        .off files first; generating it is not timed), cold. Targets: <= 30 s and <= 4 GB.
 Times are those of ``match()`` (file loading included, Python and library imports excluded). Learned features
@@ -33,7 +34,7 @@ RESULT_PREFIX = "BENCH-RESULT "
 TARGETS_S = {("5k", "cold"): 3.0, ("5k", "warm"): 1.0, ("50k", "cold"): 30.0}
 LEARNED_TARGETS_S = {("5k", "cold"): 2.0, ("5k", "warm"): 0.5}
 MEMORY_TARGET_BYTES = {"50k": 4 * GIB}
-STAGES = ("load", "operators", "features", "functional maps", "point map", "refinement")
+STAGES = ("load", "operators", "features", "functional maps", "point map", "refinement", "WKS check")
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
@@ -52,7 +53,8 @@ def _child(spec: dict) -> None:
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         started = time.perf_counter()
-        result = match(spec["source"], spec["target"], features=spec["features"], adapt_steps=spec.get("adapt", 0))
+        result = match(spec["source"], spec["target"], features=spec["features"], adapt_steps=spec.get("adapt", 0),
+                       wks_check=spec.get("wks_check", True))
         wall = time.perf_counter() - started
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     peak_bytes = peak if sys.platform == "darwin" else peak * 1024  # Linux reports KiB, macOS bytes
@@ -67,12 +69,14 @@ def _child(spec: dict) -> None:
     print(RESULT_PREFIX + json.dumps(report), flush=True)
 
 
-def run_case(source: Path, target: Path, features: str, cache_dir: Path, threads: int | None, adapt: int = 0) -> dict:
+def run_case(source: Path, target: Path, features: str, cache_dir: Path, threads: int | None, adapt: int = 0,
+             wks_check: bool = True) -> dict:
     """Run one match (``adapt`` adaptation steps) in a child process with ``CORRVIEW_CACHE=cache_dir``; its result dict."""
     env = dict(os.environ, CORRVIEW_CACHE=str(cache_dir), PYTHONPATH=str(ROOT))
     if threads:
         env.update({name: str(threads) for name in THREAD_VARIABLES})
-    spec = {"source": str(source), "target": str(target), "features": features, "threads": threads, "adapt": adapt}
+    spec = {"source": str(source), "target": str(target), "features": features, "threads": threads, "adapt": adapt,
+            "wks_check": wks_check}
     process = subprocess.run([sys.executable, __file__, "--child", json.dumps(spec)], env=env,
                              capture_output=True, text=True)
     lines = [line for line in process.stdout.splitlines() if line.startswith(RESULT_PREFIX)]
@@ -89,11 +93,12 @@ def _verdict(value: float, limit: float | None) -> str:
 
 
 def print_result(size: str, cache_state: str, features: str, result: dict) -> None:
-    targets = LEARNED_TARGETS_S if result["feature_source"] == "learned" else TARGETS_S
-    target_s = targets.get((size, cache_state), TARGETS_S.get((size, cache_state)))
+    targets = LEARNED_TARGETS_S if features == "learned" and "learned features unavailable" not in " ".join(result["warnings"]) else TARGETS_S
+    state = cache_state.split(",")[0]
+    target_s = targets.get((size, state), TARGETS_S.get((size, state)))
     memory_limit = MEMORY_TARGET_BYTES.get(size)
     used = result["feature_source"]
-    label = features if used == features else f"{features} (fell back to {used})"
+    label = features if used == features else f"{features} (map kept: {used})"
     print(f"\n[{size} {cache_state}] features: {label}; vertices {result['n_vertices'][0]} -> {result['n_vertices'][1]}")
     for message in dict.fromkeys(result["warnings"]):
         print(f"  warning: {message}")
@@ -117,6 +122,9 @@ def bench_5k(feature_kinds: list[str], threads: int | None, adapt: int = 0) -> N
             for cache_state in ("cold", "warm"):
                 results[cache_state] = run_case(source, target, features, Path(cache_dir), threads)
                 print_result("5k", cache_state, features, results[cache_state])
+            if features == "learned":
+                print_result("5k", "warm, no WKS check", features,
+                             run_case(source, target, features, Path(cache_dir), threads, wks_check=False))
             if adapt and features == "learned":
                 adapted = run_case(source, target, features, Path(cache_dir), threads, adapt=adapt)
                 print_result("5k", f"warm, --adapt {adapt}", features, adapted)

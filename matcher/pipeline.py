@@ -205,24 +205,29 @@ def _match(source, target, progress, should_stop, options) -> Correspondence:
     )
     timings["features"] = time.perf_counter() - started
 
+    check = feature_source == "learned" and opts.wks_check
     maps = _maps_from_features(
         features_source, features_target, settings, opts, source_mesh, ops_source, target_mesh, ops_target,
-        stage, report, timings, should_stop, span=(0.6, 0.9 if opts.wks_check and feature_source == "learned" else 0.98),
+        stage, report, timings, should_stop, span=(0.6, 0.85 if check else 0.98), finish=not check,
     )
-    if feature_source == "learned" and opts.wks_check:
-        started = stage("WKS check", 0.9)
+    if check:
+        started = stage("WKS check", 0.85)
         features_source, features_target, _, wks_settings = _descriptor_features(ops_source, ops_target)
-        check = _maps_from_features(
+        wks_maps = _maps_from_features(
             features_source, features_target, wks_settings, opts, source_mesh, ops_source, target_mesh, ops_target,
-            stage, report, {}, should_stop, span=(0.9, 0.99), apply_user_overrides=False, stage_prefix="WKS check: ",
+            stage, report, {}, should_stop, span=(0.85, 0.95), apply_user_overrides=False, stage_prefix="WKS check: ",
+            finish=False,
         )
-        if check.inconsistency < maps.inconsistency:
+        if wks_maps.inconsistency < maps.inconsistency:
             notes.append(
-                f"kept the WKS-descriptor map: its round-trip inconsistency {check.inconsistency:.3f} is below the "
-                f"learned map's {maps.inconsistency:.3f}"
+                f"kept the WKS-descriptor map: its round-trip inconsistency {wks_maps.inconsistency:.3f} is below "
+                f"the learned map's {maps.inconsistency:.3f} (before the final all-vertex ZoomOut iteration)"
             )
-            maps, feature_source = check, "descriptors"
+            maps, feature_source = wks_maps, "descriptors"
         timings["WKS check"] = time.perf_counter() - started
+        started = stage("refinement", 0.95)
+        maps = _finished(maps, source_mesh, ops_source, target_mesh, ops_target, should_stop)
+        timings[next(name for name in ("refinement", "point map") if name in timings)] += time.perf_counter() - started
 
     report("done", 1.0)
     timings["total"] = sum(timings.values())
@@ -269,12 +274,14 @@ class _Maps:
 
 def _maps_from_features(
     features_source, features_target, settings, opts, source_mesh, ops_source, target_mesh, ops_target,
-    stage, report, timings, should_stop, *, span, apply_user_overrides=True, stage_prefix="",
+    stage, report, timings, should_stop, *, span, apply_user_overrides=True, stage_prefix="", finish=True,
 ) -> _Maps:
     """Functional maps C and Q of per-vertex features (n_S, d) / (n_T, d), then the point maps (ZoomOut or plain
     recovery); progress runs over ``span`` (from, to) of the whole job. ``apply_user_overrides``: the options'
     mu / q_weight / refine_k replace the feature source's ``settings`` (off for the WKS check, which keeps the
-    descriptor path's own settings). ``stage_prefix`` goes before the stage names reported."""
+    descriptor path's own settings). ``stage_prefix`` goes before the stage names reported. ``finish=False``
+    stops ZoomOut before its all-vertex iteration (:func:`_finished` runs it), so that candidate maps can be
+    compared before the costliest step is spent on the one kept."""
     lo, hi = span
     started = stage(stage_prefix + "functional maps", lo)
     k_init = min(opts.k_init, ops_source.k, ops_target.k)
@@ -308,7 +315,8 @@ def _maps_from_features(
             return pointmap.zoomout(
                 C_ST, C_TS, ops_source, ops_target, vertices_source=source_mesh.vertices,
                 vertices_target=target_mesh.vertices, k_end=opts.refine_k, should_stop=should_stop,
-                progress=lambda f: report(stage_prefix + "refinement", a + (b - a) * f), **fields,
+                progress=lambda f: report(stage_prefix + "refinement", a + (b - a) * f),
+                full_iterations=1 if finish else 0, **fields,
             )
 
         middle = hi if not compare else start_refine + 0.5 * (hi - start_refine)
@@ -323,10 +331,25 @@ def _maps_from_features(
         if compare:
             c_only = _recover("c", C_ST, C_TS, Q_ST, Q_TS, ops_source, ops_target, opts.q_weight)[1]
         timings["point map"] = time.perf_counter() - started
-    inconsistency = map_quality.cycle_inconsistency(
+    inconsistency = _inconsistency(p2p_TS, p2p_ST, source_mesh, ops_source, target_mesh, ops_target)
+    return _Maps(p2p_TS, p2p_ST, C_final, Q_ST, c_only, opts, inconsistency)
+
+
+def _finished(maps, source_mesh, ops_source, target_mesh, ops_target, should_stop) -> _Maps:
+    """``maps`` after ZoomOut's all-vertex iteration (made with ``finish=False``; unchanged without refinement)."""
+    if not maps.options.refine:
+        return maps
+    p2p_TS, p2p_ST, C_ST = pointmap.refine_on_all_vertices(
+        maps.p2p_TS, maps.p2p_ST, maps.C, ops_source, ops_target, should_stop=should_stop
+    )
+    inconsistency = _inconsistency(p2p_TS, p2p_ST, source_mesh, ops_source, target_mesh, ops_target)
+    return dataclasses.replace(maps, p2p_TS=p2p_TS, p2p_ST=p2p_ST, C=C_ST, inconsistency=inconsistency)
+
+
+def _inconsistency(p2p_TS, p2p_ST, source_mesh, ops_source, target_mesh, ops_target) -> float:
+    return map_quality.cycle_inconsistency(
         ops_source, ops_target, p2p_ST, p2p_TS, vertices_source=source_mesh.vertices, vertices_target=target_mesh.vertices
     )
-    return _Maps(p2p_TS, p2p_ST, C_final, Q_ST, c_only, opts, inconsistency)
 
 
 def _features(source_mesh, ops_source, target_mesh, ops_target, opts, notes, should_stop):

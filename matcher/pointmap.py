@@ -228,12 +228,31 @@ def zoomout(
     position_target = nearest(C_ST.T, basis_source, basis_target, None, 0.0, samples_source, samples_target)
     p2p_TS = extend_sampled_map(C_ST, ops_target, ops_source, vertices_target, vertices_source, samples_target, samples_source, position_source)
     p2p_ST = extend_sampled_map(C_ST.T, ops_source, ops_target, vertices_source, vertices_target, samples_source, samples_target, position_target)
+    return refine_on_all_vertices(p2p_TS, p2p_ST, C_ST, ops_source, ops_target, iterations=full_iterations,
+                                  should_stop=should_stop)
+
+
+def refine_on_all_vertices(
+    p2p_TS: np.ndarray,
+    p2p_ST: np.ndarray,
+    C_ST: np.ndarray,
+    ops_source: SpectralOperators,
+    ops_target: SpectralOperators,
+    *,
+    iterations: int = 1,
+    should_stop: StopCallback | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """ZoomOut's all-vertex iterations at the size k of C_ST (k, k) (the last stage of :func:`zoomout`): C_ST from
+    both full point maps p2p_TS (n_T,) and p2p_ST (n_S,) by the pullback projection, then all-pairs nearest
+    neighbours. Returns ``(p2p_TS, p2p_ST, C_ST)``, unchanged when ``iterations`` is 0 or a mesh has more than
+    FULL_ITERATION_MAX_VERTICES vertices."""
+    k = C_ST.shape[0]
     if max(ops_source.n_vertices, ops_target.n_vertices) > FULL_ITERATION_MAX_VERTICES:
-        full_iterations = 0
-    for _ in range(full_iterations):
+        iterations = 0
+    for _ in range(iterations):
         check_cancelled(should_stop, "refinement")
-        C_ST = 0.5 * (fmap_from_pointmap(p2p_TS, ops_source, ops_target, k_end, k_end)
-                      + fmap_from_pointmap(p2p_ST, ops_target, ops_source, k_end, k_end).T)
+        C_ST = 0.5 * (fmap_from_pointmap(p2p_TS, ops_source, ops_target, k, k)
+                      + fmap_from_pointmap(p2p_ST, ops_target, ops_source, k, k).T)
         p2p_TS = pointmap_from_fmap(C_ST, ops_source, ops_target)
         p2p_ST = pointmap_from_fmap(C_ST.T, ops_target, ops_source)
     return p2p_TS, p2p_ST, C_ST
