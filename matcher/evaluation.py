@@ -18,6 +18,7 @@ import json
 import os
 import sys
 import time
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -29,7 +30,7 @@ from matcher.cli import add_matcher_options, matcher_options
 from matcher.correspondence_io import read_vts
 from matcher.geodesics import GEODESIC_METHOD, SourceDistances, ground_truth_distances, surface_area
 from matcher.mesh import Mesh, load_mesh
-from matcher.pipeline import match
+from matcher.pipeline import WKS_KEPT_NOTE, match
 
 PCK_THRESHOLDS = np.linspace(0.0, 0.25, 101)
 """Error thresholds (fractions of sqrt(area of B)) of the PCK curve."""
@@ -148,6 +149,8 @@ class PairResult:
     symmetric_error: float | None
     flipped: bool | None
     seconds: float
+    features: str = ""
+    inconsistency: float = float("nan")
 
 
 @dataclass
@@ -180,6 +183,11 @@ class EvaluationResult:
         return sum(bool(pair.flipped) for pair in self.pairs)
 
     @property
+    def pairs_by_features(self) -> dict[str, int]:
+        """How many pairs' maps came from each feature source ('learned' / 'descriptors': the WKS check)."""
+        return dict(Counter(pair.features for pair in self.pairs))
+
+    @property
     def seconds_per_pair(self) -> float:
         return float(np.mean([pair.seconds for pair in self.pairs]))
 
@@ -194,7 +202,8 @@ class EvaluationResult:
         return (
             f"{self.dataset}: {len(self.pairs)} pairs | mean error x100 {100 * self.mean_error:.2f} | "
             f"median x100 {100 * self.median_error:.2f} | flipped pairs {flipped} | "
-            f"{self.seconds_per_pair:.2f} s per pair (matching only) | features {'/'.join(self.features_used)}"
+            f"{self.seconds_per_pair:.2f} s per pair (matching only) | maps from "
+            + ", ".join(f"{name} features {count}" for name, count in self.pairs_by_features.items())
         )
 
     def summary_dict(self) -> dict:
@@ -209,6 +218,7 @@ class EvaluationResult:
             "normalisation": "geodesic distance / sqrt(total surface area of the target mesh)",
             "match_options": self.match_options,
             "features_used": self.features_used,
+            "pairs_by_features": self.pairs_by_features,
             "warnings": self.warnings,
             "pck_auc": self.pck_auc,
             "pck": {"thresholds": self.pck_thresholds.tolist(), "fraction": self.pck.tolist()},
@@ -220,7 +230,9 @@ class EvaluationResult:
         out_dir.mkdir(parents=True, exist_ok=True)
         with open(out_dir / "per_pair.csv", "w", newline="") as stream:
             writer = csv.writer(stream)
-            writer.writerow(["source", "target", "error_x100", "sym_error_x100", "flipped", "seconds"])
+            writer.writerow(
+                ["source", "target", "error_x100", "sym_error_x100", "flipped", "seconds", "features", "inconsistency"]
+            )
             for pair in self.pairs:
                 writer.writerow(
                     [
@@ -230,6 +242,8 @@ class EvaluationResult:
                         "" if pair.symmetric_error is None else f"{100 * pair.symmetric_error:.4f}",
                         "" if pair.flipped is None else int(pair.flipped),
                         f"{pair.seconds:.3f}",
+                        pair.features,
+                        f"{pair.inconsistency:.4f}",
                     ]
                 )
         (out_dir / "summary.json").write_text(json.dumps(self.summary_dict(), indent=2) + "\n")
@@ -314,7 +328,8 @@ def evaluate(
         correspondence = match(source.mesh, target.mesh, **match_options)
         seconds = time.perf_counter() - started
         _append_new(features_used, [correspondence.feature_source])
-        _append_new(match_warnings, correspondence.warnings)
+        # which map the WKS check kept is in the per-pair results; other notes are listed once each
+        _append_new(match_warnings, [note for note in correspondence.warnings if not note.startswith(WKS_KEPT_NOTE)])
         error, per_point = pair_error(
             correspondence.source_to_target, source.vts, target.vts, target.geodesics, target.area
         )
@@ -326,7 +341,10 @@ def evaluate(
             flipped = symmetric_error < error
         points_within += np.searchsorted(np.sort(per_point), PCK_THRESHOLDS, side="right")
         n_points += len(per_point)
-        results.append(PairResult(source_name, target_name, error, symmetric_error, flipped, seconds))
+        results.append(
+            PairResult(source_name, target_name, error, symmetric_error, flipped, seconds,
+                       correspondence.feature_source, correspondence.inconsistency)
+        )
         if progress:
             symmetric = ""
             if symmetric_error is not None:

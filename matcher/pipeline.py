@@ -23,7 +23,7 @@ from matcher.mesh import Mesh, load_mesh
 from matcher.operators import DEFAULT_K, DEFAULT_K_CONN, SpectralOperators, compute_operators
 from matcher.progress import MatchCancelled, ProgressCallback, StopCallback, check_cancelled
 
-__all__ = ["MatchOptions", "Correspondence", "MatchCancelled", "match", "operators_for"]
+__all__ = ["MatchOptions", "Correspondence", "MatchCancelled", "match", "operators_for", "WKS_KEPT_NOTE"]
 
 
 # Settings of the descriptor (WKS) path, tuned on 24 FAUST_r training pairs (tr_reg_005/017/029/033/046/058/062/074;
@@ -37,6 +37,7 @@ DESCRIPTOR_OPERATOR_COUNT = 10
 DESCRIPTOR_MULTIPLICATION_WEIGHT = 1.0
 DESCRIPTOR_ORIENTATION_WEIGHT = 0.1
 LEARNED_Q_WEIGHT = 0.3
+WKS_KEPT_NOTE = "kept the WKS-descriptor map"  # how the note starts when the WKS check replaces the learned map
 
 
 @dataclass(frozen=True)
@@ -220,7 +221,7 @@ def _match(source, target, progress, should_stop, options) -> Correspondence:
         )
         if wks_maps.inconsistency < maps.inconsistency:
             notes.append(
-                f"kept the WKS-descriptor map: its round-trip inconsistency {wks_maps.inconsistency:.3f} is below "
+                f"{WKS_KEPT_NOTE}: its round-trip inconsistency {wks_maps.inconsistency:.3f} is below "
                 f"the learned map's {maps.inconsistency:.3f} (before the final all-vertex ZoomOut iteration)"
             )
             maps, feature_source = wks_maps, "descriptors"

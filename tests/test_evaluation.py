@@ -191,14 +191,17 @@ def tiny_tosca(tmp_path):
 
 
 def fake_match(mirror):
-    """Identity map for ball0 -> ball1, the mirror map for ball1 -> ball0."""
+    """Identity map for ball0 -> ball1 (as if the WKS check had kept the WKS map), the mirror map (learned) for
+    ball1 -> ball0."""
 
     def matcher(source, target, **options):
         flip = Path(source.path).stem == "ball1"
         n = len(source.input_vertices)
         source_to_target = mirror.copy() if flip else np.arange(n)
+        notes = ["fake matcher"] if flip else ["fake matcher", "kept the WKS-descriptor map: its round-trip ..."]
         return SimpleNamespace(
-            source_to_target=source_to_target, feature_source="descriptors", warnings=["fake matcher"]
+            source_to_target=source_to_target, feature_source="learned" if flip else "descriptors", warnings=notes,
+            inconsistency=0.25 if flip else 0.0,
         )
 
     return matcher
@@ -216,11 +219,14 @@ def test_evaluate_scores_pairs_and_writes_outputs(tiny_tosca, tmp_path, monkeypa
     assert mirrored.error > 0.1
     assert result.flipped_pairs == 1
     assert result.pck[-1] >= 0.5 and result.pck[0] >= 0.5  # the identity pair is exact
-    assert result.features_used == ["descriptors"] and result.warnings == ["fake matcher"]
+    assert result.features_used == ["descriptors", "learned"] and result.warnings == ["fake matcher"]
+    assert result.pairs_by_features == {"descriptors": 1, "learned": 1}
 
     rows = list(csv.DictReader((out / "per_pair.csv").open()))
     assert [row["flipped"] for row in rows] == ["0", "1"]
-    assert set(rows[0]) == {"source", "target", "error_x100", "sym_error_x100", "flipped", "seconds"}
+    assert set(rows[0]) == {"source", "target", "error_x100", "sym_error_x100", "flipped", "seconds", "features",
+                            "inconsistency"}
+    assert [(row["features"], row["inconsistency"]) for row in rows] == [("descriptors", "0.0000"), ("learned", "0.2500")]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["pairs"] == 2 and summary["flipped_pairs"] == 1
     assert summary["mean_error_x100"] == pytest.approx(100 * result.mean_error)
@@ -228,6 +234,7 @@ def test_evaluate_scores_pairs_and_writes_outputs(tiny_tosca, tmp_path, monkeypa
     assert (out / "pck.png").stat().st_size > 1000
     printed = capsys.readouterr()
     assert "TOSCA_r: 2 pairs" in printed.out and "flipped pairs 1" in printed.out
+    assert "maps from descriptors features 1, learned features 1" in printed.out
 
     only_first = evaluate("TOSCA_r", data_root, pairs=1, progress=False)
     assert len(only_first.pairs) == 1
@@ -243,7 +250,7 @@ def test_errors_are_normalised_by_the_target_area(tiny_tosca, monkeypatch):
     )
 
     def shifted_match(source, target, **options):
-        return SimpleNamespace(source_to_target=neighbour, feature_source="descriptors", warnings=[])
+        return SimpleNamespace(source_to_target=neighbour, feature_source="descriptors", warnings=[], inconsistency=0.0)
 
     monkeypatch.setattr(evaluation, "match", shifted_match)
     result = evaluate("TOSCA_r", data_root, pairs=1, progress=False)
