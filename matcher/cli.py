@@ -226,13 +226,7 @@ def matcher_options(args: argparse.Namespace) -> dict:
         "weights": args.weights,
         "wks_check": args.wks_check,
     }
-    options = {name: value for name, value in options.items() if value is not None}
-    if args.k is not None:
-        from matcher.pipeline import MatchOptions
-
-        # the initial functional map cannot be larger than the eigenbasis
-        options["k_init"] = min(MatchOptions().k_init, args.k)
-    return options
+    return {name: value for name, value in options.items() if value is not None}
 
 
 class _StageProgress:

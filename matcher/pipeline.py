@@ -37,14 +37,18 @@ DESCRIPTOR_OPERATOR_COUNT = 10
 DESCRIPTOR_MULTIPLICATION_WEIGHT = 1.0
 DESCRIPTOR_ORIENTATION_WEIGHT = 0.1
 LEARNED_Q_WEIGHT = 0.3
+LEARNED_K_INIT = 40
+DESCRIPTOR_K_INIT = 30
 WKS_KEPT_NOTE = "kept the WKS-descriptor map"  # how the note starts when the WKS check replaces the learned map
 
 
 @dataclass(frozen=True)
 class _FeatureSettings:
-    """What suits one feature source: mu of C and of Q, the ridge of both solves, the Q weight, ZoomOut's final
-    size and whether C gets the descriptor operator terms (see the DESCRIPTOR_* constants)."""
+    """What suits one feature source: mu of C and of Q, the ridge of both solves, the Q weight, the size of the
+    initial C, ZoomOut's final size and whether C gets the descriptor operator terms (see the DESCRIPTOR_* and
+    LEARNED_* constants)."""
 
+    k_init: int
     mu_c: float
     mu_q: float
     ridge: float
@@ -63,7 +67,9 @@ class MatchOptions:
     refine: run ZoomOut up to ``refine_k`` eigenfunctions (None: DEFAULT_K (128) for learned features,
         DESCRIPTOR_REFINE_K (60) for WKS, where larger sizes were worse on FAUST_r training pairs).
     adapt_steps: test-time adaptation steps of the learned features on this pair (0 = off).
-    k: Laplace-Beltrami eigenpairs computed per mesh. k_init: size of the initial C. k_conn: size of Q.
+    k: Laplace-Beltrami eigenpairs computed per mesh. k_init: size of the initial C (None: LEARNED_K_INIT (40) for
+        learned features, better than the 30 they were trained with on 24 SMAL_r training pairs, DESCRIPTOR_K_INIT
+        (30) for WKS; never more than k). k_conn: size of Q.
     mu: weight of the commutativity (resolvent) regulariser of C and Q; None picks the value that suits
         the feature source: the values the bundled network was trained with (its config's fmap_mu and
         complex_fmap_mu) for learned features, DESCRIPTOR_MU for the unit-norm WKS columns (tuned on
@@ -90,7 +96,7 @@ class MatchOptions:
     refine: bool = True
     adapt_steps: int = 0
     k: int = DEFAULT_K
-    k_init: int = 30
+    k_init: int | None = None
     k_conn: int = 20
     refine_k: int | None = None
     mu: float | None = None
@@ -106,8 +112,10 @@ class MatchOptions:
             raise ValueError(f"recovery must be 'cq' or 'c', not {self.recovery!r}")
         if self.adapt_steps < 0:
             raise ValueError(f"adapt_steps must be >= 0, not {self.adapt_steps}")
-        if not (2 <= self.k_init <= self.k and 2 <= self.k_conn and (self.refine_k is None or 2 <= self.refine_k)):
-            raise ValueError("need 2 <= k_init <= k, k_conn >= 2 and refine_k >= 2")
+        if not (2 <= self.k and 2 <= self.k_conn and all(size is None or 2 <= size for size in (self.k_init, self.refine_k))):
+            raise ValueError("need k, k_init, k_conn and refine_k >= 2")
+        if self.k_init is not None and self.k_init > self.k:
+            raise ValueError(f"k_init ({self.k_init}) cannot exceed k ({self.k})")
 
     @classmethod
     def from_kwargs(cls, **options) -> "MatchOptions":
@@ -127,7 +135,7 @@ class Correspondence:
     c_only_source_to_target: (n_S_input,) int64 C-only map, when ``compare_c_only`` was set, else None.
     C: (k_T, k_S) functional map C_ST (source functions -> target functions), internal eigenbases.
     Q: (kc_T, kc_S) complex functional map Q_ST (source tangent fields -> target tangent fields).
-    timings: seconds per stage. options: the MatchOptions used, with q_weight and refine_k resolved to the
+    timings: seconds per stage. options: the MatchOptions used, with k_init, q_weight and refine_k resolved to the
     values that were applied. warnings: everything worth telling the user. feature_source: 'learned' or
     'descriptors', the features of the maps returned. inconsistency: their round-trip inconsistency
     (:func:`matcher.map_quality.cycle_inconsistency`; 0 for a bijection, good maps score below ~0.1).
@@ -285,16 +293,18 @@ def _maps_from_features(
     compared before the costliest step is spent on the one kept."""
     lo, hi = span
     started = stage(stage_prefix + "functional maps", lo)
-    k_init = min(opts.k_init, ops_source.k, ops_target.k)
     if apply_user_overrides and opts.mu is not None:
         settings = dataclasses.replace(settings, mu_c=opts.mu, mu_q=opts.mu)
     # the options as used (also what the result reports): None picks the feature source's setting
+    def resolved(name):
+        value = getattr(opts, name)
+        return getattr(settings, name) if value is None or not apply_user_overrides else value
+
     opts = dataclasses.replace(
-        opts,
-        q_weight=settings.q_weight if opts.q_weight is None or not apply_user_overrides else opts.q_weight,
-        refine_k=settings.refine_k if opts.refine_k is None or not apply_user_overrides else opts.refine_k,
+        opts, q_weight=resolved("q_weight"), refine_k=resolved("refine_k"),
+        k_init=min(resolved("k_init"), opts.k, ops_source.k, ops_target.k),
     )
-    C_ST, C_TS = _functional_maps(features_source, features_target, ops_source, ops_target, k_init, settings)
+    C_ST, C_TS = _functional_maps(features_source, features_target, ops_source, ops_target, opts.k_init, settings)
     Q_ST, Q_TS = _complex_functional_maps(features_source, features_target, ops_source, ops_target, opts.k_conn, settings)
     timings["functional maps"] = time.perf_counter() - started
 
@@ -377,6 +387,7 @@ def _features(source_mesh, ops_source, target_mesh, ops_target, opts, notes, sho
                 features_source = extractor.features(source_mesh.vertices, ops_source)
                 features_target = extractor.features(target_mesh.vertices, ops_target)
             settings = _FeatureSettings(
+                k_init=LEARNED_K_INIT,
                 mu_c=float(extractor.config["fmap_mu"]),
                 mu_q=float(extractor.config["complex_fmap_mu"]),
                 ridge=float(extractor.config.get("fmap_ridge", 0.0)),
@@ -397,7 +408,7 @@ def _descriptor_features(ops_source, ops_target):
         descriptors.wks(ops_target.evals, ops_target.evecs, ops_target.mass),
         "descriptors",
         _FeatureSettings(
-            mu_c=DESCRIPTOR_MU, mu_q=DESCRIPTOR_MU, ridge=0.0, q_weight=DESCRIPTOR_Q_WEIGHT,
+            k_init=DESCRIPTOR_K_INIT, mu_c=DESCRIPTOR_MU, mu_q=DESCRIPTOR_MU, ridge=0.0, q_weight=DESCRIPTOR_Q_WEIGHT,
             refine_k=DESCRIPTOR_REFINE_K, operator_terms=True,
         ),
     )
