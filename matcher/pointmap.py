@@ -46,7 +46,7 @@ def knn(query: np.ndarray, database: np.ndarray, *, chunk_size: int | None = Non
             block = query_t[start : start + chunk_size]
             # ||q||^2 is constant per row and does not change the ranking; float32 products can swap near-ties,
             # so the best few candidates are re-ranked with exact float64 distances
-            scores = db_sq[None, :] - 2.0 * (block @ database_t.T)
+            scores = torch.addmm(db_sq[None, :], block, database_t.T, alpha=-2.0)  # ||d||^2 - 2 q.d
             candidates = scores.topk(n_candidates, dim=1, largest=False).indices  # (b, c)
             exact = ((database_exact[candidates] - query_exact[start : start + chunk_size, None, :]) ** 2).sum(dim=2)
             result[start : start + chunk_size] = candidates.gather(1, exact.argmin(dim=1, keepdim=True))[:, 0]
