@@ -84,7 +84,8 @@ class MatchOptions:
         ``Correspondence.feature_source`` names the features of the map returned). Learned features fail on
         some shapes unlike their training shapes (TOSCA_r's david10) where WKS does not; on 48 FAUST_r and
         SMAL_r training pairs the lower score picked the map with the lower error every time. Costs a WKS
-        match (README, Speed). Off: the learned map alone.
+        match (README, Speed), so it is skipped, with a note, when a mesh has more than
+        ``pointmap.FULL_ITERATION_MAX_VERTICES`` (20k) vertices. Off: the learned map alone.
     weights: path of a DiffusionNet weights file (``train ... --export --export-path P`` writes one, with its
         ``.json`` config and ``.sha256`` beside it) to use instead of the bundled weights. Unlike the bundled
         weights, an explicitly named file that cannot be loaded is an error (``WeightsUnavailable``), not a
@@ -215,6 +216,13 @@ def _match(source, target, progress, should_stop, options) -> Correspondence:
     timings["features"] = time.perf_counter() - started
 
     check = feature_source == "learned" and opts.wks_check
+    if check and max(source_mesh.n_vertices, target_mesh.n_vertices) > pointmap.FULL_ITERATION_MAX_VERTICES:
+        # large meshes run without ZoomOut's all-vertex iteration, and without the check (~2 s at 50k vertices)
+        notes.append(
+            f"WKS check skipped: meshes over {pointmap.FULL_ITERATION_MAX_VERTICES} vertices keep the learned map "
+            "(round-trip inconsistency in the result)"
+        )
+        check = False
     maps = _maps_from_features(
         features_source, features_target, settings, opts, source_mesh, ops_source, target_mesh, ops_target,
         stage, report, timings, should_stop, span=(0.6, 0.85 if check else 0.98), finish=not check,

@@ -226,6 +226,14 @@ def test_wks_check_replaces_an_inconsistent_learned_map(meshes, geodesic_error, 
     assert checked.options.refine_k == wks.options.refine_k  # the WKS map was made with the WKS path's settings
     assert geodesic_error(checked.source_to_target)[0].mean() < 0.5 * geodesic_error(unchecked.source_to_target)[0].mean()
 
+    # large meshes skip the check (and ZoomOut's all-vertex iteration), with a note
+    from matcher import pointmap
+
+    monkeypatch.setattr(pointmap, "FULL_ITERATION_MAX_VERTICES", 1000)
+    large = match(*meshes)
+    assert large.feature_source == "learned" and "WKS check" not in large.timings
+    assert any(note.startswith("WKS check skipped: meshes over 1000 vertices") for note in large.warnings)
+
 
 def test_shipped_weights_match_the_bundled_sample_pair_better_than_wks():
     """End to end with the weights in resources/weights (checksums verified on load): the learned match of the
