@@ -140,6 +140,8 @@ def add_matcher_options(parser: argparse.ArgumentParser) -> None:
                         help="DiffusionNet weights file to use instead of the bundled one (with its .json and .sha256)")
     parser.add_argument("--k", type=_integer_at_least(2), default=None, metavar="K",
                         help="Laplace-Beltrami eigenpairs per mesh")
+    parser.add_argument("--k-init", type=_integer_at_least(2), default=None, metavar="K",
+                        help="size of the initial functional map (default: 40 for learned features, 30 for WKS)")
     parser.add_argument("--no-wks-check", dest="wks_check", action="store_const", const=False, default=None,
                         help="keep the learned map even when its round-trip inconsistency is high (default: "
                              "such maps are checked against the WKS-descriptor map and the more consistent is kept)")
@@ -223,6 +225,7 @@ def matcher_options(args: argparse.Namespace) -> dict:
         "refine": args.refine,
         "adapt_steps": args.adapt,
         "k": args.k,
+        "k_init": args.k_init,
         "weights": args.weights,
         "wks_check": args.wks_check,
     }

@@ -91,8 +91,9 @@ def test_matcher_options_from_the_command_line():
 
     parse = build_parser().parse_args
     assert matcher_options(parse(["match", "a.off", "b.off", "-o", "m.txt"])) == {}
-    options = matcher_options(parse(["match", "a.off", "b.off", "-o", "m.txt", "--no-wks-check", "--no-refine", "--k", "20"]))
-    assert options == {"wks_check": False, "refine": False, "k": 20}
+    options = matcher_options(parse(["match", "a.off", "b.off", "-o", "m.txt", "--no-wks-check", "--no-refine", "--k", "20",
+                                     "--k-init", "12"]))
+    assert options == {"wks_check": False, "refine": False, "k": 20, "k_init": 12}
 
 
 @pytest.mark.parametrize("name, fmt", [("out.npy", None), ("out.mat", None), ("out.bin", "map")])
