@@ -228,23 +228,9 @@ def _match(source, target, progress, should_stop, options) -> Correspondence:
         stage, report, timings, should_stop, span=(0.6, 0.85 if check else 0.98), finish=not check,
     )
     if check:
-        started = stage("WKS check", 0.85)
-        features_source, features_target, _, wks_settings = _descriptor_features(ops_source, ops_target)
-        wks_maps = _maps_from_features(
-            features_source, features_target, wks_settings, opts, source_mesh, ops_source, target_mesh, ops_target,
-            stage, report, {}, should_stop, span=(0.85, 0.95), apply_user_overrides=False, stage_prefix="WKS check: ",
-            finish=False,
+        maps, feature_source = _wks_check(
+            maps, opts, source_mesh, ops_source, target_mesh, ops_target, stage, report, timings, notes, should_stop
         )
-        if wks_maps.inconsistency < maps.inconsistency:
-            notes.append(
-                f"{WKS_KEPT_NOTE}: its round-trip inconsistency {wks_maps.inconsistency:.3f} is below "
-                f"the learned map's {maps.inconsistency:.3f} (before the final all-vertex ZoomOut iteration)"
-            )
-            maps, feature_source = wks_maps, "descriptors"
-        timings["WKS check"] = time.perf_counter() - started
-        started = stage("refinement", 0.95)
-        maps = _finished(maps, source_mesh, ops_source, target_mesh, ops_target, should_stop)
-        timings[next(name for name in ("refinement", "point map") if name in timings)] += time.perf_counter() - started
 
     report("done", 1.0)
     timings["total"] = sum(timings.values())
@@ -352,6 +338,32 @@ def _maps_from_features(
         timings["point map"] = time.perf_counter() - started
     inconsistency = _inconsistency(p2p_TS, p2p_ST, source_mesh, ops_source, target_mesh, ops_target)
     return _Maps(p2p_TS, p2p_ST, C_final, Q_ST, c_only, opts, inconsistency)
+
+
+def _wks_check(maps, opts, source_mesh, ops_source, target_mesh, ops_target, stage, report, timings, notes, should_stop):
+    """The WKS check of learned ``maps`` (made with ``finish=False``): the WKS path's maps up to the same point, the
+    one with the lower round-trip inconsistency kept (a note when it is WKS), then finished. Returns
+    ``(maps, feature source of the maps)``."""
+    started = stage("WKS check", 0.85)
+    features_source, features_target, _, wks_settings = _descriptor_features(ops_source, ops_target)
+    wks_maps = _maps_from_features(
+        features_source, features_target, wks_settings, opts, source_mesh, ops_source, target_mesh, ops_target,
+        stage, report, {}, should_stop, span=(0.85, 0.95), apply_user_overrides=False, stage_prefix="WKS check: ",
+        finish=False,
+    )
+    feature_source = "learned"
+    if wks_maps.inconsistency < maps.inconsistency:
+        notes.append(
+            f"{WKS_KEPT_NOTE}: its round-trip inconsistency {wks_maps.inconsistency:.3f} is below "
+            f"the learned map's {maps.inconsistency:.3f} (before the final all-vertex ZoomOut iteration)"
+        )
+        maps, feature_source = wks_maps, "descriptors"
+    timings["WKS check"] = time.perf_counter() - started
+    last_stage = "refinement" if opts.refine else "point map"
+    started = stage(last_stage, 0.95)
+    maps = _finished(maps, source_mesh, ops_source, target_mesh, ops_target, should_stop)
+    timings[last_stage] += time.perf_counter() - started
+    return maps, feature_source
 
 
 def _finished(maps, source_mesh, ops_source, target_mesh, ops_target, should_stop) -> _Maps:

@@ -226,6 +226,10 @@ def test_wks_check_replaces_an_inconsistent_learned_map(meshes, geodesic_error, 
     assert checked.options.refine_k == wks.options.refine_k  # the WKS map was made with the WKS path's settings
     assert geodesic_error(checked.source_to_target)[0].mean() < 0.5 * geodesic_error(unchecked.source_to_target)[0].mean()
 
+    unrefined = match(*meshes, refine=False)  # the check also works on the plain (unrefined) recovery
+    assert unrefined.feature_source == "descriptors" and unrefined.timings["point map"] > 0
+    np.testing.assert_array_equal(unrefined.source_to_target, match(*meshes, **FAST).source_to_target)
+
     # large meshes skip the check (and ZoomOut's all-vertex iteration), with a note
     from matcher import pointmap
 
