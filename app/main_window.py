@@ -580,7 +580,10 @@ class MainWindow(QtWidgets.QMainWindow):
         warnings = correspondence.warnings
         notes = f"; {len(warnings)} warning{'s' * (len(warnings) > 1)} (hover here)" if warnings else ""
         self.statusBar().setToolTip("\n".join(warnings))
-        self.report(f"Matched in {elapsed:.1f} s with {correspondence.feature_source} features{notes}")
+        self.report(
+            f"Matched in {elapsed:.1f} s with {correspondence.feature_source} features (round-trip inconsistency "
+            f"{correspondence.inconsistency:.3f}){notes}"
+        )
         self.match_completed.emit(correspondence)
 
     def _on_match_failed(self, message: str) -> None:
