@@ -23,37 +23,50 @@ EMBEDDING_SIZE = 60
 N_SAMPLES = 300
 
 
-def spectral_embedding(ops: SpectralOperators, k: int = EMBEDDING_SIZE) -> np.ndarray:
-    """(n, k-1) rows ``evecs[i, 1:k] / evals[1:k]`` (the constant eigenfunction dropped)."""
+def spectral_embedding(ops: SpectralOperators, rows: np.ndarray, k: int = EMBEDDING_SIZE) -> np.ndarray:
+    """(len(rows), k-1) embedding rows ``evecs[i, 1:k] / evals[1:k]`` of the vertices ``rows`` (the constant
+    eigenfunction dropped)."""
     k = min(k, ops.k)
-    return ops.evecs[:, 1:k] / np.maximum(ops.evals[1:k], 1e-12)
+    return ops.evecs[rows, 1:k] / np.maximum(ops.evals[1:k], 1e-12)
 
 
-def one_way_inconsistency(embedding: np.ndarray, samples: np.ndarray, round_trip: np.ndarray) -> float:
-    """Mean distance between each sample of a mesh (rows ``samples`` of ``embedding`` (n, e)) and where the round
-    trip takes it (``round_trip`` (n,) int, a vertex of the same mesh for each vertex), divided by the mean
-    pairwise distance of the samples."""
-    points = embedding[samples]
-    moved = np.linalg.norm(points - embedding[round_trip[samples]], axis=1).mean()
-    spread = np.linalg.norm(points[:, None, :] - points[None, :, :], axis=2).mean()
-    return float(moved / max(spread, 1e-300))
+class _SampledSide:
+    """One mesh's part of the score: its samples, their embedding rows and mean pairwise distance, computed once."""
+
+    def __init__(self, ops: SpectralOperators, vertices: np.ndarray, n_samples: int):
+        self.ops = ops
+        self.samples = spread_samples(vertices, n_samples)
+        self.points = spectral_embedding(ops, self.samples)
+        self.spread = float(np.linalg.norm(self.points[:, None, :] - self.points[None, :, :], axis=2).mean())
+
+    def inconsistency(self, round_trip: np.ndarray) -> float:
+        """Mean distance between each sample and where the round trip (n,) (a vertex of this mesh for each vertex)
+        takes it, divided by the samples' mean pairwise distance."""
+        moved = np.linalg.norm(self.points - spectral_embedding(self.ops, round_trip[self.samples]), axis=1).mean()
+        return float(moved / max(self.spread, 1e-300))
 
 
-def cycle_inconsistency(
-    ops_source: SpectralOperators,
-    ops_target: SpectralOperators,
-    p2p_ST: np.ndarray,
-    p2p_TS: np.ndarray,
-    *,
-    vertices_source: np.ndarray,
-    vertices_target: np.ndarray,
-    n_samples: int = N_SAMPLES,
-) -> float:
-    """Round-trip inconsistency of the maps ``p2p_ST`` (n_S,) (S -> T) and ``p2p_TS`` (n_T,) (T -> S), internal
-    numbering: the S -> T -> S score on ~``n_samples`` evenly spread vertices of S plus the T -> S -> T score on
-    those of T (``vertices_*`` (n, 3) only pick the samples). 0 for a bijection; lower is better."""
-    samples_source = spread_samples(vertices_source, n_samples)
-    samples_target = spread_samples(vertices_target, n_samples)
-    return one_way_inconsistency(spectral_embedding(ops_source), samples_source, p2p_TS[p2p_ST]) + one_way_inconsistency(
-        spectral_embedding(ops_target), samples_target, p2p_ST[p2p_TS]
-    )
+class RoundTripScore:
+    """Round-trip inconsistency of candidate map pairs between two meshes (internal numbering). The samples, their
+    embedding and their spread are computed once here, so scoring another pair of maps costs two small gathers.
+
+    ``score(p2p_ST (n_S,), p2p_TS (n_T,))``: the S -> T -> S score on ~``n_samples`` evenly spread vertices of S
+    plus the T -> S -> T score on those of T (``vertices_*`` (n, 3) only pick the samples). 0 for a bijection;
+    lower is better.
+    """
+
+    def __init__(
+        self,
+        ops_source: SpectralOperators,
+        ops_target: SpectralOperators,
+        *,
+        vertices_source: np.ndarray,
+        vertices_target: np.ndarray,
+        n_samples: int = N_SAMPLES,
+    ):
+        self._source = _SampledSide(ops_source, vertices_source, n_samples)
+        self._target = _SampledSide(ops_target, vertices_target, n_samples)
+
+    def __call__(self, p2p_ST: np.ndarray, p2p_TS: np.ndarray) -> float:
+        return self._source.inconsistency(p2p_TS[p2p_ST]) + self._target.inconsistency(p2p_ST[p2p_TS])
+

@@ -139,7 +139,7 @@ class Correspondence:
     timings: seconds per stage. options: the MatchOptions used, with k_init, q_weight and refine_k resolved to the
     values that were applied. warnings: everything worth telling the user. feature_source: 'learned' or
     'descriptors', the features of the maps returned. inconsistency: their round-trip inconsistency
-    (:func:`matcher.map_quality.cycle_inconsistency`; 0 for a bijection, good maps score below ~0.1).
+    (:class:`matcher.map_quality.RoundTripScore`; 0 for a bijection, good maps score below ~0.1).
     """
 
     source: Mesh
@@ -223,13 +223,18 @@ def _match(source, target, progress, should_stop, options) -> Correspondence:
             "(round-trip inconsistency in the result)"
         )
         check = False
+    # one scorer for every candidate: its samples and their embedding are computed once per pair
+    score = map_quality.RoundTripScore(
+        ops_source, ops_target, vertices_source=source_mesh.vertices, vertices_target=target_mesh.vertices
+    )
     maps = _maps_from_features(
-        features_source, features_target, settings, opts, source_mesh, ops_source, target_mesh, ops_target,
+        features_source, features_target, settings, opts, source_mesh, ops_source, target_mesh, ops_target, score,
         stage, report, timings, should_stop, span=(0.6, 0.85 if check else 0.98), finish=not check,
     )
     if check:
         maps, feature_source = _wks_check(
-            maps, opts, source_mesh, ops_source, target_mesh, ops_target, stage, report, timings, notes, should_stop
+            maps, opts, source_mesh, ops_source, target_mesh, ops_target, score, stage, report, timings, notes,
+            should_stop,
         )
 
     report("done", 1.0)
@@ -264,7 +269,7 @@ def to_user_numbering(p2p_internal: np.ndarray, from_mesh: Mesh, to_mesh: Mesh) 
 class _Maps:
     """What one feature source gave: the point maps p2p_TS (n_T,) and p2p_ST (n_S,) (internal numbering), the
     final C_ST, Q_ST, the C-only p2p_ST when asked for, the options as applied and the maps' round-trip
-    inconsistency (:func:`matcher.map_quality.cycle_inconsistency`)."""
+    inconsistency (:class:`matcher.map_quality.RoundTripScore`)."""
 
     p2p_TS: np.ndarray
     p2p_ST: np.ndarray
@@ -276,11 +281,12 @@ class _Maps:
 
 
 def _maps_from_features(
-    features_source, features_target, settings, opts, source_mesh, ops_source, target_mesh, ops_target,
+    features_source, features_target, settings, opts, source_mesh, ops_source, target_mesh, ops_target, score,
     stage, report, timings, should_stop, *, span, apply_user_overrides=True, stage_prefix="", finish=True,
 ) -> _Maps:
     """Functional maps C and Q of per-vertex features (n_S, d) / (n_T, d), then the point maps (ZoomOut or plain
-    recovery); progress runs over ``span`` (from, to) of the whole job. ``apply_user_overrides``: the options'
+    recovery), scored by ``score`` (:class:`matcher.map_quality.RoundTripScore` of the pair); progress runs over
+    ``span`` (from, to) of the whole job. ``apply_user_overrides``: the options'
     mu / q_weight / refine_k replace the feature source's ``settings`` (off for the WKS check, which keeps the
     descriptor path's own settings). ``stage_prefix`` goes before the stage names reported. ``finish=False``
     stops ZoomOut before its all-vertex iteration (:func:`_finished` runs it), so that candidate maps can be
@@ -336,18 +342,18 @@ def _maps_from_features(
         if compare:
             c_only = _recover("c", C_ST, C_TS, Q_ST, Q_TS, ops_source, ops_target, opts.q_weight)[1]
         timings["point map"] = time.perf_counter() - started
-    inconsistency = _inconsistency(p2p_TS, p2p_ST, source_mesh, ops_source, target_mesh, ops_target)
-    return _Maps(p2p_TS, p2p_ST, C_final, Q_ST, c_only, opts, inconsistency)
+    return _Maps(p2p_TS, p2p_ST, C_final, Q_ST, c_only, opts, score(p2p_ST, p2p_TS))
 
 
-def _wks_check(maps, opts, source_mesh, ops_source, target_mesh, ops_target, stage, report, timings, notes, should_stop):
+def _wks_check(maps, opts, source_mesh, ops_source, target_mesh, ops_target, score, stage, report, timings, notes,
+               should_stop):
     """The WKS check of learned ``maps`` (made with ``finish=False``): the WKS path's maps up to the same point, the
     one with the lower round-trip inconsistency kept (a note when it is WKS), then finished. Returns
     ``(maps, feature source of the maps)``."""
     started = stage("WKS check", 0.85)
     features_source, features_target, _, wks_settings = _descriptor_features(ops_source, ops_target)
     wks_maps = _maps_from_features(
-        features_source, features_target, wks_settings, opts, source_mesh, ops_source, target_mesh, ops_target,
+        features_source, features_target, wks_settings, opts, source_mesh, ops_source, target_mesh, ops_target, score,
         stage, report, {}, should_stop, span=(0.85, 0.95), apply_user_overrides=False, stage_prefix="WKS check: ",
         finish=False,
     )
@@ -361,26 +367,19 @@ def _wks_check(maps, opts, source_mesh, ops_source, target_mesh, ops_target, sta
     timings["WKS check"] = time.perf_counter() - started
     last_stage = "refinement" if opts.refine else "point map"
     started = stage(last_stage, 0.95)
-    maps = _finished(maps, source_mesh, ops_source, target_mesh, ops_target, should_stop)
+    maps = _finished(maps, ops_source, ops_target, score, should_stop)
     timings[last_stage] += time.perf_counter() - started
     return maps, feature_source
 
 
-def _finished(maps, source_mesh, ops_source, target_mesh, ops_target, should_stop) -> _Maps:
+def _finished(maps, ops_source, ops_target, score, should_stop) -> _Maps:
     """``maps`` after ZoomOut's all-vertex iteration (made with ``finish=False``; unchanged without refinement)."""
     if not maps.options.refine:
         return maps
     p2p_TS, p2p_ST, C_ST = pointmap.refine_on_all_vertices(
         maps.p2p_TS, maps.p2p_ST, maps.C, ops_source, ops_target, should_stop=should_stop
     )
-    inconsistency = _inconsistency(p2p_TS, p2p_ST, source_mesh, ops_source, target_mesh, ops_target)
-    return dataclasses.replace(maps, p2p_TS=p2p_TS, p2p_ST=p2p_ST, C=C_ST, inconsistency=inconsistency)
-
-
-def _inconsistency(p2p_TS, p2p_ST, source_mesh, ops_source, target_mesh, ops_target) -> float:
-    return map_quality.cycle_inconsistency(
-        ops_source, ops_target, p2p_ST, p2p_TS, vertices_source=source_mesh.vertices, vertices_target=target_mesh.vertices
-    )
+    return dataclasses.replace(maps, p2p_TS=p2p_TS, p2p_ST=p2p_ST, C=C_ST, inconsistency=score(p2p_ST, p2p_TS))
 
 
 def _features(source_mesh, ops_source, target_mesh, ops_target, opts, notes, should_stop):

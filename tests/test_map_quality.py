@@ -18,9 +18,7 @@ def mesh_and_ops():
 
 
 def score(mesh, ops, p2p_ST, p2p_TS):
-    return map_quality.cycle_inconsistency(
-        ops, ops, p2p_ST, p2p_TS, vertices_source=mesh.vertices, vertices_target=mesh.vertices
-    )
+    return map_quality.RoundTripScore(ops, ops, vertices_source=mesh.vertices, vertices_target=mesh.vertices)(p2p_ST, p2p_TS)
 
 
 def test_a_bijection_scores_zero_whatever_the_permutation(mesh_and_ops):
@@ -51,6 +49,17 @@ def test_the_score_does_not_depend_on_the_mesh_scale(mesh_and_ops):
     rng = np.random.default_rng(2)
     p2p = rng.integers(0, mesh.n_vertices, mesh.n_vertices)
     big = compute_operators(3.0 * mesh.vertices, mesh.faces, k=60, k_conn=10, use_cache=False)
-    assert map_quality.cycle_inconsistency(
-        big, big, p2p, p2p, vertices_source=3.0 * mesh.vertices, vertices_target=3.0 * mesh.vertices
-    ) == pytest.approx(score(mesh, ops, p2p, p2p), rel=1e-5)
+    assert map_quality.RoundTripScore(
+        big, big, vertices_source=3.0 * mesh.vertices, vertices_target=3.0 * mesh.vertices
+    )(p2p, p2p) == pytest.approx(score(mesh, ops, p2p, p2p), rel=1e-5)
+
+
+def test_one_scorer_scores_many_map_pairs_as_fresh_scorers_do(mesh_and_ops):
+    """The pipeline scores every candidate with one RoundTripScore: its cached samples must not leak between calls."""
+    mesh, ops = mesh_and_ops
+    rng = np.random.default_rng(4)
+    maps = [(rng.integers(0, mesh.n_vertices, mesh.n_vertices), rng.integers(0, mesh.n_vertices, mesh.n_vertices))
+            for _ in range(3)] + [(np.arange(mesh.n_vertices), np.arange(mesh.n_vertices))]
+    shared = map_quality.RoundTripScore(ops, ops, vertices_source=mesh.vertices, vertices_target=mesh.vertices)
+    assert [shared(*pair) for pair in maps] == [score(mesh, ops, *pair) for pair in maps]
+    assert shared(*maps[-1]) == 0.0
