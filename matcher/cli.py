@@ -115,6 +115,17 @@ def _integer_at_least(minimum: int):
     return parse
 
 
+def _non_negative_number(text: str) -> float:
+    """An argparse ``type`` accepting finite numbers >= 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not a number") from None
+    if not (0.0 <= value < float("inf")):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, not {text}")
+    return value
+
+
 def _add_match_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--format", choices=FORMATS, default=None,
@@ -142,6 +153,9 @@ def add_matcher_options(parser: argparse.ArgumentParser) -> None:
                         help="Laplace-Beltrami eigenpairs per mesh")
     parser.add_argument("--k-init", type=_integer_at_least(2), default=None, metavar="K",
                         help="size of the initial functional map (default: 40 for learned features, 30 for WKS)")
+    parser.add_argument("--feature-weight", type=_non_negative_number, default=None, metavar="W",
+                        help="weight of the learned features in ZoomOut's final all-vertex matching (default 2; "
+                             "0: the spectral embedding alone)")
     parser.add_argument("--no-wks-check", dest="wks_check", action="store_const", const=False, default=None,
                         help="keep the learned map even when its round-trip inconsistency is high (default: "
                              "such maps are checked against the WKS-descriptor map and the more consistent is kept)")
@@ -228,6 +242,7 @@ def matcher_options(args: argparse.Namespace) -> dict:
         "k_init": args.k_init,
         "weights": args.weights,
         "wks_check": args.wks_check,
+        "feature_weight": args.feature_weight,
     }
     return {name: value for name, value in options.items() if value is not None}
 

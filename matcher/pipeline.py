@@ -37,6 +37,9 @@ DESCRIPTOR_OPERATOR_COUNT = 10
 DESCRIPTOR_MULTIPLICATION_WEIGHT = 1.0
 DESCRIPTOR_ORIENTATION_WEIGHT = 0.1
 LEARNED_Q_WEIGHT = 0.3
+# weight of the learned features in ZoomOut's final all-vertex query (pointmap.refine_on_all_vertices), chosen on 24
+# FAUST_r and 24 SMAL_r training pairs: weight 0 / 1 / 2 / 4 gave 2.57 / 2.50 / 2.47 / 2.53 and 4.84 / - / 4.49 / 4.40
+LEARNED_FEATURE_WEIGHT = 2.0
 LEARNED_K_INIT = 40
 DESCRIPTOR_K_INIT = 30
 WKS_KEPT_NOTE = "kept the WKS-descriptor map"  # how the note starts when the WKS check replaces the learned map
@@ -45,8 +48,8 @@ WKS_KEPT_NOTE = "kept the WKS-descriptor map"  # how the note starts when the WK
 @dataclass(frozen=True)
 class _FeatureSettings:
     """What suits one feature source: mu of C and of Q, the ridge of both solves, the Q weight, the size of the
-    initial C, ZoomOut's final size and whether C gets the descriptor operator terms (see the DESCRIPTOR_* and
-    LEARNED_* constants)."""
+    initial C, ZoomOut's final size, whether C gets the descriptor operator terms and the weight of the features
+    in ZoomOut's final all-vertex query (see the DESCRIPTOR_* and LEARNED_* constants)."""
 
     k_init: int
     mu_c: float
@@ -55,6 +58,7 @@ class _FeatureSettings:
     q_weight: float
     refine_k: int
     operator_terms: bool
+    feature_weight: float
 
 
 @dataclass(frozen=True)
@@ -78,6 +82,9 @@ class MatchOptions:
         DESCRIPTOR_Q_WEIGHT (0.1) for WKS (whose C carries orientation operator terms of its own). With the
         session-2 learned features, 0.3 kept every FAUST_r and TOSCA_r pair unflipped and lowered the error on
         TOSCA_r and SCAPE_a (README, Accuracy).
+    feature_weight: weight of the per-vertex features beside the spectral embedding in ZoomOut's final all-vertex
+        nearest-neighbour queries (None: LEARNED_FEATURE_WEIGHT (2) for learned features, 0 for WKS; 0 = the
+        spectral embedding alone, as in session 4).
     compare_c_only: also compute the C-only map (``Correspondence.c_only_source_to_target``).
     wks_check: with learned features, also match with WKS descriptors and keep the map with the lower
         round-trip inconsistency (:mod:`matcher.map_quality`; a note says when the WKS map is kept and
@@ -102,6 +109,7 @@ class MatchOptions:
     refine_k: int | None = None
     mu: float | None = None
     q_weight: float | None = None
+    feature_weight: float | None = None
     compare_c_only: bool = False
     wks_check: bool = True
     weights: str | None = None
@@ -115,6 +123,8 @@ class MatchOptions:
             raise ValueError(f"adapt_steps must be >= 0, not {self.adapt_steps}")
         if not (2 <= self.k and 2 <= self.k_conn and all(size is None or 2 <= size for size in (self.k_init, self.refine_k))):
             raise ValueError("need k, k_init, k_conn and refine_k >= 2")
+        if self.feature_weight is not None and not self.feature_weight >= 0:
+            raise ValueError(f"feature_weight must be >= 0, not {self.feature_weight}")
         if self.k_init is not None and self.k_init > self.k:
             raise ValueError(f"k_init ({self.k_init}) cannot exceed k ({self.k})")
 
@@ -136,7 +146,7 @@ class Correspondence:
     c_only_source_to_target: (n_S_input,) int64 C-only map, when ``compare_c_only`` was set, else None.
     C: (k_T, k_S) functional map C_ST (source functions -> target functions), internal eigenbases.
     Q: (kc_T, kc_S) complex functional map Q_ST (source tangent fields -> target tangent fields).
-    timings: seconds per stage. options: the MatchOptions used, with k_init, q_weight and refine_k resolved to the
+    timings: seconds per stage. options: the MatchOptions used, with k_init, q_weight, refine_k and feature_weight resolved to the
     values that were applied. warnings: everything worth telling the user. feature_source: 'learned' or
     'descriptors', the features of the maps returned. inconsistency: their round-trip inconsistency
     (:class:`matcher.map_quality.RoundTripScore`; 0 for a bijection, good maps score below ~0.1).
@@ -268,8 +278,9 @@ def to_user_numbering(p2p_internal: np.ndarray, from_mesh: Mesh, to_mesh: Mesh) 
 @dataclass
 class _Maps:
     """What one feature source gave: the point maps p2p_TS (n_T,) and p2p_ST (n_S,) (internal numbering), the
-    final C_ST, Q_ST, the C-only p2p_ST when asked for, the options as applied and the maps' round-trip
-    inconsistency (:class:`matcher.map_quality.RoundTripScore`)."""
+    final C_ST, Q_ST, the C-only p2p_ST when asked for, the options as applied, the maps' round-trip
+    inconsistency (:class:`matcher.map_quality.RoundTripScore`) and the features (F_S (n_S, d), F_T (n_T, d)) for
+    ZoomOut's all-vertex iteration."""
 
     p2p_TS: np.ndarray
     p2p_ST: np.ndarray
@@ -278,6 +289,7 @@ class _Maps:
     c_only_ST: np.ndarray | None
     options: MatchOptions
     inconsistency: float
+    features: tuple[np.ndarray, np.ndarray]
 
 
 def _maps_from_features(
@@ -301,7 +313,7 @@ def _maps_from_features(
         return getattr(settings, name) if value is None or not apply_user_overrides else value
 
     opts = dataclasses.replace(
-        opts, q_weight=resolved("q_weight"), refine_k=resolved("refine_k"),
+        opts, q_weight=resolved("q_weight"), refine_k=resolved("refine_k"), feature_weight=resolved("feature_weight"),
         k_init=min(resolved("k_init"), opts.k, ops_source.k, ops_target.k),
     )
     C_ST, C_TS = _functional_maps(features_source, features_target, ops_source, ops_target, opts.k_init, settings)
@@ -327,7 +339,8 @@ def _maps_from_features(
                 C_ST, C_TS, ops_source, ops_target, vertices_source=source_mesh.vertices,
                 vertices_target=target_mesh.vertices, k_end=opts.refine_k, should_stop=should_stop,
                 progress=lambda f: report(stage_prefix + "refinement", a + (b - a) * f),
-                full_iterations=1 if finish else 0, **fields,
+                full_iterations=1 if finish else 0, final_features=(features_source, features_target),
+                final_feature_weight=opts.feature_weight, **fields,
             )
 
         middle = hi if not compare else start_refine + 0.5 * (hi - start_refine)
@@ -342,7 +355,7 @@ def _maps_from_features(
         if compare:
             c_only = _recover("c", C_ST, C_TS, Q_ST, Q_TS, ops_source, ops_target, opts.q_weight)[1]
         timings["point map"] = time.perf_counter() - started
-    return _Maps(p2p_TS, p2p_ST, C_final, Q_ST, c_only, opts, score(p2p_ST, p2p_TS))
+    return _Maps(p2p_TS, p2p_ST, C_final, Q_ST, c_only, opts, score(p2p_ST, p2p_TS), (features_source, features_target))
 
 
 def _wks_check(maps, opts, source_mesh, ops_source, target_mesh, ops_target, score, stage, report, timings, notes,
@@ -377,7 +390,8 @@ def _finished(maps, ops_source, ops_target, score, should_stop) -> _Maps:
     if not maps.options.refine:
         return maps
     p2p_TS, p2p_ST, C_ST = pointmap.refine_on_all_vertices(
-        maps.p2p_TS, maps.p2p_ST, maps.C, ops_source, ops_target, should_stop=should_stop
+        maps.p2p_TS, maps.p2p_ST, maps.C, ops_source, ops_target, features=maps.features,
+        feature_weight=maps.options.feature_weight, should_stop=should_stop,
     )
     return dataclasses.replace(maps, p2p_TS=p2p_TS, p2p_ST=p2p_ST, C=C_ST, inconsistency=score(p2p_ST, p2p_TS))
 
@@ -413,6 +427,7 @@ def _features(source_mesh, ops_source, target_mesh, ops_target, opts, notes, sho
                 q_weight=LEARNED_Q_WEIGHT,
                 refine_k=DEFAULT_K,
                 operator_terms=False,
+                feature_weight=LEARNED_FEATURE_WEIGHT,
             )
             return np.asarray(features_source, np.float64), np.asarray(features_target, np.float64), "learned", settings
     elif opts.adapt_steps > 0:
@@ -428,7 +443,7 @@ def _descriptor_features(ops_source, ops_target):
         "descriptors",
         _FeatureSettings(
             k_init=DESCRIPTOR_K_INIT, mu_c=DESCRIPTOR_MU, mu_q=DESCRIPTOR_MU, ridge=0.0, q_weight=DESCRIPTOR_Q_WEIGHT,
-            refine_k=DESCRIPTOR_REFINE_K, operator_terms=True,
+            refine_k=DESCRIPTOR_REFINE_K, operator_terms=True, feature_weight=0.0,
         ),
     )
 

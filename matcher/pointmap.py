@@ -53,10 +53,28 @@ def knn(query: np.ndarray, database: np.ndarray, *, chunk_size: int | None = Non
     return result.numpy()
 
 
-def pointmap_from_fmap(C_ST: np.ndarray, ops_source: SpectralOperators, ops_target: SpectralOperators) -> np.ndarray:
-    """p2p_TS (n_T,) from C_ST (k_T, k_S) by nearest neighbours of ``evecs_T[:, :k_T] @ C_ST`` in ``evecs_S[:, :k_S]``."""
+def pointmap_from_fmap(
+    C_ST: np.ndarray,
+    ops_source: SpectralOperators,
+    ops_target: SpectralOperators,
+    *,
+    features: tuple[np.ndarray, np.ndarray] | None = None,
+    feature_weight: float = 0.0,
+) -> np.ndarray:
+    """p2p_TS (n_T,) from C_ST (k_T, k_S) by nearest neighbours of ``evecs_T[:, :k_T] @ C_ST`` in ``evecs_S[:, :k_S]``.
+
+    ``features`` = (F_S (n_S, d), F_T (n_T, d)), per-vertex features of both meshes, with ``feature_weight`` > 0
+    join the query: rows ``[Phi_T C / s, w F_T / f]`` against ``[Phi_S / s, w F_S / f]``, s and f the mean row
+    norms of ``Phi_S[:, :k_S]`` and F_S, so that w weighs the features against the spectral embedding."""
     k_target, k_source = C_ST.shape
-    return knn(ops_target.evecs[:, :k_target] @ C_ST, ops_source.evecs[:, :k_source])
+    query, database = ops_target.evecs[:, :k_target] @ C_ST, ops_source.evecs[:, :k_source]
+    if features is not None and feature_weight > 0:
+        features_source, features_target = features
+        spectral_scale = np.linalg.norm(database, axis=1).mean()
+        feature_scale = feature_weight / max(float(np.linalg.norm(features_source, axis=1).mean()), 1e-30)
+        query = np.concatenate([query / spectral_scale, feature_scale * features_target], axis=1)
+        database = np.concatenate([database / spectral_scale, feature_scale * features_source], axis=1)
+    return knn(query, database)
 
 
 def fmap_from_pointmap(p2p_TS: np.ndarray, ops_source: SpectralOperators, ops_target: SpectralOperators, k_source: int, k_target: int) -> np.ndarray:
@@ -168,6 +186,8 @@ def zoomout(
     fields_ST: tuple[np.ndarray, np.ndarray] | None = None,
     q_weight: float = 1.0,
     full_iterations: int = 1,
+    final_features: tuple[np.ndarray, np.ndarray] | None = None,
+    final_feature_weight: float = 0.0,
     should_stop: StopCallback | None = None,
     progress: Callable[[float], None] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -190,6 +210,8 @@ def zoomout(
     FULL_ITERATION_MAX_VERTICES vertices. One such iteration lowered the mean error of the learned matcher on
     24 FAUST_r training pairs from 3.16 to 2.60 and on 24 SMAL_r training pairs from 7.78 to 7.51: the sampled
     stage's C is fitted on ~1000 samples and its final maps are a local search around the samples' matches.
+    ``final_features`` (F_S (n_S, d), F_T (n_T, d)) with ``final_feature_weight`` join those all-vertex queries
+    (:func:`refine_on_all_vertices`).
     """
     k_start = C_ST.shape[0]
     k_end = int(min(k_end, ops_source.k, ops_target.k))
@@ -229,7 +251,7 @@ def zoomout(
     p2p_TS = extend_sampled_map(C_ST, ops_target, ops_source, vertices_target, vertices_source, samples_target, samples_source, position_source)
     p2p_ST = extend_sampled_map(C_ST.T, ops_source, ops_target, vertices_source, vertices_target, samples_source, samples_target, position_target)
     return refine_on_all_vertices(p2p_TS, p2p_ST, C_ST, ops_source, ops_target, iterations=full_iterations,
-                                  should_stop=should_stop)
+                                  features=final_features, feature_weight=final_feature_weight, should_stop=should_stop)
 
 
 def refine_on_all_vertices(
@@ -240,12 +262,17 @@ def refine_on_all_vertices(
     ops_target: SpectralOperators,
     *,
     iterations: int = 1,
+    features: tuple[np.ndarray, np.ndarray] | None = None,
+    feature_weight: float = 0.0,
     should_stop: StopCallback | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """ZoomOut's all-vertex iterations at the size k of C_ST (k, k) (the last stage of :func:`zoomout`): C_ST from
     both full point maps p2p_TS (n_T,) and p2p_ST (n_S,) by the pullback projection, then all-pairs nearest
     neighbours. Returns ``(p2p_TS, p2p_ST, C_ST)``, unchanged when ``iterations`` is 0 or a mesh has more than
-    FULL_ITERATION_MAX_VERTICES vertices."""
+    FULL_ITERATION_MAX_VERTICES vertices. ``features`` (F_S (n_S, d), F_T (n_T, d)) with ``feature_weight`` > 0
+    join the nearest-neighbour queries (:func:`pointmap_from_fmap`): the spectral embedding of a k-sized C is
+    smooth, the learned features add the local detail (24 FAUST_r / SMAL_r training pairs, learned features,
+    weight 2: mean error 2.57 -> 2.47 / 4.84 -> 4.49)."""
     k = C_ST.shape[0]
     if max(ops_source.n_vertices, ops_target.n_vertices) > FULL_ITERATION_MAX_VERTICES:
         iterations = 0
@@ -253,8 +280,10 @@ def refine_on_all_vertices(
         check_cancelled(should_stop, "refinement")
         C_ST = 0.5 * (fmap_from_pointmap(p2p_TS, ops_source, ops_target, k, k)
                       + fmap_from_pointmap(p2p_ST, ops_target, ops_source, k, k).T)
-        p2p_TS = pointmap_from_fmap(C_ST, ops_source, ops_target)
-        p2p_ST = pointmap_from_fmap(C_ST.T, ops_target, ops_source)
+        reversed_features = None if features is None else (features[1], features[0])
+        p2p_TS = pointmap_from_fmap(C_ST, ops_source, ops_target, features=features, feature_weight=feature_weight)
+        p2p_ST = pointmap_from_fmap(C_ST.T, ops_target, ops_source, features=reversed_features,
+                                    feature_weight=feature_weight)
     return p2p_TS, p2p_ST, C_ST
 
 

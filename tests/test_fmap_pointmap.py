@@ -152,6 +152,40 @@ def test_pullback_relation_of_the_induced_map(blob, moved_blob):
     np.testing.assert_allclose(ops_target.evecs[:, :25] @ C, ops_source.evecs[moved_blob.p2p_TS, :20], atol=1e-6)
 
 
+def test_features_join_the_nearest_neighbour_query(blob, moved_blob):
+    """A perturbed 10 x 10 C gets most vertices wrong; shared per-vertex features (squared eigenfunctions 1-40 of an
+    exact isometric copy) put them right, and a zero feature weight leaves the spectral query unchanged."""
+    ops_source, ops_target = blob[2], moved_blob.ops
+    C = pointmap.fmap_from_pointmap(moved_blob.p2p_TS, ops_source, ops_target, k_source=10, k_target=10)
+    C = C + 0.2 * np.random.default_rng(0).standard_normal(C.shape)
+    features = (squared_eigenfunctions(ops_source), squared_eigenfunctions(ops_target))
+    plain = pointmap.pointmap_from_fmap(C, ops_source, ops_target)
+    np.testing.assert_array_equal(pointmap.pointmap_from_fmap(C, ops_source, ops_target, features=features), plain)
+    with_features = pointmap.pointmap_from_fmap(C, ops_source, ops_target, features=features, feature_weight=2.0)
+    assert np.mean(plain == moved_blob.p2p_TS) < 0.3
+    assert np.mean(with_features == moved_blob.p2p_TS) > 0.9
+
+
+def test_all_vertex_iteration_with_features_recovers_an_isometry(blob, moved_blob):
+    """refine_on_all_vertices passes the features the right way round in both directions (swapped, they would
+    dominate the query with the other mesh's values): from a blurred start (30 % of the vertices matched to a
+    neighbour of their true match) both maps become exact."""
+    ops_source, ops_target = blob[2], moved_blob.ops
+    rng = np.random.default_rng(0)
+    faces_source = blob[1]
+    neighbour = np.arange(ops_source.n_vertices)
+    neighbour[faces_source[:, 0]] = faces_source[:, 1]  # some one-ring neighbour of each vertex
+    truth_TS = moved_blob.p2p_TS
+    truth_ST = np.argsort(truth_TS)
+    noisy_TS = np.where(rng.random(len(truth_TS)) < 0.3, neighbour[truth_TS], truth_TS)
+    noisy_ST = np.where(rng.random(len(truth_ST)) < 0.3, truth_ST[neighbour], truth_ST)
+    C = pointmap.fmap_from_pointmap(noisy_TS, ops_source, ops_target, 30, 30)
+    features = (squared_eigenfunctions(ops_source), squared_eigenfunctions(ops_target))
+    p2p_TS, p2p_ST, _ = pointmap.refine_on_all_vertices(noisy_TS, noisy_ST, C, ops_source, ops_target,
+                                                       features=features, feature_weight=2.0)
+    assert np.mean(p2p_TS == truth_TS) > 0.95 and np.mean(p2p_ST == truth_ST) > 0.95
+
+
 def _per_row_reference(coeffs_source, coeffs_target, mask, mu):
     """Row i of X minimises ||x D_S - d_i||^2 + mu sum_j mask_ij |x_j|^2: an augmented least-squares problem."""
     rows = []

@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from matcher import learned
+from matcher import learned, pipeline
 from matcher.geodesics import geodesic_distances, surface_area
 from matcher.mesh import mesh_from_arrays
 from matcher.pipeline import Correspondence, MatchCancelled, MatchOptions, match
@@ -181,7 +181,8 @@ def test_unknown_option_is_a_type_error_naming_it(meshes):
         match(*meshes, refine_steps=3)
 
 
-@pytest.mark.parametrize("bad", [dict(features="magic"), dict(recovery="q"), dict(adapt_steps=-1), dict(k_init=1)])
+@pytest.mark.parametrize("bad", [dict(features="magic"), dict(recovery="q"), dict(adapt_steps=-1), dict(k_init=1),
+                                 dict(feature_weight=-0.5), dict(feature_weight=float("nan"))])
 def test_bad_option_values_are_value_errors(meshes, bad):
     with pytest.raises(ValueError):
         match(*meshes, **bad)
@@ -224,6 +225,8 @@ def test_wks_check_replaces_an_inconsistent_learned_map(meshes, geodesic_error, 
     np.testing.assert_array_equal(checked.source_to_target, wks.source_to_target)
     assert checked.inconsistency == pytest.approx(wks.inconsistency) and checked.inconsistency < unchecked.inconsistency
     assert checked.options.refine_k == wks.options.refine_k  # the WKS map was made with the WKS path's settings
+    # ... and finished without the learned features in its all-vertex iteration
+    assert (checked.options.feature_weight, unchecked.options.feature_weight) == (0.0, pipeline.LEARNED_FEATURE_WEIGHT)
     assert geodesic_error(checked.source_to_target)[0].mean() < 0.5 * geodesic_error(unchecked.source_to_target)[0].mean()
 
     unrefined = match(*meshes, refine=False)  # the check also works on the plain (unrefined) recovery
