@@ -37,8 +37,8 @@ DESCRIPTOR_OPERATOR_COUNT = 10
 DESCRIPTOR_MULTIPLICATION_WEIGHT = 1.0
 DESCRIPTOR_ORIENTATION_WEIGHT = 0.1
 LEARNED_Q_WEIGHT = 0.3
-# weight of the learned features in ZoomOut's final all-vertex query (pointmap.refine_on_all_vertices), chosen on 24
-# FAUST_r and 24 SMAL_r training pairs: weight 0 / 1 / 2 / 4 gave 2.57 / 2.50 / 2.47 / 2.53 and 4.84 / - / 4.49 / 4.40
+# weight of the learned features beside the spectral embedding in ZoomOut's nearest-neighbour queries (pointmap.zoomout),
+# chosen on 24 FAUST_r and 24 SMAL_r training pairs (README, The matcher stage by stage)
 LEARNED_FEATURE_WEIGHT = 2.0
 LEARNED_K_INIT = 40
 DESCRIPTOR_K_INIT = 30
@@ -82,9 +82,9 @@ class MatchOptions:
         DESCRIPTOR_Q_WEIGHT (0.1) for WKS (whose C carries orientation operator terms of its own). With the
         session-2 learned features, 0.3 kept every FAUST_r and TOSCA_r pair unflipped and lowered the error on
         TOSCA_r and SCAPE_a (README, Accuracy).
-    feature_weight: weight of the per-vertex features beside the spectral embedding in ZoomOut's final all-vertex
-        nearest-neighbour queries (None: LEARNED_FEATURE_WEIGHT (2) for learned features, 0 for WKS; 0 = the
-        spectral embedding alone, as in session 4).
+    feature_weight: weight of the per-vertex features beside the spectral embedding in ZoomOut's nearest-neighbour
+        queries (None: LEARNED_FEATURE_WEIGHT (2) for learned features, 0 for WKS; 0 = the spectral embedding
+        alone, as in session 4).
     compare_c_only: also compute the C-only map (``Correspondence.c_only_source_to_target``).
     wks_check: with learned features, also match with WKS descriptors and keep the map with the lower
         round-trip inconsistency (:mod:`matcher.map_quality`; a note says when the WKS map is kept and
@@ -339,8 +339,8 @@ def _maps_from_features(
                 C_ST, C_TS, ops_source, ops_target, vertices_source=source_mesh.vertices,
                 vertices_target=target_mesh.vertices, k_end=opts.refine_k, should_stop=should_stop,
                 progress=lambda f: report(stage_prefix + "refinement", a + (b - a) * f),
-                full_iterations=1 if finish else 0, final_features=(features_source, features_target),
-                final_feature_weight=opts.feature_weight, **fields,
+                full_iterations=1 if finish else 0, features=(features_source, features_target),
+                feature_weight=opts.feature_weight, **fields,
             )
 
         middle = hi if not compare else start_refine + 0.5 * (hi - start_refine)

@@ -512,6 +512,31 @@ def test_final_all_vertex_iteration_helps_and_is_skipped_on_large_meshes(creatur
     assert np.array_equal(error(full_iterations=1)[1], sampled_map)
 
 
+def test_zoomout_follows_the_features_in_every_stage(creature, posed_creature, creature_geodesics):
+    """From a random start, ZoomOut alone is lost; smooth per-vertex features that transfer exactly (the source's
+    coordinates, carried along the true map) lead every stage, so both maps come out right, also when the final
+    maps are the sampled stage's extension (``full_iterations=0``, the large-mesh path: a wrong sampled stage
+    could not be repaired there)."""
+    vertices, _, ops_source = creature
+    n = ops_source.n_vertices
+    truth_TS = posed_creature.p2p_TS
+    truth_ST = np.argsort(truth_TS)
+    rng = np.random.default_rng(5)
+    features = (vertices, vertices[truth_TS])
+    start = initial_maps(rng.integers(0, n, n), rng.integers(0, n, n), ops_source, posed_creature.ops, 10)
+    common = dict(vertices_source=vertices, vertices_target=posed_creature.vertices, k_end=40)
+    def errors(maps):  # mean geodesic errors (on the source) of both maps
+        p2p_TS, p2p_ST, _ = maps
+        return creature_geodesics[p2p_TS, truth_TS].mean(), creature_geodesics[truth_TS[p2p_ST], np.arange(n)].mean()
+
+    plain = errors(pointmap.zoomout(*start, ops_source, posed_creature.ops, **common))
+    for full_iterations in (0, 1):
+        guided = errors(pointmap.zoomout(*start, ops_source, posed_creature.ops, **common, features=features,
+                                         feature_weight=2.0, full_iterations=full_iterations))
+        print(f"full_iterations {full_iterations}: plain {plain}, with features {guided}")
+        assert min(plain) > 0.3 and max(guided) < 0.02, full_iterations  # unit-area creature
+
+
 def test_orientation_aware_zoomout_keeps_the_identity(creature):
     vertices, _, ops = creature
     identity = np.arange(ops.n_vertices)
