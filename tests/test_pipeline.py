@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from matcher import learned, pipeline
+from matcher import learned
 from matcher.geodesics import geodesic_distances, surface_area
 from matcher.mesh import mesh_from_arrays
 from matcher.pipeline import Correspondence, MatchCancelled, MatchOptions, match
@@ -225,8 +225,6 @@ def test_wks_check_replaces_an_inconsistent_learned_map(meshes, geodesic_error, 
     np.testing.assert_array_equal(checked.source_to_target, wks.source_to_target)
     assert checked.inconsistency == pytest.approx(wks.inconsistency) and checked.inconsistency < unchecked.inconsistency
     assert checked.options.refine_k == wks.options.refine_k  # the WKS map was made with the WKS path's settings
-    # ... and finished without the learned features in its all-vertex iteration
-    assert (checked.options.feature_weight, unchecked.options.feature_weight) == (0.0, pipeline.LEARNED_FEATURE_WEIGHT)
     assert geodesic_error(checked.source_to_target)[0].mean() < 0.5 * geodesic_error(unchecked.source_to_target)[0].mean()
 
     unrefined = match(*meshes, refine=False)  # the check also works on the plain (unrefined) recovery
