@@ -221,11 +221,11 @@ def zoomout(
     FULL_ITERATION_MAX_VERTICES vertices. One such iteration lowered the mean error of the learned matcher on
     24 FAUST_r training pairs from 3.16 to 2.60 and on 24 SMAL_r training pairs from 7.78 to 7.51: the sampled
     stage's C is fitted on ~1000 samples and its final maps are a local search around the samples' matches.
-    ``features`` (F_S (n_S, d), F_T (n_T, d)), per-vertex features (learned), with ``feature_weight`` > 0 join every
-    nearest-neighbour query, sampled, extension and all-vertex (each mesh's features scaled to unit mean norm,
-    the spectral rows too; see :func:`_join_features`): the spectral embedding of C is smooth, the features add
-    local detail. On 24 FAUST_r / 24 SMAL_r training pairs (learned features, weight 2) mean error 2.57 -> 2.38 /
-    4.84 -> 4.25; in the all-vertex iteration alone 2.47 / 4.49.
+    ``features`` (F_S (n_S, d), F_T (n_T, d)), the per-vertex features the maps came from (learned or WKS), with
+    ``feature_weight`` > 0 join every nearest-neighbour query: sampled stage, extension and all-vertex iteration
+    (each mesh's features scaled to unit mean row norm, the spectral rows by theirs; see :func:`_join_features`).
+    The spectral embedding of C is smooth; the features add local detail. Weight 2 on 24 FAUST_r / 24 SMAL_r
+    training pairs: learned features 2.57 -> 2.39 / 4.84 -> 4.24, WKS 16.35 -> 12.27 / 36.0 -> 33.78 (README).
     """
     k_start = C_ST.shape[0]
     k_end = int(min(k_end, ops_source.k, ops_target.k))
