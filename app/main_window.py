@@ -21,10 +21,6 @@ from app.state import PairState, Side, ViewMode, compute_target_geodesics, file_
 from app.views import MeshView
 from app.worker import ImportWorker, MatchWorker, TaskWorker
 
-# = matcher.pipeline.FEATURE_WEIGHT (a test keeps them equal); not imported here, since the pipeline imports torch,
-# which would slow the viewer's start
-DEFAULT_FEATURE_WEIGHT = 2.0
-
 APPLICATION_NAME = "CorrView"
 MAX_RECENT_FILES = 10
 STATUS_MESSAGE_MS = 8000
@@ -224,17 +220,10 @@ class MainWindow(QtWidgets.QMainWindow):
         self.wks_check_box.setChecked(True)
         self.wks_check_box.setToolTip("Also match with WKS descriptors and keep the map with the lower round-trip "
                                       "inconsistency (catches shapes the network handles badly; about 0.5 s more)")
-        self.feature_weight_box = QtWidgets.QDoubleSpinBox()
-        self.feature_weight_box.setRange(0.0, 10.0)
-        self.feature_weight_box.setSingleStep(0.5)
-        self.feature_weight_box.setValue(DEFAULT_FEATURE_WEIGHT)
-        self.feature_weight_box.setToolTip("Weight of the features beside the spectral embedding when ZoomOut matches "
-                                           "points (0 = spectral embedding only)")
         form.addRow("Features", self.features_box)
         form.addRow("Recovery", self.recovery_box)
         form.addRow("", self.refine_box)
         form.addRow("Adaptation steps", self.adapt_box)
-        form.addRow("Feature weight", self.feature_weight_box)
         form.addRow("", self.compare_box)
         form.addRow("", self.wks_check_box)
         match_button = QtWidgets.QPushButton("Match (Ctrl+M)")
@@ -316,7 +305,6 @@ class MainWindow(QtWidgets.QMainWindow):
         self.compare_box.setChecked(_as_bool(self.settings.value("match/compare_c_only", True)))
         self.wks_check_box.setChecked(_as_bool(self.settings.value("match/wks_check", True)))
         self.adapt_box.setValue(int(self.settings.value("match/adapt_steps", 0)))
-        self.feature_weight_box.setValue(float(self.settings.value("match/feature_weight", DEFAULT_FEATURE_WEIGHT)))
         self.geodesic_box.setChecked(_as_bool(self.settings.value("view/geodesic_error", False)))
         self._rebuild_recent_menu()
 
@@ -326,7 +314,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.settings.setValue("view/linked", self.cameras_linked)
         self.settings.setValue("view/geodesic_error", self.geodesic_box.isChecked())
         options = self.match_options()
-        for key in ("features", "recovery", "refine", "adapt_steps", "compare_c_only", "wks_check", "feature_weight"):
+        for key in ("features", "recovery", "refine", "adapt_steps", "compare_c_only", "wks_check"):
             self.settings.setValue(f"match/{key}", options[key])
         self.settings.sync()
 
@@ -528,7 +516,6 @@ class MainWindow(QtWidgets.QMainWindow):
             "adapt_steps": self.adapt_box.value(),
             "compare_c_only": self.compare_box.isChecked() and self.recovery_box.currentData() == "cq",
             "wks_check": self.wks_check_box.isChecked(),
-            "feature_weight": self.feature_weight_box.value(),
         }
 
     @property

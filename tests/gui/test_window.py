@@ -217,11 +217,6 @@ def test_cameras_link_and_settings_persist(matched_window, settings, torus_files
     window.set_cameras_linked(True)
     window.wks_check_box.setChecked(False)
     assert window.match_options()["wks_check"] is False
-    from app.main_window import DEFAULT_FEATURE_WEIGHT
-    from matcher.pipeline import FEATURE_WEIGHT
-
-    assert window.match_options()["feature_weight"] == DEFAULT_FEATURE_WEIGHT == FEATURE_WEIGHT
-    window.feature_weight_box.setValue(0.5)
 
     window.open_mesh(Side.SOURCE, torus_files["source"])
     assert window.recent_files()[0] == ("source", str(torus_files["source"].resolve()))
@@ -233,7 +228,7 @@ def test_cameras_link_and_settings_persist(matched_window, settings, torus_files
     reopened = MainWindow(settings=settings)
     qtbot.addWidget(reopened)
     assert reopened.recent_files()[0][0] == "source" and reopened.features_box.currentData() == "descriptors"
-    assert not reopened.wks_check_box.isChecked() and reopened.match_options()["feature_weight"] == 0.5
+    assert not reopened.wks_check_box.isChecked()
     reopened.open_recent("source", str(torus_files["source"]))
     assert reopened.state.source is not None
     reopened.close()
