@@ -154,8 +154,8 @@ def add_matcher_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--k-init", type=_integer_at_least(2), default=None, metavar="K",
                         help="size of the initial functional map (default: 40 for learned features, 30 for WKS)")
     parser.add_argument("--feature-weight", type=_non_negative_number, default=None, metavar="W",
-                        help="weight of the learned features in ZoomOut's final all-vertex matching (default 2; "
-                             "0: the spectral embedding alone)")
+                        help="weight of the features beside the spectral embedding in ZoomOut's point matching "
+                             "(default: 2 for WKS descriptors, 0 for learned features; 0: the spectral embedding alone)")
     parser.add_argument("--no-wks-check", dest="wks_check", action="store_const", const=False, default=None,
                         help="keep the learned map even when its round-trip inconsistency is high (default: "
                              "such maps are checked against the WKS-descriptor map and the more consistent is kept)")

@@ -37,10 +37,11 @@ DESCRIPTOR_OPERATOR_COUNT = 10
 DESCRIPTOR_MULTIPLICATION_WEIGHT = 1.0
 DESCRIPTOR_ORIENTATION_WEIGHT = 0.1
 LEARNED_Q_WEIGHT = 0.3
-# weight of the features (learned or WKS) beside the spectral embedding in ZoomOut's nearest-neighbour queries
-# (pointmap.zoomout), chosen for each feature source on 24 FAUST_r and 24 SMAL_r training pairs (README, The matcher
-# stage by stage); 2 suits both
-FEATURE_WEIGHT = 2.0
+# weight of the features beside the spectral embedding in ZoomOut's nearest-neighbour queries (pointmap.zoomout):
+# 2 for WKS descriptors (chosen on 24 FAUST_r and 24 SMAL_r training pairs); 0 for learned features, which helped on
+# those (training) shapes but broke one direction of many SCAPE_a pairs, unlike the training shapes (README)
+DESCRIPTOR_FEATURE_WEIGHT = 2.0
+LEARNED_FEATURE_WEIGHT = 0.0
 LEARNED_K_INIT = 40
 DESCRIPTOR_K_INIT = 30
 WKS_KEPT_NOTE = "kept the WKS-descriptor map"  # how the note starts when the WKS check replaces the learned map
@@ -84,8 +85,8 @@ class MatchOptions:
         session-2 learned features, 0.3 kept every FAUST_r and TOSCA_r pair unflipped and lowered the error on
         TOSCA_r and SCAPE_a (README, Accuracy).
     feature_weight: weight of the per-vertex features beside the spectral embedding in ZoomOut's nearest-neighbour
-        queries (None: FEATURE_WEIGHT (2), for learned and WKS features alike; 0 = the spectral embedding alone, as
-        in session 4).
+        queries (None: DESCRIPTOR_FEATURE_WEIGHT (2) for WKS, LEARNED_FEATURE_WEIGHT (0) for learned features;
+        0 = the spectral embedding alone, as in session 4).
     compare_c_only: also compute the C-only map (``Correspondence.c_only_source_to_target``).
     wks_check: with learned features, also match with WKS descriptors and keep the map with the lower
         round-trip inconsistency (:mod:`matcher.map_quality`; a note says when the WKS map is kept and
@@ -428,7 +429,7 @@ def _features(source_mesh, ops_source, target_mesh, ops_target, opts, notes, sho
                 q_weight=LEARNED_Q_WEIGHT,
                 refine_k=DEFAULT_K,
                 operator_terms=False,
-                feature_weight=FEATURE_WEIGHT,
+                feature_weight=LEARNED_FEATURE_WEIGHT,
             )
             return np.asarray(features_source, np.float64), np.asarray(features_target, np.float64), "learned", settings
     elif opts.adapt_steps > 0:
@@ -444,7 +445,7 @@ def _descriptor_features(ops_source, ops_target):
         "descriptors",
         _FeatureSettings(
             k_init=DESCRIPTOR_K_INIT, mu_c=DESCRIPTOR_MU, mu_q=DESCRIPTOR_MU, ridge=0.0, q_weight=DESCRIPTOR_Q_WEIGHT,
-            refine_k=DESCRIPTOR_REFINE_K, operator_terms=True, feature_weight=FEATURE_WEIGHT,
+            refine_k=DESCRIPTOR_REFINE_K, operator_terms=True, feature_weight=DESCRIPTOR_FEATURE_WEIGHT,
         ),
     )
 
