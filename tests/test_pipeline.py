@@ -260,7 +260,7 @@ def test_shipped_weights_match_the_bundled_sample_pair_better_than_wks():
     distances = ground_truth_distances(target.input_vertices, target.input_faces, target_vts, use_cache=False)
     area = surface_area(target.input_vertices, target.input_faces)
 
-    learned_result = match(source, target)
+    learned_result = match(source, target, wks_check=False)
     assert learned_result.feature_source == "learned" and not learned_result.warnings
     error = pair_error(learned_result.source_to_target, source_vts, target_vts, distances, area)[0]
     mirrored = pair_error(learned_result.source_to_target, mirrored_vts, target_vts, distances, area)[0]
@@ -268,3 +268,7 @@ def test_shipped_weights_match_the_bundled_sample_pair_better_than_wks():
     wks_error = pair_error(wks_result.source_to_target, source_vts, target_vts, distances, area)[0]
     assert error < 0.02 and mirrored > 5 * error
     assert error < wks_error
+    # the default (with the WKS check) keeps one of the two, both good here (WKS 1.03, learned 0.88 x100)
+    default = match(source, target)
+    assert default.feature_source in ("learned", "descriptors")
+    assert pair_error(default.source_to_target, source_vts, target_vts, distances, area)[0] < 0.02
