@@ -668,19 +668,18 @@ def torus_triangles(n_around: int, n_tube: int) -> tuple[np.ndarray, np.ndarray]
     return vertices, quads_to_triangles(quads)
 
 
-def test_fast_on_50k_vertices(tmp_path):
+def test_loads_a_50k_vertex_mesh_cleanly(tmp_path):
+    """A clean 50k-vertex OFF loads without warnings (its speed is measured by benchmarks/bench_match.py's load
+    stage, not asserted here: timed tests fail on a busy machine)."""
     vertices, faces = torus_triangles(250, 200)
     path = tmp_path / "big.off"
     with open(path, "w") as handle:
         handle.write(f"OFF\n{len(vertices)} {len(faces)} 0\n")
         np.savetxt(handle, vertices, fmt="%.17g")
         np.savetxt(handle, np.c_[np.full(len(faces), 3), faces], fmt="%d")
-    start = time.perf_counter()
     mesh = load_mesh(path)
-    elapsed = time.perf_counter() - start
-    print(f"50k-vertex OFF loaded in {elapsed:.3f} s")
     assert mesh.n_vertices == 50_000 and mesh.warnings == []
-    assert elapsed < 2.0  # ~0.3 s on an idle core; generous for a shared machine
+    np.testing.assert_allclose(mesh.input_vertices, vertices)
 
 
 @pytest.mark.parametrize("relative", ["FAUST_r/tr_reg_000.off", "SMAL_r/shapes_test/cow2.off"])
