@@ -51,7 +51,7 @@ WKS_KEPT_NOTE = "kept the WKS-descriptor map"  # how the note starts when the WK
 class _FeatureSettings:
     """What suits one feature source: mu of C and of Q, the ridge of both solves, the Q weight, the size of the
     initial C, ZoomOut's final size, whether C gets the descriptor operator terms and the weight of the features
-    in ZoomOut's final all-vertex query (see the DESCRIPTOR_* and LEARNED_* constants)."""
+    in ZoomOut's nearest-neighbour queries (see the DESCRIPTOR_* and LEARNED_* constants)."""
 
     k_init: int
     mu_c: float

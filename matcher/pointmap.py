@@ -79,6 +79,11 @@ def unit_mean_norm(rows: np.ndarray) -> np.ndarray:
     return rows / max(float(np.linalg.norm(rows, axis=1).mean()), 1e-30)
 
 
+def _swapped(features: tuple[np.ndarray, np.ndarray] | None) -> tuple[np.ndarray, np.ndarray] | None:
+    """(F_T, F_S) for (F_S, F_T): the features of the other direction (None stays None)."""
+    return None if features is None else (features[1], features[0])
+
+
 def _join_features(query, database, features_query, features_database, weight):
     """A nearest-neighbour problem, query (n_q, k) against database (n_d, k) spectral rows, with per-vertex features
     (n_q, d) / (n_d, d) (scaled to unit mean norm) joined: ``[query / s, w F_q]`` against ``[database / s, w F_d]``,
@@ -237,25 +242,30 @@ def zoomout(
     basis_target = ops_target.evecs[samples_target]
     fit_target, fit_source = _LeadingColumnsLeastSquares(basis_target), _LeadingColumnsLeastSquares(basis_source)
 
-    joined = features is not None and feature_weight > 0
-    unit_features = {"S": unit_mean_norm(features[0]), "T": unit_mean_norm(features[1])} if joined else {}
+    # the features of the samples, (query rows, database rows) for each direction, scaled once
+    sample_features_TS = sample_features_ST = None
+    if features is not None and feature_weight > 0:
+        unit_source, unit_target = (unit_mean_norm(rows) for rows in features)
+        sample_features_TS = (unit_target[samples_target], unit_source[samples_source])
+        sample_features_ST = (unit_source[samples_source], unit_target[samples_target])
 
-    def nearest(C_AB, basis_from, basis_to, fields, weight, rows_from, rows_to, mesh_from):
-        """For each row of mesh 'from' (the target side of C_AB (k_from, k_to); ``mesh_from`` 'S' or 'T'), the
-        nearest row of mesh 'to'."""
+    def nearest(C_AB, basis_from, basis_to, fields, weight, rows_from, rows_to, sample_features):
+        """For each row of mesh 'from' (the target side of C_AB (k_from, k_to)), the nearest row of mesh 'to';
+        ``sample_features`` (query rows of 'from', database rows of 'to') join with ``feature_weight``."""
         query, database = _spectral_embeddings(C_AB, basis_to, basis_from)
         if fields is not None and weight > 0:
             query = np.concatenate([query, weight * fields[0][rows_from]], axis=1)
             database = np.concatenate([database, weight * fields[1][rows_to]], axis=1)
-        if joined:
-            mesh_to = "S" if mesh_from == "T" else "T"
-            query = np.concatenate([query, feature_weight * unit_features[mesh_from][rows_from]], axis=1)
-            database = np.concatenate([database, feature_weight * unit_features[mesh_to][rows_to]], axis=1)
+        if sample_features is not None:
+            query = np.concatenate([query, feature_weight * sample_features[0]], axis=1)
+            database = np.concatenate([database, feature_weight * sample_features[1]], axis=1)
         return knn(query, database)
 
     # sampled point maps, as positions into the other mesh's samples
-    position_source = nearest(C_ST, basis_target, basis_source, fields_TS, q_weight, samples_target, samples_source, "T")
-    position_target = nearest(C_TS, basis_source, basis_target, fields_ST, q_weight, samples_source, samples_target, "S")
+    position_source = nearest(C_ST, basis_target, basis_source, fields_TS, q_weight, samples_target, samples_source,
+                              sample_features_TS)
+    position_target = nearest(C_TS, basis_source, basis_target, fields_ST, q_weight, samples_source, samples_target,
+                              sample_features_ST)
     for index, k in enumerate(sizes):
         check_cancelled(should_stop, "refinement")
         # C_ST fitted to the target->source samples,  Phi_T[sT] C = Phi_S[map(sT)],  and to the other direction
@@ -264,18 +274,21 @@ def zoomout(
         C_ST = 0.5 * (from_ts + from_st.T)
         if index + 1 < len(sizes):
             weight = q_weight * (1.0 - (index + 1) / (len(sizes) - 1))
-            position_source = nearest(C_ST, basis_target, basis_source, fields_TS, weight, samples_target, samples_source, "T")
-            position_target = nearest(C_ST.T, basis_source, basis_target, fields_ST, weight, samples_source, samples_target, "S")
+            position_source = nearest(C_ST, basis_target, basis_source, fields_TS, weight, samples_target,
+                                      samples_source, sample_features_TS)
+            position_target = nearest(C_ST.T, basis_source, basis_target, fields_ST, weight, samples_source,
+                                      samples_target, sample_features_ST)
         if progress is not None:
             progress((index + 1) / len(sizes))
     # point maps of the final C on the samples, then extended to every vertex by a local search
-    position_source = nearest(C_ST, basis_target, basis_source, None, 0.0, samples_target, samples_source, "T")
-    position_target = nearest(C_ST.T, basis_source, basis_target, None, 0.0, samples_source, samples_target, "S")
-    reversed_features = (features[1], features[0]) if joined else None
+    position_source = nearest(C_ST, basis_target, basis_source, None, 0.0, samples_target, samples_source,
+                              sample_features_TS)
+    position_target = nearest(C_ST.T, basis_source, basis_target, None, 0.0, samples_source, samples_target,
+                              sample_features_ST)
     p2p_TS = extend_sampled_map(C_ST, ops_target, ops_source, vertices_target, vertices_source, samples_target, samples_source,
-                                position_source, features=reversed_features, feature_weight=feature_weight)
+                                position_source, features=_swapped(features), feature_weight=feature_weight)
     p2p_ST = extend_sampled_map(C_ST.T, ops_source, ops_target, vertices_source, vertices_target, samples_source, samples_target,
-                                position_target, features=features if joined else None, feature_weight=feature_weight)
+                                position_target, features=features, feature_weight=feature_weight)
     return refine_on_all_vertices(p2p_TS, p2p_ST, C_ST, ops_source, ops_target, iterations=full_iterations,
                                   features=features, feature_weight=feature_weight, should_stop=should_stop)
 
@@ -304,9 +317,8 @@ def refine_on_all_vertices(
         check_cancelled(should_stop, "refinement")
         C_ST = 0.5 * (fmap_from_pointmap(p2p_TS, ops_source, ops_target, k, k)
                       + fmap_from_pointmap(p2p_ST, ops_target, ops_source, k, k).T)
-        reversed_features = None if features is None else (features[1], features[0])
         p2p_TS = pointmap_from_fmap(C_ST, ops_source, ops_target, features=features, feature_weight=feature_weight)
-        p2p_ST = pointmap_from_fmap(C_ST.T, ops_target, ops_source, features=reversed_features,
+        p2p_ST = pointmap_from_fmap(C_ST.T, ops_target, ops_source, features=_swapped(features),
                                     feature_weight=feature_weight)
     return p2p_TS, p2p_ST, C_ST
 
