@@ -38,10 +38,11 @@ DESCRIPTOR_MULTIPLICATION_WEIGHT = 1.0
 DESCRIPTOR_ORIENTATION_WEIGHT = 0.1
 LEARNED_Q_WEIGHT = 0.3
 # weight of the features beside the spectral embedding in ZoomOut's nearest-neighbour queries (pointmap.zoomout):
-# 2 for WKS descriptors (chosen on 24 FAUST_r and 24 SMAL_r training pairs); 0 for learned features, which helped on
-# those (training) shapes but broke one direction of many SCAPE_a pairs, unlike the training shapes (README)
-DESCRIPTOR_FEATURE_WEIGHT = 2.0
-LEARNED_FEATURE_WEIGHT = 0.0
+# 2 for WKS descriptors (chosen on 24 FAUST_r and 24 SMAL_r training pairs). Learned features get two candidates,
+# 0 and 2, and the maps with the lower round-trip inconsistency are kept: weight 2 helped on the training shapes but
+# broke one direction of many SCAPE_a pairs, unlike the training shapes, and raised their inconsistency (README)
+DESCRIPTOR_FEATURE_WEIGHTS = (2.0,)
+LEARNED_FEATURE_WEIGHTS = (0.0, 2.0)
 LEARNED_K_INIT = 40
 DESCRIPTOR_K_INIT = 30
 WKS_KEPT_NOTE = "kept the WKS-descriptor map"  # how the note starts when the WKS check replaces the learned map
@@ -50,8 +51,9 @@ WKS_KEPT_NOTE = "kept the WKS-descriptor map"  # how the note starts when the WK
 @dataclass(frozen=True)
 class _FeatureSettings:
     """What suits one feature source: mu of C and of Q, the ridge of both solves, the Q weight, the size of the
-    initial C, ZoomOut's final size, whether C gets the descriptor operator terms and the weight of the features
-    in ZoomOut's nearest-neighbour queries (see the DESCRIPTOR_* and LEARNED_* constants)."""
+    initial C, ZoomOut's final size, whether C gets the descriptor operator terms and the candidate weights of the
+    features in ZoomOut's nearest-neighbour queries (each refines the maps; the lowest round-trip inconsistency
+    wins; see the DESCRIPTOR_* and LEARNED_* constants)."""
 
     k_init: int
     mu_c: float
@@ -60,7 +62,7 @@ class _FeatureSettings:
     q_weight: float
     refine_k: int
     operator_terms: bool
-    feature_weight: float
+    feature_weights: tuple[float, ...]
 
 
 @dataclass(frozen=True)
@@ -85,8 +87,9 @@ class MatchOptions:
         session-2 learned features, 0.3 kept every FAUST_r and TOSCA_r pair unflipped and lowered the error on
         TOSCA_r and SCAPE_a (README, Accuracy).
     feature_weight: weight of the per-vertex features beside the spectral embedding in ZoomOut's nearest-neighbour
-        queries (None: DESCRIPTOR_FEATURE_WEIGHT (2) for WKS, LEARNED_FEATURE_WEIGHT (0) for learned features;
-        0 = the spectral embedding alone, as in session 4).
+        queries (0 = the spectral embedding alone, as in session 4). None: 2 for WKS (DESCRIPTOR_FEATURE_WEIGHTS);
+        for learned features ZoomOut runs with 0 and with 2 (LEARNED_FEATURE_WEIGHTS) and keeps the maps with the
+        lower round-trip inconsistency (~0.3 s per 5k pair), and the result's options say which.
     compare_c_only: also compute the C-only map (``Correspondence.c_only_source_to_target``).
     wks_check: with learned features, also match with WKS descriptors and keep the map with the lower
         round-trip inconsistency (:mod:`matcher.map_quality`; a note says when the WKS map is kept and
@@ -300,64 +303,73 @@ def _maps_from_features(
 ) -> _Maps:
     """Functional maps C and Q of per-vertex features (n_S, d) / (n_T, d), then the point maps (ZoomOut or plain
     recovery), scored by ``score`` (:class:`matcher.map_quality.RoundTripScore` of the pair); progress runs over
-    ``span`` (from, to) of the whole job. ``apply_user_overrides``: the options'
-    mu / q_weight / refine_k replace the feature source's ``settings`` (off for the WKS check, which keeps the
-    descriptor path's own settings). ``stage_prefix`` goes before the stage names reported. ``finish=False``
-    stops ZoomOut before its all-vertex iteration (:func:`_finished` runs it), so that candidate maps can be
-    compared before the costliest step is spent on the one kept."""
+    ``span`` (from, to) of the whole job. ZoomOut runs once per candidate feature weight (``settings.feature_weights``,
+    or the options' ``feature_weight``) and the maps with the lowest inconsistency are kept.
+    ``apply_user_overrides``: the options' mu / q_weight / refine_k / feature_weight replace the feature source's
+    ``settings`` (off for the WKS check, which keeps the descriptor path's own settings). ``stage_prefix`` goes
+    before the stage names reported. ``finish=False`` stops ZoomOut before its all-vertex iteration
+    (:func:`_finished` runs it), so that candidate maps can be compared before the costliest step is spent on the
+    one kept."""
     lo, hi = span
     started = stage(stage_prefix + "functional maps", lo)
     if apply_user_overrides and opts.mu is not None:
         settings = dataclasses.replace(settings, mu_c=opts.mu, mu_q=opts.mu)
+    if apply_user_overrides and opts.feature_weight is not None:
+        settings = dataclasses.replace(settings, feature_weights=(opts.feature_weight,))
     # the options as used (also what the result reports): None picks the feature source's setting
     def resolved(name):
         value = getattr(opts, name)
         return getattr(settings, name) if value is None or not apply_user_overrides else value
 
     opts = dataclasses.replace(
-        opts, q_weight=resolved("q_weight"), refine_k=resolved("refine_k"), feature_weight=resolved("feature_weight"),
+        opts, q_weight=resolved("q_weight"), refine_k=resolved("refine_k"), feature_weight=settings.feature_weights[0],
         k_init=min(resolved("k_init"), opts.k, ops_source.k, ops_target.k),
     )
     C_ST, C_TS = _functional_maps(features_source, features_target, ops_source, ops_target, opts.k_init, settings)
     Q_ST, Q_TS = _complex_functional_maps(features_source, features_target, ops_source, ops_target, opts.k_conn, settings)
     timings["functional maps"] = time.perf_counter() - started
+    features = (features_source, features_target)
 
     compare = opts.compare_c_only and opts.recovery != "c"
-    c_only = None
-    if opts.refine:
-        # ZoomOut makes its own first point maps from C (and Q) on its samples
-        start_refine = lo + 0.05 * (hi - lo)
-        started = stage(stage_prefix + "refinement", start_refine)
-        orientation = {}
-        if opts.recovery == "cq":
-            orientation = dict(
-                fields_TS=pointmap.field_embeddings(Q_ST, ops_source, ops_target),
-                fields_ST=pointmap.field_embeddings(Q_TS, ops_target, ops_source),
-                q_weight=opts.q_weight,
-            )
-
-        def refine(a, b, fields):
-            return pointmap.zoomout(
-                C_ST, C_TS, ops_source, ops_target, vertices_source=source_mesh.vertices,
-                vertices_target=target_mesh.vertices, k_end=opts.refine_k, should_stop=should_stop,
-                progress=lambda f: report(stage_prefix + "refinement", a + (b - a) * f),
-                full_iterations=1 if finish else 0, features=(features_source, features_target),
-                feature_weight=opts.feature_weight, **fields,
-            )
-
-        middle = hi if not compare else start_refine + 0.5 * (hi - start_refine)
-        p2p_TS, p2p_ST, C_final = refine(start_refine, middle, orientation)
-        if compare:
-            c_only = refine(middle, hi, {})[1]
-        timings["refinement"] = time.perf_counter() - started
-    else:
+    if not opts.refine:
         started = stage(stage_prefix + "point map", lo + 0.05 * (hi - lo))
-        C_final = C_ST
         p2p_TS, p2p_ST = _recover(opts.recovery, C_ST, C_TS, Q_ST, Q_TS, ops_source, ops_target, opts.q_weight)
-        if compare:
-            c_only = _recover("c", C_ST, C_TS, Q_ST, Q_TS, ops_source, ops_target, opts.q_weight)[1]
+        c_only = _recover("c", C_ST, C_TS, Q_ST, Q_TS, ops_source, ops_target, opts.q_weight)[1] if compare else None
         timings["point map"] = time.perf_counter() - started
-    return _Maps(p2p_TS, p2p_ST, C_final, Q_ST, c_only, opts, score(p2p_ST, p2p_TS), (features_source, features_target))
+        return _Maps(p2p_TS, p2p_ST, C_ST, Q_ST, c_only, opts, score(p2p_ST, p2p_TS), features)
+
+    # ZoomOut makes its own first point maps from C (and Q) on its samples
+    start_refine = lo + 0.05 * (hi - lo)
+    started = stage(stage_prefix + "refinement", start_refine)
+    orientation = {}
+    if opts.recovery == "cq":
+        orientation = dict(
+            fields_TS=pointmap.field_embeddings(Q_ST, ops_source, ops_target),
+            fields_ST=pointmap.field_embeddings(Q_TS, ops_target, ops_source),
+            q_weight=opts.q_weight,
+        )
+
+    def refine(a, b, fields, feature_weight):
+        return pointmap.zoomout(
+            C_ST, C_TS, ops_source, ops_target, vertices_source=source_mesh.vertices,
+            vertices_target=target_mesh.vertices, k_end=opts.refine_k, should_stop=should_stop,
+            progress=lambda f: report(stage_prefix + "refinement", a + (b - a) * f),
+            full_iterations=1 if finish else 0, features=features, feature_weight=feature_weight, **fields,
+        )
+
+    runs = len(settings.feature_weights) + compare
+    bounds = np.linspace(start_refine, hi, runs + 1)
+    best = None
+    for run, weight in enumerate(settings.feature_weights):
+        p2p_TS, p2p_ST, C_final = refine(bounds[run], bounds[run + 1], orientation, weight)
+        candidate = _Maps(p2p_TS, p2p_ST, C_final, Q_ST, None, dataclasses.replace(opts, feature_weight=weight),
+                          score(p2p_ST, p2p_TS), features)
+        if best is None or candidate.inconsistency < best.inconsistency:
+            best = candidate
+    if compare:
+        best.c_only_ST = refine(bounds[-2], bounds[-1], {}, best.options.feature_weight)[1]
+    timings["refinement"] = time.perf_counter() - started
+    return best
 
 
 def _wks_check(maps, opts, source_mesh, ops_source, target_mesh, ops_target, score, stage, report, timings, notes,
@@ -429,7 +441,7 @@ def _features(source_mesh, ops_source, target_mesh, ops_target, opts, notes, sho
                 q_weight=LEARNED_Q_WEIGHT,
                 refine_k=DEFAULT_K,
                 operator_terms=False,
-                feature_weight=LEARNED_FEATURE_WEIGHT,
+                feature_weights=LEARNED_FEATURE_WEIGHTS,
             )
             return np.asarray(features_source, np.float64), np.asarray(features_target, np.float64), "learned", settings
     elif opts.adapt_steps > 0:
@@ -445,7 +457,7 @@ def _descriptor_features(ops_source, ops_target):
         "descriptors",
         _FeatureSettings(
             k_init=DESCRIPTOR_K_INIT, mu_c=DESCRIPTOR_MU, mu_q=DESCRIPTOR_MU, ridge=0.0, q_weight=DESCRIPTOR_Q_WEIGHT,
-            refine_k=DESCRIPTOR_REFINE_K, operator_terms=True, feature_weight=DESCRIPTOR_FEATURE_WEIGHT,
+            refine_k=DESCRIPTOR_REFINE_K, operator_terms=True, feature_weights=DESCRIPTOR_FEATURE_WEIGHTS,
         ),
     )
 
