@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 import os
 import time
 import warnings
@@ -36,6 +37,13 @@ DESCRIPTOR_REFINE_K = 60
 DESCRIPTOR_OPERATOR_COUNT = 10
 DESCRIPTOR_MULTIPLICATION_WEIGHT = 1.0
 DESCRIPTOR_ORIENTATION_WEIGHT = 0.1
+# orientation retry of the WKS path: a map whose orientation agreement (map_quality.orientation_agreement: +1 keeps
+# orientation, -1 mirror-flipped) is below DESCRIPTOR_RETRY_BELOW is made again with C's orientation terms 10x
+# stronger, and the two candidates' lower round-trip inconsistency wins. Chosen on FAUST_r and SMAL_r training pairs
+# (README, WKS path): 44 pairs of 12 FAUST_r training shapes 11.16 -> 10.44, the 24 FAUST_r tuning pairs
+# 12.27 -> 11.55, 24 SMAL_r training pairs 33.78 -> 33.84.
+DESCRIPTOR_RETRY_BELOW = 0.9
+DESCRIPTOR_RETRY_ORIENTATION_WEIGHT = 1.0
 LEARNED_Q_WEIGHT = 0.3
 # weight of the features beside the spectral embedding in ZoomOut's nearest-neighbour queries (pointmap.zoomout):
 # 2 for WKS descriptors (chosen on 24 FAUST_r and 24 SMAL_r training pairs). Learned features get two candidates,
@@ -51,9 +59,10 @@ WKS_KEPT_NOTE = "kept the WKS-descriptor map"  # how the note starts when the WK
 @dataclass(frozen=True)
 class _FeatureSettings:
     """What suits one feature source: mu of C and of Q, the ridge of both solves, the Q weight, the size of the
-    initial C, ZoomOut's final size, whether C gets the descriptor operator terms and the candidate weights of the
-    features in ZoomOut's nearest-neighbour queries (each refines the maps; the lowest round-trip inconsistency
-    wins; see the DESCRIPTOR_* and LEARNED_* constants)."""
+    initial C, ZoomOut's final size, whether C gets the descriptor operator terms (and the weight of their
+    orientation part), the candidate weights of the features in ZoomOut's nearest-neighbour queries (each refines
+    the maps; the lowest round-trip inconsistency wins) and whether a map that looks flipped is made again with
+    stronger orientation terms (see the DESCRIPTOR_* and LEARNED_* constants)."""
 
     k_init: int
     mu_c: float
@@ -63,6 +72,8 @@ class _FeatureSettings:
     refine_k: int
     operator_terms: bool
     feature_weights: tuple[float, ...]
+    orientation_weight: float = 0.0
+    orientation_retry: bool = False
 
 
 @dataclass(frozen=True)
@@ -154,7 +165,9 @@ class Correspondence:
     timings: seconds per stage. options: the MatchOptions used, with k_init, q_weight, refine_k and feature_weight resolved to the
     values that were applied. warnings: everything worth telling the user. feature_source: 'learned' or
     'descriptors', the features of the maps returned. inconsistency: their round-trip inconsistency
-    (:class:`matcher.map_quality.RoundTripScore`; 0 for a bijection, good maps score below ~0.1).
+    (:class:`matcher.map_quality.RoundTripScore`; 0 for a bijection, good maps score below ~0.1). orientation:
+    the orientation agreement of the returned target -> source map (:func:`matcher.map_quality.orientation_agreement`:
+    ~+1 orientation kept, ~-1 mirror-flipped; a note says when it is below 0).
     """
 
     source: Mesh
@@ -169,6 +182,7 @@ class Correspondence:
     c_only_source_to_target: np.ndarray | None = None
     feature_source: str = "descriptors"
     inconsistency: float = float("nan")
+    orientation: float = float("nan")
 
 
 def operators_for(mesh: Mesh, k: int = DEFAULT_K, k_conn: int = DEFAULT_K_CONN) -> SpectralOperators:
@@ -252,6 +266,11 @@ def _match(source, target, progress, should_stop, options) -> Correspondence:
             should_stop,
         )
 
+    if maps.orientation < 0:
+        notes.append(
+            f"the map may be (partly) mirror-flipped, left and right swapped: its orientation agreement is "
+            f"{maps.orientation:+.2f} (+1 keeps orientation, -1 is a mirror image)"
+        )
     report("done", 1.0)
     timings["total"] = sum(timings.values())
     return Correspondence(
@@ -264,6 +283,7 @@ def _match(source, target, progress, should_stop, options) -> Correspondence:
         Q=maps.Q,
         options=maps.options,
         inconsistency=maps.inconsistency,
+        orientation=maps.orientation,
         timings=timings,
         warnings=notes,
         feature_source=feature_source,
@@ -284,8 +304,9 @@ def to_user_numbering(p2p_internal: np.ndarray, from_mesh: Mesh, to_mesh: Mesh) 
 class _Maps:
     """What one feature source gave: the point maps p2p_TS (n_T,) and p2p_ST (n_S,) (internal numbering), the
     final C_ST, Q_ST, the C-only p2p_ST when asked for, the options as applied, the maps' round-trip
-    inconsistency (:class:`matcher.map_quality.RoundTripScore`) and the features (F_S (n_S, d), F_T (n_T, d)) for
-    ZoomOut's all-vertex iteration."""
+    inconsistency (:class:`matcher.map_quality.RoundTripScore`), the features (F_S (n_S, d), F_T (n_T, d)) for
+    ZoomOut's all-vertex iteration and the orientation agreement of p2p_TS
+    (:func:`matcher.map_quality.orientation_agreement`: +1 orientation kept, -1 mirror-flipped)."""
 
     p2p_TS: np.ndarray
     p2p_ST: np.ndarray
@@ -295,9 +316,35 @@ class _Maps:
     options: MatchOptions
     inconsistency: float
     features: tuple[np.ndarray, np.ndarray]
+    orientation: float
 
 
 def _maps_from_features(
+    features_source, features_target, settings, opts, source_mesh, ops_source, target_mesh, ops_target, score,
+    stage, report, timings, should_stop, *, span, apply_user_overrides=True, stage_prefix="", finish=True,
+) -> _Maps:
+    """The maps of :func:`_maps_for_settings`; with ``settings.orientation_retry`` (the WKS path), maps whose
+    orientation agreement is below DESCRIPTOR_RETRY_BELOW are made again with C's orientation terms weighted
+    DESCRIPTOR_RETRY_ORIENTATION_WEIGHT, and the candidate with the lower round-trip inconsistency is returned.
+    Arguments as for :func:`_maps_for_settings`."""
+    args = (features_source, features_target, settings, opts, source_mesh, ops_source, target_mesh, ops_target,
+            score, stage, report, timings, should_stop)
+    keywords = dict(apply_user_overrides=apply_user_overrides, stage_prefix=stage_prefix, finish=finish)
+    if not (settings.orientation_retry and settings.operator_terms):
+        return _maps_for_settings(*args, span=span, **keywords)
+    lo, hi = span
+    middle = lo + 0.6 * (hi - lo)
+    maps = _maps_for_settings(*args, span=(lo, middle), **keywords)
+    if maps.orientation < DESCRIPTOR_RETRY_BELOW:
+        stronger = dataclasses.replace(settings, orientation_weight=DESCRIPTOR_RETRY_ORIENTATION_WEIGHT)
+        keywords["stage_prefix"] = stage_prefix + "orientation retry: "
+        retry = _maps_for_settings(*args[:2], stronger, *args[3:], span=(middle, hi), **keywords)
+        if retry.inconsistency < maps.inconsistency:
+            maps = retry
+    return maps
+
+
+def _maps_for_settings(
     features_source, features_target, settings, opts, source_mesh, ops_source, target_mesh, ops_target, score,
     stage, report, timings, should_stop, *, span, apply_user_overrides=True, stage_prefix="", finish=True,
 ) -> _Maps:
@@ -327,7 +374,7 @@ def _maps_from_features(
     )
     C_ST, C_TS = _functional_maps(features_source, features_target, ops_source, ops_target, opts.k_init, settings)
     Q_ST, Q_TS = _complex_functional_maps(features_source, features_target, ops_source, ops_target, opts.k_conn, settings)
-    timings["functional maps"] = time.perf_counter() - started
+    _add_time(timings, "functional maps", started)
     features = (features_source, features_target)
 
     compare = opts.compare_c_only and opts.recovery != "c"
@@ -335,8 +382,9 @@ def _maps_from_features(
         started = stage(stage_prefix + "point map", lo + 0.05 * (hi - lo))
         p2p_TS, p2p_ST = _recover(opts.recovery, C_ST, C_TS, Q_ST, Q_TS, ops_source, ops_target, opts.q_weight)
         c_only = _recover("c", C_ST, C_TS, Q_ST, Q_TS, ops_source, ops_target, opts.q_weight)[1] if compare else None
-        timings["point map"] = time.perf_counter() - started
-        return _Maps(p2p_TS, p2p_ST, C_ST, Q_ST, c_only, opts, score(p2p_ST, p2p_TS), features)
+        _add_time(timings, "point map", started)
+        return _Maps(p2p_TS, p2p_ST, C_ST, Q_ST, c_only, opts, score(p2p_ST, p2p_TS), features,
+                     map_quality.orientation_agreement(p2p_TS, ops_source, ops_target))
 
     # ZoomOut makes its own first point maps from C (and Q) on its samples
     start_refine = lo + 0.05 * (hi - lo)
@@ -363,13 +411,19 @@ def _maps_from_features(
     for run, weight in enumerate(settings.feature_weights):
         p2p_TS, p2p_ST, C_final = refine(bounds[run], bounds[run + 1], orientation, weight)
         candidate = _Maps(p2p_TS, p2p_ST, C_final, Q_ST, None, dataclasses.replace(opts, feature_weight=weight),
-                          score(p2p_ST, p2p_TS), features)
+                          score(p2p_ST, p2p_TS), features, math.nan)
         if best is None or candidate.inconsistency < best.inconsistency:
             best = candidate
     if compare:
         best.c_only_ST = refine(bounds[-2], bounds[-1], {}, best.options.feature_weight)[1]
-    timings["refinement"] = time.perf_counter() - started
+    best.orientation = map_quality.orientation_agreement(best.p2p_TS, ops_source, ops_target)
+    _add_time(timings, "refinement", started)
     return best
+
+
+def _add_time(timings: dict[str, float], name: str, started: float) -> None:
+    """Add the seconds since ``started`` to ``timings[name]`` (a stage can run more than once)."""
+    timings[name] = timings.get(name, 0.0) + time.perf_counter() - started
 
 
 def _wks_check(maps, opts, source_mesh, ops_source, target_mesh, ops_target, score, stage, report, timings, notes,
@@ -407,7 +461,10 @@ def _finished(maps, ops_source, ops_target, score, should_stop) -> _Maps:
         maps.p2p_TS, maps.p2p_ST, maps.C, ops_source, ops_target, features=maps.features,
         feature_weight=maps.options.feature_weight, should_stop=should_stop,
     )
-    return dataclasses.replace(maps, p2p_TS=p2p_TS, p2p_ST=p2p_ST, C=C_ST, inconsistency=score(p2p_ST, p2p_TS))
+    return dataclasses.replace(
+        maps, p2p_TS=p2p_TS, p2p_ST=p2p_ST, C=C_ST, inconsistency=score(p2p_ST, p2p_TS),
+        orientation=map_quality.orientation_agreement(p2p_TS, ops_source, ops_target),
+    )
 
 
 def _features(source_mesh, ops_source, target_mesh, ops_target, opts, notes, should_stop):
@@ -458,6 +515,7 @@ def _descriptor_features(ops_source, ops_target):
         _FeatureSettings(
             k_init=DESCRIPTOR_K_INIT, mu_c=DESCRIPTOR_MU, mu_q=DESCRIPTOR_MU, ridge=0.0, q_weight=DESCRIPTOR_Q_WEIGHT,
             refine_k=DESCRIPTOR_REFINE_K, operator_terms=True, feature_weights=DESCRIPTOR_FEATURE_WEIGHTS,
+            orientation_weight=DESCRIPTOR_ORIENTATION_WEIGHT, orientation_retry=True,
         ),
     )
 
@@ -476,7 +534,7 @@ def _functional_maps(features_source, features_target, ops_source, ops_target, k
     for ops, features in ((ops_source, features_source), (ops_target, features_target)):
         chosen = features[:, columns]
         operators.append(np.concatenate([ops.multiplication_operators(chosen, k), ops.orientation_operators(chosen, k)]))
-    weights = np.repeat([DESCRIPTOR_MULTIPLICATION_WEIGHT, DESCRIPTOR_ORIENTATION_WEIGHT], len(columns))
+    weights = np.repeat([DESCRIPTOR_MULTIPLICATION_WEIGHT, settings.orientation_weight], len(columns))
     C_ST = fmap.solve_functional_map_with_operators(
         coeffs_source, coeffs_target, evals_source, evals_target, operators[0], operators[1], weights, mu=settings.mu_c
     )
