@@ -1,4 +1,5 @@
-"""Tests of matcher.map_quality: the round-trip inconsistency of a pair of point maps."""
+"""Tests of matcher.map_quality: the round-trip inconsistency of a pair of point maps and the orientation agreement
+of a point map."""
 from __future__ import annotations
 
 import numpy as np
@@ -63,3 +64,46 @@ def test_one_scorer_scores_many_map_pairs_as_fresh_scorers_do(mesh_and_ops):
     shared = map_quality.RoundTripScore(ops, ops, vertices_source=mesh.vertices, vertices_target=mesh.vertices)
     assert [shared(*pair) for pair in maps] == [score(mesh, ops, *pair) for pair in maps]
     assert shared(*maps[-1]) == 0.0
+
+
+# ------------------------------------------------------------------------------------------ orientation
+
+
+def _mirrored(mesh):
+    """The mesh reflected in the plane x = 0, faces reversed so that its normals still point outwards: vertex i of
+    the copy is the mirror image of vertex i, so the identity index map between the two reverses orientation."""
+    vertices = mesh.vertices * np.array([-1.0, 1.0, 1.0])
+    return mesh_from_arrays(vertices, mesh.faces[:, ::-1], name="mirrored")
+
+
+def _stretched(mesh):
+    """A non-isometric copy (stretched 1.6x along x, squashed along z), same vertex order and orientation."""
+    return mesh_from_arrays(mesh.vertices * np.array([1.6, 1.0, 0.7]), mesh.faces, name="stretched")
+
+
+def test_orientation_agreement_of_the_identity_is_one(mesh_and_ops):
+    mesh, ops = mesh_and_ops
+    identity = np.arange(mesh.n_vertices)
+    assert map_quality.orientation_agreement(identity, ops, ops) == pytest.approx(1.0, abs=1e-9)
+
+
+@pytest.mark.parametrize("copy, sign", [(_mirrored, -1), (_stretched, +1)])
+def test_orientation_agreement_tells_a_mirror_image_from_a_deformation(mesh_and_ops, copy, sign):
+    """The index map onto a mirrored copy reverses orientation, onto a stretched (non-isometric) copy it keeps it;
+    both stay clear with 5 % of the map replaced by random vertices (a realistically noisy map)."""
+    mesh, ops = mesh_and_ops
+    other = copy(mesh)
+    ops_other = compute_operators(other.vertices, other.faces, k=60, k_conn=10, use_cache=False)
+    p2p_TS = np.arange(mesh.n_vertices)  # vertex i of the copy comes from vertex i
+    assert sign * map_quality.orientation_agreement(p2p_TS, ops, ops_other) > 0.95
+    rng = np.random.default_rng(0)
+    noisy = p2p_TS.copy()
+    replaced = rng.choice(len(noisy), len(noisy) // 20, replace=False)
+    noisy[replaced] = rng.integers(0, mesh.n_vertices, len(replaced))
+    assert sign * map_quality.orientation_agreement(noisy, ops, ops_other) > 0.8
+
+
+def test_orientation_agreement_of_a_random_map_is_near_zero(mesh_and_ops):
+    mesh, ops = mesh_and_ops
+    random_map = np.random.default_rng(1).integers(0, mesh.n_vertices, mesh.n_vertices)
+    assert abs(map_quality.orientation_agreement(random_map, ops, ops)) < 0.5

@@ -240,6 +240,43 @@ def test_wks_check_replaces_an_inconsistent_learned_map(meshes, geodesic_error, 
     assert any(note.startswith("WKS check skipped: meshes over 1000 vertices") for note in large.warnings)
 
 
+def test_learned_maps_keep_the_more_consistent_feature_weight(meshes, monkeypatch):
+    """Learned features: ZoomOut runs with each of LEARNED_FEATURE_WEIGHTS and the maps with the lower round-trip
+    inconsistency are returned, with the weight used in the options; a weight the user names is the only one."""
+    from matcher import pipeline
+
+    monkeypatch.setattr(learned, "load_bundled_model", lambda *args, **kwargs: _NoiseExtractor())
+    candidates = {w: match(*meshes, wks_check=False, feature_weight=w) for w in pipeline.LEARNED_FEATURE_WEIGHTS}
+    assert len({c.inconsistency for c in candidates.values()}) == len(candidates)  # they differ, so the pick matters
+    chosen = match(*meshes, wks_check=False)
+    best = min(candidates, key=lambda w: candidates[w].inconsistency)
+    assert chosen.options.feature_weight == best
+    np.testing.assert_array_equal(chosen.source_to_target, candidates[best].source_to_target)
+    assert match(*meshes, wks_check=False, feature_weight=1.5).options.feature_weight == 1.5
+
+
+@pytest.mark.parametrize("retry_below", [2.0, -2.0])
+def test_wks_orientation_retry_keeps_the_more_consistent_map(meshes, monkeypatch, retry_below):
+    """A WKS map whose orientation agreement is below DESCRIPTOR_RETRY_BELOW is made again with stronger orientation
+    terms (stages 'orientation retry: ...') and the more consistent of the two kept; above it, no retry."""
+    from matcher import pipeline
+
+    without = match(*meshes, features="descriptors")
+    monkeypatch.setattr(pipeline, "DESCRIPTOR_RETRY_BELOW", retry_below)
+    stages = []
+    result = match(*meshes, features="descriptors", progress=lambda stage, fraction: stages.append(stage))
+    retried = any(stage.startswith("orientation retry: ") for stage in stages)
+    assert retried == (retry_below > 1)
+    assert result.inconsistency <= without.inconsistency
+    if retried:  # the retry's map on its own: the stronger orientation weight from the start, no retry
+        monkeypatch.setattr(pipeline, "DESCRIPTOR_ORIENTATION_WEIGHT", pipeline.DESCRIPTOR_RETRY_ORIENTATION_WEIGHT)
+        monkeypatch.setattr(pipeline, "DESCRIPTOR_RETRY_BELOW", -2.0)
+        strong = match(*meshes, features="descriptors")
+        assert strong.inconsistency != without.inconsistency
+        assert result.inconsistency == pytest.approx(min(without.inconsistency, strong.inconsistency))
+    assert -1 <= result.orientation <= 1 and result.orientation > 0.9  # the synthetic pair is matched unflipped
+
+
 def test_shipped_weights_match_the_bundled_sample_pair_better_than_wks():
     """End to end with the weights in resources/weights (checksums verified on load): the learned match of the
     sample pair is accurate, not a left-right flip, and beats the descriptor path (measured with the shipped
