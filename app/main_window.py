@@ -582,7 +582,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.statusBar().setToolTip("\n".join(warnings))
         self.report(
             f"Matched in {elapsed:.1f} s with {correspondence.feature_source} features (round-trip inconsistency "
-            f"{correspondence.inconsistency:.3f}){notes}"
+            f"{correspondence.inconsistency:.3f}, orientation agreement {correspondence.orientation:+.2f}){notes}"
         )
         self.match_completed.emit(correspondence)
 

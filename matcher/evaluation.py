@@ -30,7 +30,7 @@ from matcher.cli import add_matcher_options, matcher_options
 from matcher.correspondence_io import read_vts
 from matcher.geodesics import GEODESIC_METHOD, SourceDistances, ground_truth_distances, surface_area
 from matcher.mesh import Mesh, load_mesh
-from matcher.pipeline import WKS_KEPT_NOTE, match
+from matcher.pipeline import FLIP_NOTE, WKS_KEPT_NOTE, match
 
 PCK_THRESHOLDS = np.linspace(0.0, 0.25, 101)
 """Error thresholds (fractions of sqrt(area of B)) of the PCK curve."""
@@ -151,6 +151,7 @@ class PairResult:
     seconds: float
     features: str = ""
     inconsistency: float = float("nan")
+    orientation: float = float("nan")
 
 
 @dataclass
@@ -231,7 +232,8 @@ class EvaluationResult:
         with open(out_dir / "per_pair.csv", "w", newline="") as stream:
             writer = csv.writer(stream)
             writer.writerow(
-                ["source", "target", "error_x100", "sym_error_x100", "flipped", "seconds", "features", "inconsistency"]
+                ["source", "target", "error_x100", "sym_error_x100", "flipped", "seconds", "features", "inconsistency",
+                 "orientation"]
             )
             for pair in self.pairs:
                 writer.writerow(
@@ -244,6 +246,7 @@ class EvaluationResult:
                         f"{pair.seconds:.3f}",
                         pair.features,
                         f"{pair.inconsistency:.4f}",
+                        f"{pair.orientation:.4f}",
                     ]
                 )
         (out_dir / "summary.json").write_text(json.dumps(self.summary_dict(), indent=2) + "\n")
@@ -328,8 +331,9 @@ def evaluate(
         correspondence = match(source.mesh, target.mesh, **match_options)
         seconds = time.perf_counter() - started
         _append_new(features_used, [correspondence.feature_source])
-        # which map the WKS check kept is in the per-pair results; other notes are listed once each
-        _append_new(match_warnings, [note for note in correspondence.warnings if not note.startswith(WKS_KEPT_NOTE)])
+        # which map the WKS check kept and the orientation agreement are in the per-pair results; other notes are
+        # listed once each
+        _append_new(match_warnings, [note for note in correspondence.warnings if not note.startswith((WKS_KEPT_NOTE, FLIP_NOTE))])
         error, per_point = pair_error(
             correspondence.source_to_target, source.vts, target.vts, target.geodesics, target.area
         )
@@ -343,7 +347,7 @@ def evaluate(
         n_points += len(per_point)
         results.append(
             PairResult(source_name, target_name, error, symmetric_error, flipped, seconds,
-                       correspondence.feature_source, correspondence.inconsistency)
+                       correspondence.feature_source, correspondence.inconsistency, correspondence.orientation)
         )
         if progress:
             symmetric = ""

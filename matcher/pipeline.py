@@ -24,7 +24,7 @@ from matcher.mesh import Mesh, load_mesh
 from matcher.operators import DEFAULT_K, DEFAULT_K_CONN, SpectralOperators, compute_operators
 from matcher.progress import MatchCancelled, ProgressCallback, StopCallback, check_cancelled
 
-__all__ = ["MatchOptions", "Correspondence", "MatchCancelled", "match", "operators_for", "WKS_KEPT_NOTE"]
+__all__ = ["MatchOptions", "Correspondence", "MatchCancelled", "match", "operators_for", "WKS_KEPT_NOTE", "FLIP_NOTE"]
 
 
 # Settings of the descriptor (WKS) path, tuned on 24 FAUST_r training pairs (tr_reg_005/017/029/033/046/058/062/074;
@@ -54,6 +54,7 @@ LEARNED_FEATURE_WEIGHTS = (0.0, 2.0)
 LEARNED_K_INIT = 40
 DESCRIPTOR_K_INIT = 30
 WKS_KEPT_NOTE = "kept the WKS-descriptor map"  # how the note starts when the WKS check replaces the learned map
+FLIP_NOTE = "the map may be (partly) mirror-flipped"  # how the note starts when the orientation agreement is below 0
 
 
 @dataclass(frozen=True)
@@ -268,7 +269,7 @@ def _match(source, target, progress, should_stop, options) -> Correspondence:
 
     if maps.orientation < 0:
         notes.append(
-            f"the map may be (partly) mirror-flipped, left and right swapped: its orientation agreement is "
+            f"{FLIP_NOTE}, left and right swapped: its orientation agreement is "
             f"{maps.orientation:+.2f} (+1 keeps orientation, -1 is a mirror image)"
         )
     report("done", 1.0)

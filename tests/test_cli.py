@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -76,7 +77,7 @@ def test_match_writes_a_readable_txt_with_header(meshes, tmp_path, capsys):
                    "--k", "30", "--no-refine") == 0
     out = capsys.readouterr().out
     assert out.startswith("matched sphere.off (642 vertices) -> bumpy shape.off (642 vertices)")
-    assert "with descriptors features (round-trip inconsistency " in out
+    assert re.search(r"with descriptors features \(round-trip inconsistency \d\.\d{3}, orientation agreement [+-]\d\.\d\d\)", out)
     assert f"wrote {output}" in out
     n_source, n_target = n_vertices(meshes["sphere"]), n_vertices(meshes["bumpy"])
     loaded = read_correspondence(output, source_vertices=n_source, target_vertices=n_target)

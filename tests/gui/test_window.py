@@ -55,7 +55,8 @@ def test_open_files_and_match_in_worker(window, torus_files, torus_correspondenc
     assert set(window.state.available_modes()) == set(ViewMode) - {ViewMode.MIRROR}
     assert "mean error" in window.metrics_label.text() and "flipped area" in window.metrics_label.text()
     assert window.last_message.startswith("Matched in ")
-    assert f"with descriptors features (round-trip inconsistency {correspondence.inconsistency:.3f})" in window.last_message
+    assert (f"with descriptors features (round-trip inconsistency {correspondence.inconsistency:.3f}, orientation "
+            f"agreement {correspondence.orientation:+.2f})") in window.last_message
 
 
 def test_cancel_stops_the_worker(window, torus_correspondence, qtbot):
