@@ -61,6 +61,12 @@ def load(namespace: str, key: str) -> dict[str, np.ndarray] | None:
         return None
 
 
+def contains(namespace: str, key: str) -> bool:
+    """Whether an entry exists under ``namespace/key`` (without reading it; False when caching is disabled)."""
+    root = cache_root()
+    return root is not None and (root / namespace / f"{key}.npz").is_file()
+
+
 def store(namespace: str, key: str, arrays: dict[str, np.ndarray]) -> None:
     """Store ``arrays`` under ``namespace/key`` atomically. Failing to write (read-only disk, full disk) is not
     an error for the caller: the cache is only an accelerator."""

@@ -106,12 +106,7 @@ def compute_operators(
 
     ``k`` and ``k_conn`` are clipped to ``n - 2``. ``robust`` selects the tufted Laplacian (non-manifold meshes).
     """
-    vertices = np.ascontiguousarray(vertices, dtype=np.float64)
-    faces = np.ascontiguousarray(faces, dtype=np.int64)
-    n = vertices.shape[0]
-    k = int(min(k, n - 2))
-    k_conn = int(min(k_conn, n - 2))
-    key = cache.content_key(vertices, faces, k=k, k_conn=k_conn, robust=robust, version=OPERATORS_VERSION)
+    vertices, faces, k, k_conn, key = _cache_entry(vertices, faces, k, k_conn, robust)
     if use_cache:
         stored = cache.load("operators", key)
         if stored is not None:
@@ -123,6 +118,23 @@ def compute_operators(
     if use_cache:
         cache.store("operators", key, _to_arrays(operators))
     return operators
+
+
+def operators_cached(vertices: np.ndarray, faces: np.ndarray, *, k: int = DEFAULT_K, k_conn: int = DEFAULT_K_CONN,
+                     robust: bool = False) -> bool:
+    """Whether :func:`compute_operators` with these arguments would find its result in the disk cache."""
+    return cache.contains("operators", _cache_entry(vertices, faces, k, k_conn, robust)[-1])
+
+
+def _cache_entry(vertices, faces, k, k_conn, robust):
+    """The arrays as computed on (float64 (n, 3), int64 (m, 3)), k and k_conn clipped to n - 2, and the cache key."""
+    vertices = np.ascontiguousarray(vertices, dtype=np.float64)
+    faces = np.ascontiguousarray(faces, dtype=np.int64)
+    n = vertices.shape[0]
+    k = int(min(k, n - 2))
+    k_conn = int(min(k_conn, n - 2))
+    key = cache.content_key(vertices, faces, k=k, k_conn=k_conn, robust=robust, version=OPERATORS_VERSION)
+    return vertices, faces, k, k_conn, key
 
 
 # ----------------------------------------------------------------------------------------------- computation

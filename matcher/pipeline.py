@@ -9,10 +9,12 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import multiprocessing
 import os
 import time
 import warnings
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -21,7 +23,7 @@ from threadpoolctl import threadpool_limits
 
 from matcher import descriptors, fmap, map_quality, pointmap
 from matcher.mesh import Mesh, load_mesh
-from matcher.operators import DEFAULT_K, DEFAULT_K_CONN, SpectralOperators, compute_operators
+from matcher.operators import DEFAULT_K, DEFAULT_K_CONN, SpectralOperators, compute_operators, operators_cached
 from matcher.progress import MatchCancelled, ProgressCallback, StopCallback, check_cancelled
 
 __all__ = ["MatchOptions", "Correspondence", "MatchCancelled", "match", "operators_for", "WKS_KEPT_NOTE", "FLIP_NOTE"]
@@ -53,6 +55,8 @@ DESCRIPTOR_FEATURE_WEIGHTS = (2.0,)
 LEARNED_FEATURE_WEIGHTS = (0.0, 2.0)
 LEARNED_K_INIT = 40
 DESCRIPTOR_K_INIT = 30
+# meshes above this size get their operators computed in two processes (see _operators_of_pair)
+PROCESS_OPERATORS_ABOVE = 20_000
 WKS_KEPT_NOTE = "kept the WKS-descriptor map"  # how the note starts when the WKS check replaces the learned map
 FLIP_NOTE = "the map may be (partly) mirror-flipped"  # how the note starts when the orientation agreement is below 0
 
@@ -192,6 +196,33 @@ def operators_for(mesh: Mesh, k: int = DEFAULT_K, k_conn: int = DEFAULT_K_CONN) 
     return compute_operators(mesh.vertices, mesh.faces, k=k, k_conn=max(k_conn, DEFAULT_K_CONN), robust=mesh.non_manifold)
 
 
+def _operators_of_pair(source_mesh: Mesh, target_mesh: Mesh, k: int, k_conn: int):
+    """(ops_source, ops_target), both meshes at once. ARPACK's Lanczos loop holds the GIL, so two threads barely
+    overlap the eigensolves; when a mesh has more than PROCESS_OPERATORS_ABOVE vertices and the target's operators
+    are not cached, the target's are computed in a spawned process meanwhile (starting one costs ~0.7 s, more than
+    it saves on small meshes). Where no process can be started, both are computed here."""
+    large = max(source_mesh.n_vertices, target_mesh.n_vertices) > PROCESS_OPERATORS_ABOVE
+    if large and not operators_cached(target_mesh.vertices, target_mesh.faces, k=k,
+                                      k_conn=max(k_conn, DEFAULT_K_CONN), robust=target_mesh.non_manifold):
+        try:
+            with ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn")) as pool:
+                pending = pool.submit(_operators_in_worker, target_mesh.vertices, target_mesh.faces, k,
+                                      max(k_conn, DEFAULT_K_CONN), target_mesh.non_manifold)
+                ops_source = operators_for(source_mesh, k, k_conn)
+                return ops_source, pending.result()
+        except (OSError, BrokenProcessPool):
+            pass
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        pending = [pool.submit(operators_for, mesh, k, k_conn) for mesh in (source_mesh, target_mesh)]
+        return tuple(job.result() for job in pending)
+
+
+def _operators_in_worker(vertices, faces, k, k_conn, robust) -> SpectralOperators:
+    """:func:`compute_operators` in a worker process, its BLAS on one thread (the parent computes beside it)."""
+    with threadpool_limits(limits=1, user_api="blas"):
+        return compute_operators(vertices, faces, k=k, k_conn=k_conn, robust=robust)
+
+
 def match(
     source: Mesh | str | os.PathLike,
     target: Mesh | str | os.PathLike,
@@ -233,10 +264,7 @@ def _match(source, target, progress, should_stop, options) -> Correspondence:
     timings["load"] = time.perf_counter() - started
 
     started = stage("spectral operators", 0.05)
-    # both meshes at once: the sparse factorisations and eigen-solver kernels release the GIL
-    with ThreadPoolExecutor(max_workers=2) as pool:
-        pending = [pool.submit(operators_for, mesh, opts.k, opts.k_conn) for mesh in (source_mesh, target_mesh)]
-        ops_source, ops_target = (job.result() for job in pending)
+    ops_source, ops_target = _operators_of_pair(source_mesh, target_mesh, opts.k, opts.k_conn)
     timings["operators"] = time.perf_counter() - started
 
     started = stage("features", 0.45)

@@ -240,6 +240,32 @@ def test_wks_check_replaces_an_inconsistent_learned_map(meshes, geodesic_error, 
     assert any(note.startswith("WKS check skipped: meshes over 1000 vertices") for note in large.warnings)
 
 
+def test_large_meshes_get_the_targets_operators_from_a_second_process(meshes, monkeypatch, tmp_path):
+    """Above PROCESS_OPERATORS_ABOVE vertices the target's operators are computed in a spawned process (once: the
+    second match finds them cached), with the same result as in-process; where no process can start, in-process."""
+    from matcher import pipeline
+
+    in_process = match(*meshes, **FAST)
+    monkeypatch.setenv("CORRVIEW_CACHE", str(tmp_path / "empty-cache"))
+    monkeypatch.setattr(pipeline, "PROCESS_OPERATORS_ABOVE", 100)
+    pools = []
+    real_pool = pipeline.ProcessPoolExecutor
+    monkeypatch.setattr(pipeline, "ProcessPoolExecutor", lambda *args, **kwargs: pools.append(1) or real_pool(*args, **kwargs))
+    first = match(*meshes, **FAST)
+    assert len(pools) == 1
+    np.testing.assert_array_equal(first.source_to_target, in_process.source_to_target)
+    second = match(*meshes, **FAST)
+    assert len(pools) == 1  # cached now: no process
+    np.testing.assert_array_equal(second.source_to_target, in_process.source_to_target)
+
+    def no_processes(*args, **kwargs):
+        raise OSError("no processes here")
+
+    monkeypatch.setenv("CORRVIEW_CACHE", str(tmp_path / "another-empty-cache"))
+    monkeypatch.setattr(pipeline, "ProcessPoolExecutor", no_processes)
+    np.testing.assert_array_equal(match(*meshes, **FAST).source_to_target, in_process.source_to_target)
+
+
 def test_learned_maps_keep_the_more_consistent_feature_weight(meshes, monkeypatch):
     """Learned features: ZoomOut runs with each of LEARNED_FEATURE_WEIGHTS and the maps with the lower round-trip
     inconsistency are returned, with the weight used in the options; a weight the user names is the only one."""
