@@ -356,18 +356,21 @@ def _maps_from_features(
     orientation agreement is below DESCRIPTOR_RETRY_BELOW are made again with C's orientation terms weighted
     DESCRIPTOR_RETRY_ORIENTATION_WEIGHT, and the candidate with the lower round-trip inconsistency is returned.
     Arguments as for :func:`_maps_for_settings`."""
-    args = (features_source, features_target, settings, opts, source_mesh, ops_source, target_mesh, ops_target,
-            score, stage, report, timings, should_stop)
-    keywords = dict(apply_user_overrides=apply_user_overrides, stage_prefix=stage_prefix, finish=finish)
+    def maps_for(chosen_settings, chosen_span, prefix):
+        return _maps_for_settings(
+            features_source, features_target, chosen_settings, opts, source_mesh, ops_source, target_mesh, ops_target,
+            score, stage, report, timings, should_stop, span=chosen_span, apply_user_overrides=apply_user_overrides,
+            stage_prefix=prefix, finish=finish,
+        )
+
     if not (settings.orientation_retry and settings.operator_terms):
-        return _maps_for_settings(*args, span=span, **keywords)
+        return maps_for(settings, span, stage_prefix)
     lo, hi = span
     middle = lo + 0.6 * (hi - lo)
-    maps = _maps_for_settings(*args, span=(lo, middle), **keywords)
+    maps = maps_for(settings, (lo, middle), stage_prefix)
     if maps.orientation < DESCRIPTOR_RETRY_BELOW:
         stronger = dataclasses.replace(settings, orientation_weight=DESCRIPTOR_RETRY_ORIENTATION_WEIGHT)
-        keywords["stage_prefix"] = stage_prefix + "orientation retry: "
-        retry = _maps_for_settings(*args[:2], stronger, *args[3:], span=(middle, hi), **keywords)
+        retry = maps_for(stronger, (middle, hi), stage_prefix + "orientation retry: ")
         if retry.inconsistency < maps.inconsistency:
             maps = retry
     return maps
