@@ -58,7 +58,7 @@ DESCRIPTOR_K_INIT = 30
 # meshes above this size get their operators computed in two processes (see _operators_of_pair)
 PROCESS_OPERATORS_ABOVE = 20_000
 WKS_KEPT_NOTE = "kept the WKS-descriptor map"  # how the note starts when the WKS check replaces the learned map
-FLIP_NOTE = "the map may be (partly) mirror-flipped"  # how the note starts when the orientation agreement is below 0
+FLIP_NOTE = "the map may be broken or (partly) mirror-flipped"  # how the note starts when the orientation agreement is below 0
 
 
 @dataclass(frozen=True)

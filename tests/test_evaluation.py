@@ -14,6 +14,7 @@ import trimesh
 from matcher import evaluation, geodesics
 from matcher.evaluation import DATASETS, evaluate, get_dataset, pair_error
 from matcher.geodesics import SourceDistances, geodesic_distances, ground_truth_distances, surface_area
+from matcher.pipeline import FLIP_NOTE
 from tests.meshfiles import write_off
 
 DATA_ROOT = Path(os.environ.get("CORRVIEW_DATA", Path(__file__).resolve().parents[1].parent / "shared" / "data"))
@@ -200,7 +201,7 @@ def fake_match(mirror):
         source_to_target = mirror.copy() if flip else np.arange(n)
         notes = ["fake matcher"] if flip else ["fake matcher", "kept the WKS-descriptor map: its round-trip ..."]
         if flip:
-            notes.append("the map may be (partly) mirror-flipped, left and right swapped: its orientation ...")
+            notes.append(f"{FLIP_NOTE}, left and right swapped: its orientation ...")
         return SimpleNamespace(
             source_to_target=source_to_target, feature_source="learned" if flip else "descriptors", warnings=notes,
             inconsistency=0.25 if flip else 0.0, orientation=-0.9 if flip else 1.0,

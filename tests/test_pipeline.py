@@ -266,6 +266,19 @@ def test_large_meshes_get_the_targets_operators_from_a_second_process(meshes, mo
     np.testing.assert_array_equal(match(*meshes, **FAST).source_to_target, in_process.source_to_target)
 
 
+def test_a_map_with_negative_orientation_agreement_gets_a_note(meshes, monkeypatch):
+    from matcher import map_quality
+    from matcher.pipeline import FLIP_NOTE
+
+    assert not any(note.startswith(FLIP_NOTE) for note in match(*meshes, **FAST).warnings)
+    monkeypatch.setattr(map_quality, "orientation_agreement", lambda *args, **kwargs: -0.6)
+    result = match(*meshes, **FAST)
+    assert result.orientation == -0.6
+    assert [note for note in result.warnings if note.startswith(FLIP_NOTE)] == [
+        f"{FLIP_NOTE}, left and right swapped: its orientation agreement is -0.60 (+1 keeps orientation, -1 is a "
+        "mirror image)"]
+
+
 def test_learned_maps_keep_the_more_consistent_feature_weight(meshes, monkeypatch):
     """Learned features: ZoomOut runs with each of LEARNED_FEATURE_WEIGHTS and the maps with the lower round-trip
     inconsistency are returned, with the weight used in the options; a weight the user names is the only one."""

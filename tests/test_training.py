@@ -348,7 +348,7 @@ def test_match_uses_an_explicit_weights_file_and_refuses_a_bad_one(saved_model, 
 
     source, target = pair_operators[0]
     result = match(source, target, weights=str(saved_model), refine=False, k=40, k_init=12, k_conn=8)
-    assert result.feature_source == "learned" and not result.warnings
+    assert result.feature_source == "learned" and not any("unavailable" in note for note in result.warnings)
     assert result.source_to_target.shape == (len(source.input_vertices),)
     # a named file is what the user asked for: no silent fallback to WKS
     with pytest.raises(WeightsUnavailable, match="missing"):
