@@ -3,7 +3,8 @@
     .venv/bin/python benchmarks/bench_match.py [--only 5k|50k] [--features descriptors|learned|both] [--threads N]
                                                [--adapt N]
 
-Cases (each one runs in its own child process, so that its peak resident memory, ``ru_maxrss``, is its own):
+Cases (each one runs in its own child process, so that its peak resident memory, ``ru_maxrss``, is its own; the
+process that computes the target's operators of a large mesh (``matcher.pipeline``) is reported beside it):
   5k   the bundled sample pair resources/samples/creature_a.off (5000 vertices) -> creature_b.off (4800),
        cold (fresh empty operator cache) then warm (the same cache again, new process).
        Targets: cold <= 3 s, warm <= 1 s (learned features: cold <= 2 s, warm <= 0.5 s). With ``--adapt N``
@@ -56,14 +57,17 @@ def _child(spec: dict) -> None:
         result = match(spec["source"], spec["target"], features=spec["features"], adapt_steps=spec.get("adapt", 0),
                        wks_check=spec.get("wks_check", True))
         wall = time.perf_counter() - started
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    peak_bytes = peak if sys.platform == "darwin" else peak * 1024  # Linux reports KiB, macOS bytes
+    unit = 1 if sys.platform == "darwin" else 1024  # Linux reports KiB, macOS bytes
+    peak_bytes = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * unit
+    # the largest finished child: the process that computes the target's operators of a large mesh (pipeline)
+    worker_peak_bytes = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * unit
     report = {
         "wall_s": wall,
         "timings": result.timings,
         "feature_source": result.feature_source,
         "warnings": [str(w.message) for w in caught] + [w for w in result.warnings if "learned" in w],
         "peak_bytes": peak_bytes,
+        "worker_peak_bytes": worker_peak_bytes,
         "n_vertices": [result.source.n_input_vertices, result.target.n_input_vertices],
     }
     print(RESULT_PREFIX + json.dumps(report), flush=True)
@@ -106,9 +110,12 @@ def print_result(size: str, cache_state: str, features: str, result: dict) -> No
     print(f"  stages (s): {stage_text}")
     target_text = f"   target <= {target_s:g} s  {_verdict(result['wall_s'], target_s)}" if target_s else ""
     print(f"  match wall time: {result['wall_s']:.2f} s{target_text}")
-    peak_gib = result["peak_bytes"] / GIB
-    memory_text = f"   target <= {memory_limit / GIB:g} GB  {_verdict(result['peak_bytes'], memory_limit)}" if memory_limit else ""
-    print(f"  peak resident memory (child process): {peak_gib:.2f} GiB{memory_text}")
+    # at worst both peaks at once: the target is checked against their sum
+    worker_bytes = result.get("worker_peak_bytes", 0)
+    total_bytes = result["peak_bytes"] + worker_bytes
+    memory_text = f"   target <= {memory_limit / GIB:g} GB  {_verdict(total_bytes, memory_limit)}" if memory_limit else ""
+    worker_text = f" + {worker_bytes / GIB:.2f} GiB in its operator worker process" if worker_bytes else ""
+    print(f"  peak resident memory (child process): {result['peak_bytes'] / GIB:.2f} GiB{worker_text}{memory_text}")
 
 
 def bench_5k(feature_kinds: list[str], threads: int | None, adapt: int = 0) -> None:
