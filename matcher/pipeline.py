@@ -429,26 +429,32 @@ def _maps_for_settings(
             q_weight=opts.q_weight,
         )
 
-    def refine(a, b, fields, feature_weight):
+    def refine(a, b, fields, feature_weight, full_iterations):
         return pointmap.zoomout(
             C_ST, C_TS, ops_source, ops_target, vertices_source=source_mesh.vertices,
             vertices_target=target_mesh.vertices, k_end=opts.refine_k, should_stop=should_stop,
             progress=lambda f: report(stage_prefix + "refinement", a + (b - a) * f),
-            full_iterations=1 if finish else 0, features=features, feature_weight=feature_weight, **fields,
+            full_iterations=full_iterations, features=features, feature_weight=feature_weight, **fields,
         )
 
+    # several candidates are compared before ZoomOut's all-vertex iteration, which then runs once, for the one kept
+    several = len(settings.feature_weights) > 1
     runs = len(settings.feature_weights) + compare
     bounds = np.linspace(start_refine, hi, runs + 1)
     best = None
     for run, weight in enumerate(settings.feature_weights):
-        p2p_TS, p2p_ST, C_final = refine(bounds[run], bounds[run + 1], orientation, weight)
+        p2p_TS, p2p_ST, C_final = refine(bounds[run], bounds[run + 1], orientation, weight,
+                                         full_iterations=int(finish and not several))
         candidate = _Maps(p2p_TS, p2p_ST, C_final, Q_ST, None, dataclasses.replace(opts, feature_weight=weight),
                           score(p2p_ST, p2p_TS), features, math.nan)
         if best is None or candidate.inconsistency < best.inconsistency:
             best = candidate
     if compare:
-        best.c_only_ST = refine(bounds[-2], bounds[-1], {}, best.options.feature_weight)[1]
-    best.orientation = map_quality.orientation_agreement(best.p2p_TS, ops_source, ops_target)
+        best.c_only_ST = refine(bounds[-2], bounds[-1], {}, best.options.feature_weight, full_iterations=int(finish))[1]
+    if finish and several:
+        best = _finished(best, ops_source, ops_target, score, should_stop)  # also gives its orientation agreement
+    else:
+        best.orientation = map_quality.orientation_agreement(best.p2p_TS, ops_source, ops_target)
     _add_time(timings, "refinement", started)
     return best
 
