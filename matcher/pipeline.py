@@ -105,7 +105,7 @@ class MatchOptions:
     feature_weight: weight of the per-vertex features beside the spectral embedding in ZoomOut's nearest-neighbour
         queries (0 = the spectral embedding alone, as in session 4). None: 2 for WKS (DESCRIPTOR_FEATURE_WEIGHTS);
         for learned features ZoomOut runs with 0 and with 2 (LEARNED_FEATURE_WEIGHTS) and keeps the maps with the
-        lower round-trip inconsistency (~0.3 s per 5k pair), and the result's options say which.
+        lower round-trip inconsistency (~0.5 s more per 5k pair), and the result's options say which.
     compare_c_only: also compute the C-only map (``Correspondence.c_only_source_to_target``).
     wks_check: with learned features, also match with WKS descriptors and keep the map with the lower
         round-trip inconsistency (:mod:`matcher.map_quality`; a note says when the WKS map is kept and
@@ -239,7 +239,8 @@ def match(
 
     BLAS runs on one thread meanwhile (restored afterwards): the dense products here are small (ZoomOut works on
     ~1000 samples) and OpenBLAS threads spinning beside torch's thread pool made a warm 5k match 2-3x slower on a
-    2-core machine; the two meshes' operators are computed in two threads instead.
+    2-core machine; the two meshes' operators are computed in two threads instead (two processes above
+    PROCESS_OPERATORS_ABOVE vertices).
     """
     with threadpool_limits(limits=1, user_api="blas"):
         return _match(source, target, progress, should_stop, options)
