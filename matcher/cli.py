@@ -155,7 +155,8 @@ def add_matcher_options(parser: argparse.ArgumentParser) -> None:
                         help="size of the initial functional map (default: 40 for learned features, 30 for WKS)")
     parser.add_argument("--feature-weight", type=_non_negative_number, default=None, metavar="W",
                         help="weight of the features beside the spectral embedding in ZoomOut's point matching "
-                             "(default: 2 for WKS descriptors, 0 for learned features; 0: the spectral embedding alone)")
+                             "(default: 2 for WKS descriptors; learned features try 0 and 2 and keep the more consistent "
+                             "maps; 0: the spectral embedding alone)")
     parser.add_argument("--no-wks-check", dest="wks_check", action="store_const", const=False, default=None,
                         help="keep the learned map even when its round-trip inconsistency is high (default: "
                              "such maps are checked against the WKS-descriptor map and the more consistent is kept)")
