@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import math
 import multiprocessing
 import os
 import time
@@ -296,10 +295,11 @@ def _match(source, target, progress, should_stop, options) -> Correspondence:
             should_stop,
         )
 
-    if maps.orientation < 0:
+    orientation = map_quality.orientation_agreement(maps.p2p_TS, ops_source, ops_target)
+    if orientation < 0:
         notes.append(
             f"{FLIP_NOTE}, left and right swapped: its orientation agreement is "
-            f"{maps.orientation:+.2f} (+1 keeps orientation, -1 is a mirror image)"
+            f"{orientation:+.2f} (+1 keeps orientation, -1 is a mirror image)"
         )
     report("done", 1.0)
     timings["total"] = sum(timings.values())
@@ -313,7 +313,7 @@ def _match(source, target, progress, should_stop, options) -> Correspondence:
         Q=maps.Q,
         options=maps.options,
         inconsistency=maps.inconsistency,
-        orientation=maps.orientation,
+        orientation=orientation,
         timings=timings,
         warnings=notes,
         feature_source=feature_source,
@@ -334,9 +334,8 @@ def to_user_numbering(p2p_internal: np.ndarray, from_mesh: Mesh, to_mesh: Mesh) 
 class _Maps:
     """What one feature source gave: the point maps p2p_TS (n_T,) and p2p_ST (n_S,) (internal numbering), the
     final C_ST, Q_ST, the C-only p2p_ST when asked for, the options as applied, the maps' round-trip
-    inconsistency (:class:`matcher.map_quality.RoundTripScore`), the features (F_S (n_S, d), F_T (n_T, d)) for
-    ZoomOut's all-vertex iteration and the orientation agreement of p2p_TS
-    (:func:`matcher.map_quality.orientation_agreement`: +1 orientation kept, -1 mirror-flipped)."""
+    inconsistency (:class:`matcher.map_quality.RoundTripScore`) and the features (F_S (n_S, d), F_T (n_T, d)) for
+    ZoomOut's all-vertex iteration."""
 
     p2p_TS: np.ndarray
     p2p_ST: np.ndarray
@@ -346,7 +345,6 @@ class _Maps:
     options: MatchOptions
     inconsistency: float
     features: tuple[np.ndarray, np.ndarray]
-    orientation: float
 
 
 def _maps_from_features(
@@ -369,7 +367,7 @@ def _maps_from_features(
     lo, hi = span
     middle = lo + 0.6 * (hi - lo)
     maps = maps_for(settings, (lo, middle), stage_prefix)
-    if maps.orientation < DESCRIPTOR_RETRY_BELOW:
+    if map_quality.orientation_agreement(maps.p2p_TS, ops_source, ops_target) < DESCRIPTOR_RETRY_BELOW:
         stronger = dataclasses.replace(settings, orientation_weight=DESCRIPTOR_RETRY_ORIENTATION_WEIGHT)
         retry = maps_for(stronger, (middle, hi), stage_prefix + "orientation retry: ")
         if retry.inconsistency < maps.inconsistency:
@@ -416,8 +414,7 @@ def _maps_for_settings(
         p2p_TS, p2p_ST = _recover(opts.recovery, C_ST, C_TS, Q_ST, Q_TS, ops_source, ops_target, opts.q_weight)
         c_only = _recover("c", C_ST, C_TS, Q_ST, Q_TS, ops_source, ops_target, opts.q_weight)[1] if compare else None
         _add_time(timings, "point map", started)
-        return _Maps(p2p_TS, p2p_ST, C_ST, Q_ST, c_only, opts, score(p2p_ST, p2p_TS), features,
-                     map_quality.orientation_agreement(p2p_TS, ops_source, ops_target))
+        return _Maps(p2p_TS, p2p_ST, C_ST, Q_ST, c_only, opts, score(p2p_ST, p2p_TS), features)
 
     # ZoomOut makes its own first point maps from C (and Q) on its samples
     start_refine = lo + 0.05 * (hi - lo)
@@ -447,15 +444,13 @@ def _maps_for_settings(
         p2p_TS, p2p_ST, C_final = refine(bounds[run], bounds[run + 1], orientation, weight,
                                          full_iterations=int(finish and not several))
         candidate = _Maps(p2p_TS, p2p_ST, C_final, Q_ST, None, dataclasses.replace(opts, feature_weight=weight),
-                          score(p2p_ST, p2p_TS), features, math.nan)
+                          score(p2p_ST, p2p_TS), features)
         if best is None or candidate.inconsistency < best.inconsistency:
             best = candidate
     if compare:
         best.c_only_ST = refine(bounds[-2], bounds[-1], {}, best.options.feature_weight, full_iterations=int(finish))[1]
     if finish and several:
-        best = _finished(best, ops_source, ops_target, score, should_stop)  # also gives its orientation agreement
-    else:
-        best.orientation = map_quality.orientation_agreement(best.p2p_TS, ops_source, ops_target)
+        best = _finished(best, ops_source, ops_target, score, should_stop)
     _add_time(timings, "refinement", started)
     return best
 
@@ -500,10 +495,7 @@ def _finished(maps, ops_source, ops_target, score, should_stop) -> _Maps:
         maps.p2p_TS, maps.p2p_ST, maps.C, ops_source, ops_target, features=maps.features,
         feature_weight=maps.options.feature_weight, should_stop=should_stop,
     )
-    return dataclasses.replace(
-        maps, p2p_TS=p2p_TS, p2p_ST=p2p_ST, C=C_ST, inconsistency=score(p2p_ST, p2p_TS),
-        orientation=map_quality.orientation_agreement(p2p_TS, ops_source, ops_target),
-    )
+    return dataclasses.replace(maps, p2p_TS=p2p_TS, p2p_ST=p2p_ST, C=C_ST, inconsistency=score(p2p_ST, p2p_TS))
 
 
 def _features(source_mesh, ops_source, target_mesh, ops_target, opts, notes, should_stop):
