@@ -192,7 +192,13 @@ class Correspondence:
 def operators_for(mesh: Mesh, k: int = DEFAULT_K, k_conn: int = DEFAULT_K_CONN) -> SpectralOperators:
     """The (disk-cached) spectral operators of a loaded mesh, in its internal numbering. At least
     DEFAULT_K_CONN connection eigenpairs are computed so that every caller shares one cache entry."""
-    return compute_operators(mesh.vertices, mesh.faces, k=k, k_conn=max(k_conn, DEFAULT_K_CONN), robust=mesh.non_manifold)
+    return compute_operators(**_operator_arguments(mesh, k, k_conn))
+
+
+def _operator_arguments(mesh: Mesh, k: int, k_conn: int) -> dict:
+    """The keyword arguments of :func:`compute_operators` (and :func:`operators_cached`) for a loaded mesh."""
+    return dict(vertices=mesh.vertices, faces=mesh.faces, k=k, k_conn=max(k_conn, DEFAULT_K_CONN),
+                robust=mesh.non_manifold)
 
 
 def _operators_of_pair(source_mesh: Mesh, target_mesh: Mesh, k: int, k_conn: int):
@@ -201,12 +207,11 @@ def _operators_of_pair(source_mesh: Mesh, target_mesh: Mesh, k: int, k_conn: int
     are not cached, the target's are computed in a spawned process meanwhile (starting one costs ~0.7 s, more than
     it saves on small meshes). Where no process can be started, both are computed here."""
     large = max(source_mesh.n_vertices, target_mesh.n_vertices) > PROCESS_OPERATORS_ABOVE
-    if large and not operators_cached(target_mesh.vertices, target_mesh.faces, k=k,
-                                      k_conn=max(k_conn, DEFAULT_K_CONN), robust=target_mesh.non_manifold):
+    target_arguments = _operator_arguments(target_mesh, k, k_conn)
+    if large and not operators_cached(**target_arguments):
         try:
             with ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn")) as pool:
-                pending = pool.submit(_operators_in_worker, target_mesh.vertices, target_mesh.faces, k,
-                                      max(k_conn, DEFAULT_K_CONN), target_mesh.non_manifold)
+                pending = pool.submit(_operators_in_worker, target_arguments)
                 ops_source = operators_for(source_mesh, k, k_conn)
                 return ops_source, pending.result()
         except (OSError, BrokenProcessPool):
@@ -216,10 +221,10 @@ def _operators_of_pair(source_mesh: Mesh, target_mesh: Mesh, k: int, k_conn: int
         return tuple(job.result() for job in pending)
 
 
-def _operators_in_worker(vertices, faces, k, k_conn, robust) -> SpectralOperators:
+def _operators_in_worker(arguments: dict) -> SpectralOperators:
     """:func:`compute_operators` in a worker process, its BLAS on one thread (the parent computes beside it)."""
     with threadpool_limits(limits=1, user_api="blas"):
-        return compute_operators(vertices, faces, k=k, k_conn=k_conn, robust=robust)
+        return compute_operators(**arguments)
 
 
 def match(
