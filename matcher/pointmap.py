@@ -230,8 +230,9 @@ def zoomout(
     ``feature_weight`` > 0 join every nearest-neighbour query: sampled stage, extension and all-vertex iteration
     (each mesh's features scaled to unit mean row norm, the spectral rows by theirs; see :func:`_join_features`).
     The spectral embedding of C is smooth; the features add local detail. Weight 2 on 24 FAUST_r / 24 SMAL_r
-    training pairs: learned features 2.57 -> 2.39 / 4.84 -> 4.24, WKS 16.35 -> 12.27 / 36.0 -> 33.78; the pipeline
-    uses it for WKS only, as learned features misled it on shapes unlike their training shapes (README).
+    training pairs: learned features 2.57 -> 2.39 / 4.84 -> 4.24, WKS 16.35 -> 12.27 / 36.0 -> 33.78. The pipeline
+    uses weight 2 for WKS; for learned features, which misled it on shapes unlike their training shapes, it runs
+    weights 0 and 2 and keeps the more consistent maps (README).
     """
     k_start = C_ST.shape[0]
     k_end = int(min(k_end, ops_source.k, ops_target.k))
