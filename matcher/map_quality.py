@@ -17,6 +17,7 @@ on 24 FAUST_r and 24 SMAL_r training pairs the learned maps scored 0.02-0.05 and
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial.distance import pdist
 
 from matcher.operators import SpectralOperators
 from matcher.pointmap import spread_samples
@@ -39,7 +40,8 @@ class _SampledSide:
         self.ops = ops
         self.samples = spread_samples(vertices, n_samples)
         self.points = spectral_embedding(ops, self.samples)
-        self.spread = float(np.linalg.norm(self.points[:, None, :] - self.points[None, :, :], axis=2).mean())
+        # mean over all n^2 ordered pairs (the zero diagonal included) of the samples' distances
+        self.spread = float(2.0 * pdist(self.points).sum() / max(len(self.samples), 1) ** 2)
 
     def inconsistency(self, round_trip: np.ndarray) -> float:
         """Mean distance between each sample and where the round trip (n,) (a vertex of this mesh for each vertex)

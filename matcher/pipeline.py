@@ -53,9 +53,16 @@ LEARNED_Q_WEIGHT = 0.3
 DESCRIPTOR_FEATURE_WEIGHTS = (2.0,)
 LEARNED_FEATURE_WEIGHTS = (0.0, 2.0)
 LEARNED_K_INIT = 40
+# ZoomOut's queries use the learned features' (128 channels) 32 leading principal directions: on 24 FAUST_r / 24
+# SMAL_r training pairs 2.38 / 4.25 (all 128: 2.39 / 4.25; 16: 2.35 / 4.36) at ~60 % of the query cost. WKS keeps
+# its 100 (32 of them: 11.86 vs 11.60 on the FAUST_r pairs)
+LEARNED_ZOOMOUT_FEATURE_DIMS = 32
 DESCRIPTOR_K_INIT = 30
 # meshes above this size get their operators computed in two processes (see _operators_of_pair)
 PROCESS_OPERATORS_ABOVE = 20_000
+ALL_VERTEX_ITERATIONS = 1
+# the WKS check costs a WKS match (~2 s at 50k vertices): larger meshes keep the learned map
+WKS_CHECK_MAX_VERTICES = 20_000
 WKS_KEPT_NOTE = "kept the WKS-descriptor map"  # how the note starts when the WKS check replaces the learned map
 FLIP_NOTE = "the map may be broken or (partly) mirror-flipped"  # how the note starts when the orientation agreement is below 0
 
@@ -65,8 +72,9 @@ class _FeatureSettings:
     """What suits one feature source: mu of C and of Q, the ridge of both solves, the Q weight, the size of the
     initial C, ZoomOut's final size, whether C gets the descriptor operator terms (and the weight of their
     orientation part), the candidate weights of the features in ZoomOut's nearest-neighbour queries (each refines
-    the maps; the lowest round-trip inconsistency wins) and whether a map that looks flipped is made again with
-    stronger orientation terms (see the DESCRIPTOR_* and LEARNED_* constants)."""
+    the maps; the lowest round-trip inconsistency wins), how many principal directions of the features ZoomOut's
+    queries keep (None: all) and whether a map that looks flipped is made again with stronger orientation terms
+    (see the DESCRIPTOR_* and LEARNED_* constants)."""
 
     k_init: int
     mu_c: float
@@ -78,6 +86,7 @@ class _FeatureSettings:
     feature_weights: tuple[float, ...]
     orientation_weight: float = 0.0
     orientation_retry: bool = False
+    zoomout_feature_dims: int | None = None
 
 
 @dataclass(frozen=True)
@@ -112,7 +121,7 @@ class MatchOptions:
         some shapes unlike their training shapes (TOSCA_r's david10) where WKS does not; on 48 FAUST_r and
         SMAL_r training pairs the lower score picked the map with the lower error every time. Costs a WKS
         match (README, Speed), so it is skipped, with a note, when a mesh has more than
-        ``pointmap.FULL_ITERATION_MAX_VERTICES`` (20k) vertices. Off: the learned map alone.
+        WKS_CHECK_MAX_VERTICES (20k) vertices. Off: the learned map alone.
     weights: path of a DiffusionNet weights file (``train ... --export --export-path P`` writes one, with its
         ``.json`` config and ``.sha256`` beside it) to use instead of the bundled weights. Unlike the bundled
         weights, an explicitly named file that cannot be loaded is an error (``WeightsUnavailable``), not a
@@ -279,26 +288,19 @@ def _match(source, target, progress, should_stop, options) -> Correspondence:
     timings["features"] = time.perf_counter() - started
 
     check = feature_source == "learned" and opts.wks_check
-    if check and max(source_mesh.n_vertices, target_mesh.n_vertices) > pointmap.FULL_ITERATION_MAX_VERTICES:
-        # large meshes run without ZoomOut's all-vertex iteration, and without the check (~2 s at 50k vertices)
+    if check and max(source_mesh.n_vertices, target_mesh.n_vertices) > WKS_CHECK_MAX_VERTICES:
         notes.append(
-            f"WKS check skipped: meshes over {pointmap.FULL_ITERATION_MAX_VERTICES} vertices keep the learned map "
+            f"WKS check skipped: meshes over {WKS_CHECK_MAX_VERTICES} vertices keep the learned map "
             "(round-trip inconsistency in the result)"
         )
         check = False
-    # one scorer for every candidate: its samples and their embedding are computed once per pair
-    score = map_quality.RoundTripScore(
-        ops_source, ops_target, vertices_source=source_mesh.vertices, vertices_target=target_mesh.vertices
-    )
+    pair = _Pair.of(source_mesh, ops_source, target_mesh, ops_target)
     maps = _maps_from_features(
-        features_source, features_target, settings, opts, source_mesh, ops_source, target_mesh, ops_target, score,
-        stage, report, timings, should_stop, span=(0.6, 0.85 if check else 0.98), finish=not check,
+        features_source, features_target, settings, opts, pair, stage, report, timings, should_stop,
+        span=(0.6, 0.85 if check else 0.98), finish=not check,
     )
     if check:
-        maps, feature_source = _wks_check(
-            maps, opts, source_mesh, ops_source, target_mesh, ops_target, score, stage, report, timings, notes,
-            should_stop,
-        )
+        maps, feature_source = _wks_check(maps, opts, pair, stage, report, timings, notes, should_stop)
 
     orientation = map_quality.orientation_agreement(maps.p2p_TS, ops_source, ops_target)
     if orientation < 0:
@@ -336,11 +338,33 @@ def to_user_numbering(p2p_internal: np.ndarray, from_mesh: Mesh, to_mesh: Mesh) 
 
 
 @dataclass
+class _Pair:
+    """What every stage needs of the pair, made once per match: the operators, the round-trip scorer of candidate
+    maps (its samples and their embedding computed once) and the meshes' :class:`matcher.pointmap.SampleCells`
+    (ZoomOut's samples and the regions of its local searches)."""
+
+    ops_source: SpectralOperators
+    ops_target: SpectralOperators
+    score: map_quality.RoundTripScore
+    cells_source: pointmap.SampleCells
+    cells_target: pointmap.SampleCells
+
+    @classmethod
+    def of(cls, source_mesh: Mesh, ops_source: SpectralOperators, target_mesh: Mesh, ops_target: SpectralOperators):
+        score = map_quality.RoundTripScore(
+            ops_source, ops_target, vertices_source=source_mesh.vertices, vertices_target=target_mesh.vertices
+        )
+        return cls(ops_source, ops_target, score, pointmap.SampleCells(source_mesh.vertices, pointmap.ZOOMOUT_SAMPLES),
+                   pointmap.SampleCells(target_mesh.vertices, pointmap.ZOOMOUT_SAMPLES))
+
+
+@dataclass
 class _Maps:
     """What one feature source gave: the point maps p2p_TS (n_T,) and p2p_ST (n_S,) (internal numbering), the
     final C_ST, Q_ST, the C-only p2p_ST when asked for, the options as applied, the maps' round-trip
-    inconsistency (:class:`matcher.map_quality.RoundTripScore`) and the features (F_S (n_S, d), F_T (n_T, d)) for
-    ZoomOut's all-vertex iteration."""
+    inconsistency (:class:`matcher.map_quality.RoundTripScore`) and the features ZoomOut used (F_S (n_S, d'),
+    F_T (n_T, d'); reduced to ``zoomout_feature_dims`` principal directions where the feature source says so), for
+    its all-vertex iteration."""
 
     p2p_TS: np.ndarray
     p2p_ST: np.ndarray
@@ -353,8 +377,8 @@ class _Maps:
 
 
 def _maps_from_features(
-    features_source, features_target, settings, opts, source_mesh, ops_source, target_mesh, ops_target, score,
-    stage, report, timings, should_stop, *, span, apply_user_overrides=True, stage_prefix="", finish=True,
+    features_source, features_target, settings, opts, pair, stage, report, timings, should_stop, *, span,
+    apply_user_overrides=True, stage_prefix="", finish=True,
 ) -> _Maps:
     """The maps of :func:`_maps_for_settings`; with ``settings.orientation_retry`` (the WKS path), maps whose
     orientation agreement is below DESCRIPTOR_RETRY_BELOW are made again with C's orientation terms weighted
@@ -362,9 +386,8 @@ def _maps_from_features(
     Arguments as for :func:`_maps_for_settings`."""
     def maps_for(chosen_settings, chosen_span, prefix):
         return _maps_for_settings(
-            features_source, features_target, chosen_settings, opts, source_mesh, ops_source, target_mesh, ops_target,
-            score, stage, report, timings, should_stop, span=chosen_span, apply_user_overrides=apply_user_overrides,
-            stage_prefix=prefix, finish=finish,
+            features_source, features_target, chosen_settings, opts, pair, stage, report, timings, should_stop,
+            span=chosen_span, apply_user_overrides=apply_user_overrides, stage_prefix=prefix, finish=finish,
         )
 
     if not (settings.orientation_retry and settings.operator_terms):
@@ -372,7 +395,7 @@ def _maps_from_features(
     lo, hi = span
     middle = lo + 0.6 * (hi - lo)
     maps = maps_for(settings, (lo, middle), stage_prefix)
-    if map_quality.orientation_agreement(maps.p2p_TS, ops_source, ops_target) < DESCRIPTOR_RETRY_BELOW:
+    if map_quality.orientation_agreement(maps.p2p_TS, pair.ops_source, pair.ops_target) < DESCRIPTOR_RETRY_BELOW:
         stronger = dataclasses.replace(settings, orientation_weight=DESCRIPTOR_RETRY_ORIENTATION_WEIGHT)
         retry = maps_for(stronger, (middle, hi), stage_prefix + "orientation retry: ")
         if retry.inconsistency < maps.inconsistency:
@@ -381,11 +404,11 @@ def _maps_from_features(
 
 
 def _maps_for_settings(
-    features_source, features_target, settings, opts, source_mesh, ops_source, target_mesh, ops_target, score,
-    stage, report, timings, should_stop, *, span, apply_user_overrides=True, stage_prefix="", finish=True,
+    features_source, features_target, settings, opts, pair, stage, report, timings, should_stop, *, span,
+    apply_user_overrides=True, stage_prefix="", finish=True,
 ) -> _Maps:
     """Functional maps C and Q of per-vertex features (n_S, d) / (n_T, d), then the point maps (ZoomOut or plain
-    recovery), scored by ``score`` (:class:`matcher.map_quality.RoundTripScore` of the pair); progress runs over
+    recovery), scored by ``pair.score`` (:class:`_Pair`); progress runs over
     ``span`` (from, to) of the whole job. ZoomOut runs once per candidate feature weight (``settings.feature_weights``,
     or the options' ``feature_weight``) and the maps with the lowest inconsistency are kept.
     ``apply_user_overrides``: the options' mu / q_weight / refine_k / feature_weight replace the feature source's
@@ -394,6 +417,7 @@ def _maps_for_settings(
     (:func:`_finished` runs it), so that candidate maps can be compared before the costliest step is spent on the
     one kept."""
     lo, hi = span
+    ops_source, ops_target, score = pair.ops_source, pair.ops_target, pair.score
     started = stage(stage_prefix + "functional maps", lo)
     if apply_user_overrides and opts.mu is not None:
         settings = dataclasses.replace(settings, mu_c=opts.mu, mu_q=opts.mu)
@@ -411,7 +435,7 @@ def _maps_for_settings(
     C_ST, C_TS = _functional_maps(features_source, features_target, ops_source, ops_target, opts.k_init, settings)
     Q_ST, Q_TS = _complex_functional_maps(features_source, features_target, ops_source, ops_target, opts.k_conn, settings)
     _add_time(timings, "functional maps", started)
-    features = (features_source, features_target)
+    features = _reduced(features_source, features_target, settings.zoomout_feature_dims)
 
     compare = opts.compare_c_only and opts.recovery != "c"
     if not opts.refine:
@@ -434,8 +458,7 @@ def _maps_for_settings(
 
     def refine(a, b, fields, feature_weight, full_iterations):
         return pointmap.zoomout(
-            C_ST, C_TS, ops_source, ops_target, vertices_source=source_mesh.vertices,
-            vertices_target=target_mesh.vertices, k_end=opts.refine_k, should_stop=should_stop,
+            C_ST, C_TS, ops_source, ops_target, cells_source=pair.cells_source, cells_target=pair.cells_target, k_end=opts.refine_k, should_stop=should_stop,
             progress=lambda f: report(stage_prefix + "refinement", a + (b - a) * f),
             full_iterations=full_iterations, features=features, feature_weight=feature_weight, **fields,
         )
@@ -455,9 +478,19 @@ def _maps_for_settings(
     if compare:
         best.c_only_ST = refine(bounds[-2], bounds[-1], {}, best.options.feature_weight, full_iterations=int(finish))[1]
     if finish and several:
-        best = _finished(best, ops_source, ops_target, score, should_stop)
+        best = _finished(best, pair, should_stop)
     _add_time(timings, "refinement", started)
     return best
+
+
+def _reduced(features_source, features_target, dims):
+    """The features (n_S, d), (n_T, d) projected on the ``dims`` leading right singular vectors of both stacked
+    (uncentred, so that row norms and distances are nearly kept): (n_S, dims), (n_T, dims); unchanged when d <= dims."""
+    if dims is None or features_source.shape[1] <= dims:
+        return features_source, features_target
+    stacked = np.concatenate([features_source, features_target])
+    basis = np.linalg.svd(stacked.T @ stacked, hermitian=True)[0][:, :dims]  # (d, dims)
+    return features_source @ basis, features_target @ basis
 
 
 def _add_time(timings: dict[str, float], name: str, started: float) -> None:
@@ -465,17 +498,15 @@ def _add_time(timings: dict[str, float], name: str, started: float) -> None:
     timings[name] = timings.get(name, 0.0) + time.perf_counter() - started
 
 
-def _wks_check(maps, opts, source_mesh, ops_source, target_mesh, ops_target, score, stage, report, timings, notes,
-               should_stop):
+def _wks_check(maps, opts, pair, stage, report, timings, notes, should_stop):
     """The WKS check of learned ``maps`` (made with ``finish=False``): the WKS path's maps up to the same point, the
     one with the lower round-trip inconsistency kept (a note when it is WKS), then finished. Returns
     ``(maps, feature source of the maps)``."""
     started = stage("WKS check", 0.85)
-    features_source, features_target, _, wks_settings = _descriptor_features(ops_source, ops_target)
+    features_source, features_target, _, wks_settings = _descriptor_features(pair.ops_source, pair.ops_target)
     wks_maps = _maps_from_features(
-        features_source, features_target, wks_settings, opts, source_mesh, ops_source, target_mesh, ops_target, score,
-        stage, report, {}, should_stop, span=(0.85, 0.95), apply_user_overrides=False, stage_prefix="WKS check: ",
-        finish=False,
+        features_source, features_target, wks_settings, opts, pair, stage, report, {}, should_stop, span=(0.85, 0.95),
+        apply_user_overrides=False, stage_prefix="WKS check: ", finish=False,
     )
     feature_source = "learned"
     if wks_maps.inconsistency < maps.inconsistency:
@@ -487,20 +518,21 @@ def _wks_check(maps, opts, source_mesh, ops_source, target_mesh, ops_target, sco
     timings["WKS check"] = time.perf_counter() - started
     last_stage = "refinement" if opts.refine else "point map"
     started = stage(last_stage, 0.95)
-    maps = _finished(maps, ops_source, ops_target, score, should_stop)
+    maps = _finished(maps, pair, should_stop)
     timings[last_stage] += time.perf_counter() - started
     return maps, feature_source
 
 
-def _finished(maps, ops_source, ops_target, score, should_stop) -> _Maps:
+def _finished(maps, pair, should_stop) -> _Maps:
     """``maps`` after ZoomOut's all-vertex iteration (made with ``finish=False``; unchanged without refinement)."""
     if not maps.options.refine:
         return maps
     p2p_TS, p2p_ST, C_ST = pointmap.refine_on_all_vertices(
-        maps.p2p_TS, maps.p2p_ST, maps.C, ops_source, ops_target, features=maps.features,
+        maps.p2p_TS, maps.p2p_ST, maps.C, pair.ops_source, pair.ops_target, cells_source=pair.cells_source,
+        cells_target=pair.cells_target, iterations=ALL_VERTEX_ITERATIONS, features=maps.features,
         feature_weight=maps.options.feature_weight, should_stop=should_stop,
     )
-    return dataclasses.replace(maps, p2p_TS=p2p_TS, p2p_ST=p2p_ST, C=C_ST, inconsistency=score(p2p_ST, p2p_TS))
+    return dataclasses.replace(maps, p2p_TS=p2p_TS, p2p_ST=p2p_ST, C=C_ST, inconsistency=pair.score(p2p_ST, p2p_TS))
 
 
 def _features(source_mesh, ops_source, target_mesh, ops_target, opts, notes, should_stop):
@@ -535,6 +567,7 @@ def _features(source_mesh, ops_source, target_mesh, ops_target, opts, notes, sho
                 refine_k=DEFAULT_K,
                 operator_terms=False,
                 feature_weights=LEARNED_FEATURE_WEIGHTS,
+                zoomout_feature_dims=LEARNED_ZOOMOUT_FEATURE_DIMS,
             )
             return np.asarray(features_source, np.float64), np.asarray(features_target, np.float64), "learned", settings
     elif opts.adapt_steps > 0:

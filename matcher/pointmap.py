@@ -17,39 +17,46 @@ from matcher.operators import SpectralOperators
 from matcher.progress import StopCallback, check_cancelled
 
 _RERANKED_CANDIDATES = 4
-FULL_ITERATION_MAX_VERTICES = 20_000
-"""Meshes up to this size get ZoomOut's final all-vertex iterations (an all-pairs nearest-neighbour query
-each, quadratic in n: ~0.3 s per 5k-vertex pair, ~30 s at 50k), larger ones stop at the sampled stage."""
+ZOOMOUT_SAMPLES = 1000  # samples per mesh of ZoomOut's sampled stage and of the all-vertex local searches
 
 
 def knn(query: np.ndarray, database: np.ndarray, *, chunk_size: int | None = None) -> np.ndarray:
     """Index (n_query,) of the nearest row of ``database`` (n_db, d) for each row of ``query`` (n_query, d).
 
     Real or complex inputs (complex rows are compared by their Hermitian distance). Brute force by chunked
-    float32 matrix products with torch (memory stays below ~256 MB whatever the sizes); the best few float32
-    candidates of each query are re-ranked with float64 distances, so near-ties are resolved exactly.
+    float32 matrix products with torch (memory stays below ~256 MB whatever the sizes). Queries whose best two
+    float32 distances are closer than float32 rounding can tell apart have their best few candidates re-ranked
+    with float64 distances, so near-ties are resolved exactly.
     """
     if np.iscomplexobj(query) or np.iscomplexobj(database):
         query = np.concatenate([query.real, query.imag], axis=1)
         database = np.concatenate([database.real, database.imag], axis=1)
-    query_t = torch.from_numpy(np.ascontiguousarray(query, dtype=np.float32))
-    database_t = torch.from_numpy(np.ascontiguousarray(database, dtype=np.float32))
-    query_exact = torch.from_numpy(np.ascontiguousarray(query, dtype=np.float64))
-    database_exact = torch.from_numpy(np.ascontiguousarray(database, dtype=np.float64))
+    query = np.ascontiguousarray(query, dtype=np.float64)
+    database = np.ascontiguousarray(database, dtype=np.float64)
+    query_t = torch.from_numpy(query.astype(np.float32))
+    database_t = torch.from_numpy(database.astype(np.float32))
     db_sq = (database_t**2).sum(dim=1)
+    # float32 distances ||q||^2 + ||d||^2 - 2 q.d are off by far less than 1e-4 of (||q||^2 + max ||d||^2)
+    tolerance = 1e-4 * ((query_t**2).sum(dim=1) + db_sq.max())
     if chunk_size is None:
         chunk_size = max(1, int(2**26 // max(database_t.shape[0], 1)))  # ~256 MB of float32 distances
     n_candidates = min(_RERANKED_CANDIDATES, database_t.shape[0])
     result = torch.empty(query_t.shape[0], dtype=torch.int64)
     with torch.no_grad():
         for start in range(0, query_t.shape[0], chunk_size):
-            block = query_t[start : start + chunk_size]
-            # ||q||^2 is constant per row and does not change the ranking; float32 products can swap near-ties,
-            # so the best few candidates are re-ranked with exact float64 distances
-            scores = torch.addmm(db_sq[None, :], block, database_t.T, alpha=-2.0)  # ||d||^2 - 2 q.d
-            candidates = scores.topk(n_candidates, dim=1, largest=False).indices  # (b, c)
-            exact = ((database_exact[candidates] - query_exact[start : start + chunk_size, None, :]) ** 2).sum(dim=2)
-            result[start : start + chunk_size] = candidates.gather(1, exact.argmin(dim=1, keepdim=True))[:, 0]
+            stop = start + chunk_size
+            # ||q||^2 is constant per row and does not change the ranking
+            scores = torch.addmm(db_sq[None, :], query_t[start:stop], database_t.T, alpha=-2.0)  # ||d||^2 - 2 q.d
+            best = scores.topk(min(2, n_candidates), dim=1, largest=False)
+            result[start:stop] = best.indices[:, 0]
+            if n_candidates < 2:
+                continue
+            close = torch.nonzero(best.values[:, 1] - best.values[:, 0] <= tolerance[start:stop]).flatten()
+            if len(close):
+                candidates = scores[close].topk(n_candidates, dim=1, largest=False).indices.numpy()  # (c, n)
+                rows = start + close.numpy()
+                exact = ((database[candidates] - query[rows, None, :]) ** 2).sum(axis=2)
+                result[rows] = torch.from_numpy(candidates[np.arange(len(rows)), exact.argmin(axis=1)])
     return result.numpy()
 
 
@@ -193,11 +200,10 @@ def zoomout(
     ops_source: SpectralOperators,
     ops_target: SpectralOperators,
     *,
-    vertices_source: np.ndarray,
-    vertices_target: np.ndarray,
+    cells_source: "SampleCells",
+    cells_target: "SampleCells",
     k_end: int = 128,
     step: int = 10,
-    n_samples: int = 1000,
     fields_TS: tuple[np.ndarray, np.ndarray] | None = None,
     fields_ST: tuple[np.ndarray, np.ndarray] | None = None,
     q_weight: float = 1.0,
@@ -211,21 +217,22 @@ def zoomout(
     convert functional maps of growing size into point maps and back, from k up to ``k_end`` in steps of
     ``step``. Returns ``(p2p_TS (n_T,), p2p_ST (n_S,), C_ST (k_end, k_end))``.
 
-    The iterations run on evenly spread samples of both meshes (about ``n_samples`` each, as in the sampled
-    variant of Magnet & Ovsjanikov 2021), fitting C by least squares on the samples; the final maps are extended
-    from the samples to every vertex by a local search (:func:`extend_sampled_map`), so no step is quadratic in
-    the number of vertices. At each size C_ST is the average of the map fitted to the target->source
-    samples and the transpose of the one fitted to the source->target samples (maps between unit-area shapes
-    are close to orthogonal), which keeps both directions consistent.
-    ``vertices_*`` (n, 3) are only used to pick the samples. ``fields_TS`` = :func:`field_embeddings` of Q_ST
+    The iterations run on the evenly spread samples of both meshes (``cells_source`` / ``cells_target``, the meshes'
+    :class:`SampleCells`, usually of ZOOMOUT_SAMPLES samples; as in the sampled variant of Magnet & Ovsjanikov
+    2021), fitting C by least squares on the samples; the final maps are extended from the samples to every vertex
+    by a local search (:func:`extend_sampled_map`), so no step is quadratic in the number of vertices. At each size
+    C_ST is the average of the map fitted to the target->source samples and the transpose of the one fitted to the
+    source->target samples (maps between unit-area shapes are close to orthogonal), which keeps both directions
+    consistent. ``fields_TS`` = :func:`field_embeddings` of Q_ST
     (query (n_T, e), database (n_S, e)) and ``fields_ST`` those of Q_TS make the queries orientation-aware:
     their weight is ``q_weight`` for the first point maps and fades linearly to 0 at the last size, so they
     hold the map in the right orientation while C is small and leave the final, precise maps to C alone.
-    Then ``full_iterations`` all-vertex ZoomOut iterations at ``k_end`` (C_ST from both full point maps by the
-    pullback projection, then all-pairs nearest neighbours), skipped when a mesh has more than
-    FULL_ITERATION_MAX_VERTICES vertices. One such iteration lowered the mean error of the learned matcher on
-    24 FAUST_r training pairs from 3.16 to 2.60 and on 24 SMAL_r training pairs from 7.78 to 7.51: the sampled
-    stage's C is fitted on ~1000 samples and its final maps are a local search around the samples' matches.
+    Then ``full_iterations`` all-vertex ZoomOut iterations at ``k_end`` (:func:`refine_on_all_vertices`: C_ST from
+    both full point maps by the pullback projection, then point maps by a local search that finds nearly every
+    all-pairs nearest neighbour, linear in n). One such iteration (then an all-pairs query) lowered the mean error of
+    the learned matcher on 24 FAUST_r training pairs from 3.16 to 2.60 and on 24 SMAL_r training pairs from 7.78 to
+    7.51: the sampled stage's C is fitted on ~1000 samples and its final maps are a local search around the
+    samples' matches.
     ``features`` (F_S (n_S, d), F_T (n_T, d)), the per-vertex features the maps came from (learned or WKS), with
     ``feature_weight`` > 0 join every nearest-neighbour query: sampled stage, extension and all-vertex iteration
     (each mesh's features scaled to unit mean row norm, the spectral rows by theirs; see :func:`_join_features`).
@@ -237,8 +244,7 @@ def zoomout(
     k_start = C_ST.shape[0]
     k_end = int(min(k_end, ops_source.k, ops_target.k))
     sizes = list(range(k_start, k_end, step)) + [k_end] if k_start < k_end else [k_end]
-    samples_source = spread_samples(vertices_source, n_samples)
-    samples_target = spread_samples(vertices_target, n_samples)
+    samples_source, samples_target = cells_source.samples, cells_target.samples
     basis_source = ops_source.evecs[samples_source]
     basis_target = ops_target.evecs[samples_target]
     fit_target, fit_source = _LeadingColumnsLeastSquares(basis_target), _LeadingColumnsLeastSquares(basis_source)
@@ -286,12 +292,13 @@ def zoomout(
                               sample_features_TS)
     position_target = nearest(C_ST.T, basis_source, basis_target, None, 0.0, samples_source, samples_target,
                               sample_features_ST)
-    p2p_TS = extend_sampled_map(C_ST, ops_target, ops_source, vertices_target, vertices_source, samples_target, samples_source,
-                                position_source, features=_swapped(features), feature_weight=feature_weight)
-    p2p_ST = extend_sampled_map(C_ST.T, ops_source, ops_target, vertices_source, vertices_target, samples_source, samples_target,
-                                position_target, features=features, feature_weight=feature_weight)
-    return refine_on_all_vertices(p2p_TS, p2p_ST, C_ST, ops_source, ops_target, iterations=full_iterations,
-                                  features=features, feature_weight=feature_weight, should_stop=should_stop)
+    p2p_TS = extend_sampled_map(C_ST, ops_target, ops_source, cells_target, cells_source, position_source,
+                                features=_swapped(features), feature_weight=feature_weight)
+    p2p_ST = extend_sampled_map(C_ST.T, ops_source, ops_target, cells_source, cells_target, position_target,
+                                features=features, feature_weight=feature_weight)
+    return refine_on_all_vertices(p2p_TS, p2p_ST, C_ST, ops_source, ops_target, cells_source=cells_source,
+                                  cells_target=cells_target, iterations=full_iterations, features=features,
+                                  feature_weight=feature_weight, should_stop=should_stop)
 
 
 def refine_on_all_vertices(
@@ -301,27 +308,102 @@ def refine_on_all_vertices(
     ops_source: SpectralOperators,
     ops_target: SpectralOperators,
     *,
+    cells_source: "SampleCells",
+    cells_target: "SampleCells",
     iterations: int = 1,
     features: tuple[np.ndarray, np.ndarray] | None = None,
     feature_weight: float = 0.0,
     should_stop: StopCallback | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """ZoomOut's all-vertex iterations at the size k of C_ST (k, k) (the last stage of :func:`zoomout`): C_ST from
-    both full point maps p2p_TS (n_T,) and p2p_ST (n_S,) by the pullback projection, then all-pairs nearest
-    neighbours. Returns ``(p2p_TS, p2p_ST, C_ST)``, unchanged when ``iterations`` is 0 or a mesh has more than
-    FULL_ITERATION_MAX_VERTICES vertices. ``features`` (F_S (n_S, d), F_T (n_T, d)) with ``feature_weight`` > 0
-    join the nearest-neighbour queries (:func:`pointmap_from_fmap`)."""
+    both full point maps p2p_TS (n_T,) and p2p_ST (n_S,) by the pullback projection, then new point maps from it by
+    :func:`_local_pointmap` (``cells_*``: the meshes' :class:`SampleCells`). Returns ``(p2p_TS, p2p_ST, C_ST)``,
+    unchanged when ``iterations`` is 0. ``features`` (F_S (n_S, d), F_T (n_T, d)) with ``feature_weight`` > 0 join
+    the nearest-neighbour queries (:func:`_join_features`)."""
     k = C_ST.shape[0]
-    if max(ops_source.n_vertices, ops_target.n_vertices) > FULL_ITERATION_MAX_VERTICES:
-        iterations = 0
     for _ in range(iterations):
         check_cancelled(should_stop, "refinement")
         C_ST = 0.5 * (fmap_from_pointmap(p2p_TS, ops_source, ops_target, k, k)
                       + fmap_from_pointmap(p2p_ST, ops_target, ops_source, k, k).T)
-        p2p_TS = pointmap_from_fmap(C_ST, ops_source, ops_target, features=features, feature_weight=feature_weight)
-        p2p_ST = pointmap_from_fmap(C_ST.T, ops_target, ops_source, features=_swapped(features),
-                                    feature_weight=feature_weight)
+        p2p_TS, p2p_ST = (
+            _local_pointmap(C_ST, ops_target, ops_source, cells_source, p2p_TS, _swapped(features), feature_weight),
+            _local_pointmap(C_ST.T, ops_source, ops_target, cells_target, p2p_ST, features, feature_weight),
+        )
     return p2p_TS, p2p_ST, C_ST
+
+
+LOCAL_SEARCH_CELLS = 8
+"""How many cells (the own one and its nearest) a local search looks in: ~40 vertices with ~1000 samples."""
+
+
+class SampleCells:
+    """About ``n_samples`` evenly spread samples of a mesh (:func:`spread_samples`), each vertex (n, 3) in the cell of
+    its nearest sample, and for each cell the vertices of the LOCAL_SEARCH_CELLS cells nearest to it (its own one
+    first): the search regions of :func:`extend_sampled_map` and :func:`_local_pointmap`.
+
+    ``samples`` (m,) vertex indices; ``cell_of_vertex`` (n,) positions into ``samples``; ``candidates``: m arrays of
+    vertex indices."""
+
+    def __init__(self, vertices: np.ndarray, n_samples: int):
+        from scipy.spatial import cKDTree
+
+        self.samples = spread_samples(vertices, n_samples)
+        tree = cKDTree(vertices[self.samples])
+        self.cell_of_vertex = tree.query(vertices)[1]
+        n_cells = min(LOCAL_SEARCH_CELLS, len(self.samples))
+        neighbours = tree.query(vertices[self.samples], k=n_cells)[1].reshape(len(self.samples), n_cells)
+        order = np.argsort(self.cell_of_vertex, kind="stable")
+        starts = np.searchsorted(self.cell_of_vertex[order], np.arange(len(self.samples) + 1))
+        members = [order[starts[c] : starts[c + 1]] for c in range(len(self.samples))]
+        self.candidates = [np.concatenate([members[c] for c in row]) for row in neighbours]
+
+
+def _local_search_rows(C_AB, ops_from, ops_to, features, feature_weight):
+    """The nearest-neighbour problem of the pullback relation of C_AB (k_from, k_to): query rows
+    ``evecs_from @ C_AB`` (n_from, k_to) against database rows ``evecs_to`` (n_to, k_to), with ``features``
+    (F_from, F_to) joined at ``feature_weight`` (:func:`_join_features`)."""
+    k_from, k_to = C_AB.shape
+    query, database = ops_from.evecs[:, :k_from] @ C_AB, ops_to.evecs[:, :k_to]
+    if features is not None and feature_weight > 0:
+        query, database = _join_features(query, database, unit_mean_norm(features[0]), unit_mean_norm(features[1]),
+                                         feature_weight)
+    return query, database
+
+
+def _search_candidates(query, database, groups, candidate_sets, best, best_score):
+    """For each query row i (query (n, e)), the database row (database (n_db, e)) nearest to it among
+    ``candidate_sets[groups[i]]``, written to ``best`` (n,) where it beats ``best_score`` (n,) (squared distance
+    minus ||query_i||^2, updated too). Rows of one group share one matrix product."""
+    database_sq = np.einsum("ij,ij->i", database, database)
+    order = np.argsort(groups, kind="stable")
+    bounds = np.searchsorted(groups[order], np.arange(len(candidate_sets) + 1))
+    for group, candidates in enumerate(candidate_sets):
+        rows = order[bounds[group] : bounds[group + 1]]
+        if len(rows) == 0:
+            continue
+        scores = database_sq[candidates][None, :] - 2.0 * (query[rows] @ database[candidates].T)
+        pick = scores.argmin(axis=1)
+        score = scores[np.arange(len(rows)), pick]
+        better = score < best_score[rows]
+        best[rows[better]] = candidates[pick[better]]
+        best_score[rows[better]] = score[better]
+
+
+def _local_pointmap(C_AB, ops_from, ops_to, cells_to, current, features, feature_weight):
+    """p2p (n_from,) into mesh 'to' from C_AB (k_from, k_to) (pullback relation ``evecs_from @ C_AB ~
+    evecs_to[p2p]``), without an all-pairs query: each vertex of 'from' is searched among the vertices of 'to' in
+    the cells (``cells_to``, :class:`SampleCells` of 'to') around its ``current`` (n_from,) match and in those around
+    the sample of 'to' nearest to its query row (a query against the m samples), and the nearer of the two finds is
+    kept. On 24 FAUST_r / 24 SMAL_r training pairs (learned matcher) this gave the same mean errors as an all-pairs
+    query (2.39 / 4.25 vs 2.39 / 4.24) at a fifth of the cost; the current match's cells alone gave 2.84 / 4.34 (parts
+    of the map a cell or more away are fixed by the coarse query). ``features`` = (F_from, F_to)."""
+    query, database = _local_search_rows(C_AB, ops_from, ops_to, features, feature_weight)
+    coarse = cells_to.samples[knn(query, database[cells_to.samples])]
+    result = np.empty(len(current), dtype=np.int64)
+    best_score = np.full(len(current), np.inf)
+    for start in (current, coarse):
+        _search_candidates(query, database, cells_to.cell_of_vertex[start], cells_to.candidates, result, best_score)
+    return result
 
 
 class _LeadingColumnsLeastSquares:
@@ -349,50 +431,24 @@ def extend_sampled_map(
     C_AB: np.ndarray,
     ops_from: SpectralOperators,
     ops_to: SpectralOperators,
-    vertices_from: np.ndarray,
-    vertices_to: np.ndarray,
-    samples_from: np.ndarray,
-    samples_to: np.ndarray,
+    cells_from: "SampleCells",
+    cells_to: "SampleCells",
     sampled_map: np.ndarray,
     *,
-    n_cells: int = 8,
     features: tuple[np.ndarray, np.ndarray] | None = None,
     feature_weight: float = 0.0,
 ) -> np.ndarray:
     """Full point map (n_from,) into mesh 'to' from a map known on samples, without an all-pairs query.
 
     ``C_AB`` (k_from, k_to) is the functional map whose pullback relation defines the map
-    (``evecs_from @ C_AB ~ evecs_to[p2p]``); ``sampled_map`` (len(samples_from),) gives, for each sample of 'from',
-    a position into ``samples_to``. Every vertex belongs to the cell of its nearest sample (3D); a vertex of 'from'
-    is matched, by spectral nearest neighbour, among the vertices of 'to' in the ``n_cells`` cells nearest to the
-    match of its own cell's sample. Cost ~ n_from * n_cells * n_to / len(samples_to), linear in the mesh size.
-    ``features`` (F_from (n_from, d), F_to (n_to, d)) with ``feature_weight`` > 0 join that spectral search
-    (:func:`_join_features`).
+    (``evecs_from @ C_AB ~ evecs_to[p2p]``); ``sampled_map`` (len(cells_from.samples),) gives, for each sample of
+    'from', a position into ``cells_to.samples``. A vertex of 'from' is matched, by spectral nearest neighbour, among
+    the vertices of 'to' in the cells around the match of its own cell's sample (:class:`SampleCells`). Cost ~
+    n_from * LOCAL_SEARCH_CELLS * n_to / len(samples_to), linear in the mesh size. ``features`` (F_from (n_from, d),
+    F_to (n_to, d)) with ``feature_weight`` > 0 join that spectral search (:func:`_join_features`).
     """
-    from scipy.spatial import cKDTree
-
-    k_from, k_to = C_AB.shape
-    query = ops_from.evecs[:, :k_from] @ C_AB  # (n_from, k_to)
-    database = ops_to.evecs[:, :k_to]
-    if features is not None and feature_weight > 0:
-        query, database = _join_features(query, database, unit_mean_norm(features[0]), unit_mean_norm(features[1]),
-                                         feature_weight)
-    cell_from = cKDTree(vertices_from[samples_from]).query(vertices_from)[1]
-    tree_to = cKDTree(vertices_to[samples_to])
-    cell_to = tree_to.query(vertices_to)[1]
-    n_cells = min(n_cells, len(samples_to))
-    neighbour_cells = tree_to.query(vertices_to[samples_to[sampled_map]], k=n_cells)[1].reshape(len(samples_from), n_cells)
-    order_to = np.argsort(cell_to, kind="stable")
-    starts_to = np.searchsorted(cell_to[order_to], np.arange(len(samples_to) + 1))
-    order_from = np.argsort(cell_from, kind="stable")
-    starts_from = np.searchsorted(cell_from[order_from], np.arange(len(samples_from) + 1))
-    database_sq = np.einsum("ij,ij->i", database, database)
+    query, database = _local_search_rows(C_AB, ops_from, ops_to, features, feature_weight)
+    candidate_sets = [cells_to.candidates[position] for position in sampled_map]
     result = np.empty(ops_from.n_vertices, dtype=np.int64)
-    for cell in range(len(samples_from)):
-        rows = order_from[starts_from[cell] : starts_from[cell + 1]]
-        if len(rows) == 0:
-            continue
-        candidates = np.concatenate([order_to[starts_to[c] : starts_to[c + 1]] for c in neighbour_cells[cell]])
-        scores = database_sq[candidates][None, :] - 2.0 * (query[rows] @ database[candidates].T)
-        result[rows] = candidates[scores.argmin(axis=1)]
+    _search_candidates(query, database, cells_from.cell_of_vertex, candidate_sets, result, np.full(len(result), np.inf))
     return result

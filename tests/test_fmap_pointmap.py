@@ -181,7 +181,8 @@ def test_all_vertex_iteration_with_features_recovers_an_isometry(blob, moved_blo
     noisy_ST = np.where(rng.random(len(truth_ST)) < 0.3, truth_ST[neighbour], truth_ST)
     C = pointmap.fmap_from_pointmap(noisy_TS, ops_source, ops_target, 30, 30)
     features = (squared_eigenfunctions(ops_source), squared_eigenfunctions(ops_target))
-    p2p_TS, p2p_ST, _ = pointmap.refine_on_all_vertices(noisy_TS, noisy_ST, C, ops_source, ops_target,
+    cells = dict(cells_source=pointmap.SampleCells(blob[0], 200), cells_target=pointmap.SampleCells(moved_blob.vertices, 200))
+    p2p_TS, p2p_ST, _ = pointmap.refine_on_all_vertices(noisy_TS, noisy_ST, C, ops_source, ops_target, **cells,
                                                        features=features, feature_weight=2.0)
     assert np.mean(p2p_TS == truth_TS) > 0.95 and np.mean(p2p_ST == truth_ST) > 0.95
 
@@ -454,6 +455,11 @@ def test_orientation_aware_recovery_resolves_the_symmetry_better_than_C_alone(cr
 # ------------------------------------------------------------------------------------------------ ZoomOut
 
 
+def cells_of(vertices):
+    """ZoomOut's sample cells of a mesh (vertices (n, 3)), as the pipeline makes them."""
+    return pointmap.SampleCells(vertices, pointmap.ZOOMOUT_SAMPLES)
+
+
 def initial_maps(p2p_TS, p2p_ST, ops_source, ops_target, k):
     """(C_ST, C_TS) (k, k) induced by point maps, the starting point of ZoomOut."""
     return (pointmap.fmap_from_pointmap(p2p_TS, ops_source, ops_target, k, k),
@@ -464,7 +470,8 @@ def test_zoomout_keeps_the_identity(creature):
     vertices, _, ops = creature
     identity = np.arange(ops.n_vertices)
     start = initial_maps(identity, identity, ops, ops, 20)
-    p2p_TS, p2p_ST, C = pointmap.zoomout(*start, ops, ops, vertices_source=vertices, vertices_target=vertices, k_end=60)
+    p2p_TS, p2p_ST, C = pointmap.zoomout(*start, ops, ops, cells_source=cells_of(vertices),
+                                         cells_target=cells_of(vertices), k_end=60)
     np.testing.assert_array_equal(p2p_TS, identity)
     np.testing.assert_array_equal(p2p_ST, identity)
     assert C.shape == (60, 60)
@@ -483,8 +490,8 @@ def test_zoomout_repairs_a_noisy_map(creature, posed_creature, creature_geodesic
     fractions = []
     start = initial_maps(noisy_TS, noisy_ST, ops_source, posed_creature.ops, 20)
     p2p_TS, p2p_ST, _ = pointmap.zoomout(
-        *start, ops_source, posed_creature.ops, vertices_source=vertices,
-        vertices_target=posed_creature.vertices, k_end=60, progress=fractions.append,
+        *start, ops_source, posed_creature.ops, cells_source=cells_of(vertices),
+        cells_target=cells_of(posed_creature.vertices), k_end=60, progress=fractions.append,
     )
     before = creature_geodesics[noisy_TS, truth_TS].mean()
     after_TS = creature_geodesics[p2p_TS, truth_TS].mean()
@@ -494,22 +501,64 @@ def test_zoomout_repairs_a_noisy_map(creature, posed_creature, creature_geodesic
     assert fractions == sorted(fractions) and fractions[-1] == 1.0
 
 
-def test_final_all_vertex_iteration_helps_and_is_skipped_on_large_meshes(creature, posed_creature, creature_geodesics, monkeypatch):
+def test_final_all_vertex_iteration_helps(creature, posed_creature, creature_geodesics):
     vertices, _, ops_source = creature
     truth_TS = posed_creature.p2p_TS
     start = initial_maps(truth_TS, np.argsort(truth_TS), ops_source, posed_creature.ops, 10)
 
     def error(**options):
-        p2p_TS, _, _ = pointmap.zoomout(*start, ops_source, posed_creature.ops, vertices_source=vertices,
-                                        vertices_target=posed_creature.vertices, k_end=50, **options)
+        p2p_TS, _, _ = pointmap.zoomout(*start, ops_source, posed_creature.ops, cells_source=cells_of(vertices),
+                                        cells_target=cells_of(posed_creature.vertices), k_end=50, **options)
         return creature_geodesics[p2p_TS, truth_TS].mean(), p2p_TS
 
     sampled_only, sampled_map = error(full_iterations=0)
-    with_full, _ = error(full_iterations=1)
+    with_full, full_map = error(full_iterations=1)
     print(f"sampled stage only {sampled_only:.4f}, with one all-vertex iteration {with_full:.4f}")
-    assert with_full <= sampled_only
-    monkeypatch.setattr(pointmap, "FULL_ITERATION_MAX_VERTICES", ops_source.n_vertices - 1)
-    assert np.array_equal(error(full_iterations=1)[1], sampled_map)
+    assert with_full <= sampled_only and not np.array_equal(full_map, sampled_map)
+
+
+def _all_pairs_iteration(p2p_TS, p2p_ST, C_ST, ops_source, ops_target, features, feature_weight):
+    """Reference for refine_on_all_vertices: the same iteration with all-pairs nearest-neighbour queries."""
+    k = C_ST.shape[0]
+    C_ST = 0.5 * (pointmap.fmap_from_pointmap(p2p_TS, ops_source, ops_target, k, k)
+                  + pointmap.fmap_from_pointmap(p2p_ST, ops_target, ops_source, k, k).T)
+    return (pointmap.pointmap_from_fmap(C_ST, ops_source, ops_target, features=features, feature_weight=feature_weight),
+            pointmap.pointmap_from_fmap(C_ST.T, ops_target, ops_source, features=features[::-1],
+                                        feature_weight=feature_weight))
+
+
+def test_all_vertex_local_search_finds_the_all_pairs_nearest_neighbours(creature, posed_creature):
+    """The all-vertex iteration searches near the current match and near the nearest sample, not among all pairs:
+    from a map with whole regions wrong (the current match's cells alone cannot reach the right place) it finds
+    the all-pairs answer for nearly every vertex, in both directions."""
+    vertices, _, ops_source = creature
+    ops_target = posed_creature.ops
+    truth_TS = posed_creature.p2p_TS
+    truth_ST = np.argsort(truth_TS)
+    rng = np.random.default_rng(0)
+    wrong_T = posed_creature.vertices[:, 0] > np.median(posed_creature.vertices[:, 0])  # half the target
+    p2p_TS = np.where(wrong_T, rng.integers(0, ops_source.n_vertices, len(truth_TS)), truth_TS)
+    p2p_ST = truth_ST.copy()
+    features = (squared_eigenfunctions(ops_source), squared_eigenfunctions(ops_target))
+    C = pointmap.fmap_from_pointmap(truth_TS, ops_source, ops_target, 40, 40)
+    cells = dict(cells_source=pointmap.SampleCells(vertices, 300), cells_target=pointmap.SampleCells(posed_creature.vertices, 300))
+    local_TS, local_ST, _ = pointmap.refine_on_all_vertices(p2p_TS, p2p_ST, C, ops_source, ops_target, **cells,
+                                                            features=features, feature_weight=1.0)
+    exact_TS, exact_ST = _all_pairs_iteration(p2p_TS, p2p_ST, C, ops_source, ops_target, features, 1.0)
+    agree_TS, agree_ST = np.mean(local_TS == exact_TS), np.mean(local_ST == exact_ST)
+    print(f"local search = all pairs on {agree_TS:.3f} (T->S) / {agree_ST:.3f} (S->T) of the vertices")
+    assert agree_TS > 0.95 and agree_ST > 0.95
+    assert np.mean(exact_TS[wrong_T] == p2p_TS[wrong_T]) < 0.05  # the wrong half did move far
+
+
+def test_sample_cells_cover_every_vertex_and_start_with_their_own_cell(creature):
+    vertices = creature[0]
+    cells = pointmap.SampleCells(vertices, 200)
+    assert len(cells.candidates) == len(cells.samples) and cells.cell_of_vertex.shape == (len(vertices),)
+    for position, candidates in enumerate(cells.candidates):
+        own = np.flatnonzero(cells.cell_of_vertex == position)
+        np.testing.assert_array_equal(np.sort(candidates[: len(own)]), own)
+        assert cells.samples[position] in own and len(np.unique(candidates)) == len(candidates)
 
 
 def test_zoomout_follows_the_features_in_every_stage(creature, posed_creature, creature_geodesics):
@@ -524,7 +573,7 @@ def test_zoomout_follows_the_features_in_every_stage(creature, posed_creature, c
     rng = np.random.default_rng(5)
     features = (vertices, vertices[truth_TS])
     start = initial_maps(rng.integers(0, n, n), rng.integers(0, n, n), ops_source, posed_creature.ops, 10)
-    common = dict(vertices_source=vertices, vertices_target=posed_creature.vertices, k_end=40)
+    common = dict(cells_source=cells_of(vertices), cells_target=cells_of(posed_creature.vertices), k_end=40)
     def errors(maps):  # mean geodesic errors (on the source) of both maps
         p2p_TS, p2p_ST, _ = maps
         return creature_geodesics[p2p_TS, truth_TS].mean(), creature_geodesics[truth_TS[p2p_ST], np.arange(n)].mean()
@@ -542,7 +591,8 @@ def test_orientation_aware_zoomout_keeps_the_identity(creature):
     identity = np.arange(ops.n_vertices)
     fields = pointmap.field_embeddings(np.eye(20, dtype=complex), ops, ops)
     start = initial_maps(identity, identity, ops, ops, 20)
-    p2p_TS, p2p_ST, _ = pointmap.zoomout(*start, ops, ops, vertices_source=vertices, vertices_target=vertices,
+    p2p_TS, p2p_ST, _ = pointmap.zoomout(*start, ops, ops, cells_source=cells_of(vertices),
+                                         cells_target=cells_of(vertices),
                                          k_end=60, fields_TS=fields, fields_ST=fields)
     assert (p2p_TS == identity).mean() > 0.99 and (p2p_ST == identity).mean() > 0.99
 
@@ -554,7 +604,7 @@ def test_orientation_aware_zoomout_is_not_worse_than_plain_zoomout(creature_rest
     ops_target = posed_creature.ops
     C_ST, Q_ST = descriptor_maps(ops_source, ops_target)
     C_TS, Q_TS = descriptor_maps(ops_target, ops_source)
-    common = dict(vertices_source=vertices, vertices_target=posed_creature.vertices, k_end=60)
+    common = dict(cells_source=cells_of(vertices), cells_target=cells_of(posed_creature.vertices), k_end=60)
     plain = pointmap.zoomout(C_ST, C_TS, ops_source, ops_target, **common)[0]
     aware = pointmap.zoomout(
         C_ST, C_TS, ops_source, ops_target, **common, fields_TS=pointmap.field_embeddings(Q_ST, ops_source, ops_target),
@@ -572,8 +622,8 @@ def test_zoomout_can_be_cancelled(creature):
     vertices, _, ops = creature
     identity = np.arange(ops.n_vertices)
     with pytest.raises(MatchCancelled):
-        pointmap.zoomout(*initial_maps(identity, identity, ops, ops, 20), ops, ops, vertices_source=vertices,
-                         vertices_target=vertices, should_stop=lambda: True)
+        pointmap.zoomout(*initial_maps(identity, identity, ops, ops, 20), ops, ops, cells_source=cells_of(vertices),
+                         cells_target=cells_of(vertices), should_stop=lambda: True)
 
 
 def test_leading_column_least_squares_match_lstsq_for_every_size():

@@ -231,10 +231,10 @@ def test_wks_check_replaces_an_inconsistent_learned_map(meshes, geodesic_error, 
     assert unrefined.feature_source == "descriptors" and unrefined.timings["point map"] > 0
     np.testing.assert_array_equal(unrefined.source_to_target, match(*meshes, **FAST).source_to_target)
 
-    # large meshes skip the check (and ZoomOut's all-vertex iteration), with a note
-    from matcher import pointmap
+    # large meshes skip the check, with a note
+    from matcher import pipeline
 
-    monkeypatch.setattr(pointmap, "FULL_ITERATION_MAX_VERTICES", 1000)
+    monkeypatch.setattr(pipeline, "WKS_CHECK_MAX_VERTICES", 1000)
     large = match(*meshes)
     assert large.feature_source == "learned" and "WKS check" not in large.timings
     assert any(note.startswith("WKS check skipped: meshes over 1000 vertices") for note in large.warnings)
