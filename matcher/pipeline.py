@@ -60,7 +60,9 @@ LEARNED_ZOOMOUT_FEATURE_DIMS = 32
 DESCRIPTOR_K_INIT = 30
 # meshes above this size get their operators computed in two processes (see _operators_of_pair)
 PROCESS_OPERATORS_ABOVE = 20_000
-ALL_VERTEX_ITERATIONS = 1
+# ZoomOut's all-vertex iterations (pointmap.refine_on_all_vertices, ~0.06 s each per 5k pair): 24 FAUST_r / 24 SMAL_r
+# training pairs 2.38 / 4.25 with 1, 2.35 / 4.15 with 3 (learned features, WKS check)
+ALL_VERTEX_ITERATIONS = 3
 # the WKS check costs a WKS match (~2 s at 50k vertices): larger meshes keep the learned map
 WKS_CHECK_MAX_VERTICES = 20_000
 WKS_KEPT_NOTE = "kept the WKS-descriptor map"  # how the note starts when the WKS check replaces the learned map
@@ -463,21 +465,20 @@ def _maps_for_settings(
             full_iterations=full_iterations, features=features, feature_weight=feature_weight, **fields,
         )
 
-    # several candidates are compared before ZoomOut's all-vertex iteration, which then runs once, for the one kept
-    several = len(settings.feature_weights) > 1
+    # candidates are compared before ZoomOut's all-vertex iterations, which then run once, for the one kept
     runs = len(settings.feature_weights) + compare
     bounds = np.linspace(start_refine, hi, runs + 1)
     best = None
     for run, weight in enumerate(settings.feature_weights):
-        p2p_TS, p2p_ST, C_final = refine(bounds[run], bounds[run + 1], orientation, weight,
-                                         full_iterations=int(finish and not several))
+        p2p_TS, p2p_ST, C_final = refine(bounds[run], bounds[run + 1], orientation, weight, full_iterations=0)
         candidate = _Maps(p2p_TS, p2p_ST, C_final, Q_ST, None, dataclasses.replace(opts, feature_weight=weight),
                           score(p2p_ST, p2p_TS), features)
         if best is None or candidate.inconsistency < best.inconsistency:
             best = candidate
     if compare:
-        best.c_only_ST = refine(bounds[-2], bounds[-1], {}, best.options.feature_weight, full_iterations=int(finish))[1]
-    if finish and several:
+        best.c_only_ST = refine(bounds[-2], bounds[-1], {}, best.options.feature_weight,
+                                full_iterations=ALL_VERTEX_ITERATIONS if finish else 0)[1]
+    if finish:
         best = _finished(best, pair, should_stop)
     _add_time(timings, "refinement", started)
     return best
@@ -524,7 +525,8 @@ def _wks_check(maps, opts, pair, stage, report, timings, notes, should_stop):
 
 
 def _finished(maps, pair, should_stop) -> _Maps:
-    """``maps`` after ZoomOut's all-vertex iteration (made with ``finish=False``; unchanged without refinement)."""
+    """``maps`` after ZoomOut's ALL_VERTEX_ITERATIONS all-vertex iterations (made with ``finish=False``; unchanged
+    without refinement)."""
     if not maps.options.refine:
         return maps
     p2p_TS, p2p_ST, C_ST = pointmap.refine_on_all_vertices(

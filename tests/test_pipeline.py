@@ -348,3 +348,22 @@ def test_shipped_weights_match_the_bundled_sample_pair_better_than_wks():
     default = match(source, target)
     assert default.feature_source in ("learned", "descriptors")
     assert pair_error(default.source_to_target, source_vts, target_vts, distances, area)[0] < 0.02
+
+
+def test_zoomout_features_are_reduced_to_their_leading_directions():
+    """pipeline._reduced: features of rank r embedded in d > dims >= r channels keep every pairwise distance
+    (one shared basis for both meshes), fewer directions keep the most energetic ones, and d <= dims is left alone."""
+    from matcher.pipeline import _reduced
+
+    rng = np.random.default_rng(0)
+    mixing = rng.standard_normal((6, 128))
+    source, target = rng.standard_normal((300, 6)) @ mixing, rng.standard_normal((200, 6)) @ mixing
+    reduced_source, reduced_target = _reduced(source, target, 32)
+    assert reduced_source.shape == (300, 32) and reduced_target.shape == (200, 32)
+    distances = np.linalg.norm(source[:, None] - target[None], axis=2)
+    np.testing.assert_allclose(np.linalg.norm(reduced_source[:, None] - reduced_target[None], axis=2), distances,
+                               rtol=1e-8, atol=1e-8 * distances.max())
+    fewer = _reduced(source, target, 3)  # the leading 3 of 6 directions carry at least half of the energy
+    assert sum((part**2).sum() for part in fewer) >= 0.5 * ((source**2).sum() + (target**2).sum())
+    small = rng.standard_normal((10, 16))
+    assert _reduced(small, small, 32)[0] is small and _reduced(source, target, None)[0] is source
