@@ -366,7 +366,7 @@ class _Maps:
     final C_ST, Q_ST, the C-only p2p_ST when asked for, the options as applied, the maps' round-trip
     inconsistency (:class:`matcher.map_quality.RoundTripScore`) and the features ZoomOut used (F_S (n_S, d'),
     F_T (n_T, d'); reduced to ``zoomout_feature_dims`` principal directions where the feature source says so), for
-    its all-vertex iteration."""
+    its all-vertex iterations."""
 
     p2p_TS: np.ndarray
     p2p_ST: np.ndarray
@@ -415,8 +415,8 @@ def _maps_for_settings(
     or the options' ``feature_weight``) and the maps with the lowest inconsistency are kept.
     ``apply_user_overrides``: the options' mu / q_weight / refine_k / feature_weight replace the feature source's
     ``settings`` (off for the WKS check, which keeps the descriptor path's own settings). ``stage_prefix`` goes
-    before the stage names reported. ``finish=False`` stops ZoomOut before its all-vertex iteration
-    (:func:`_finished` runs it), so that candidate maps can be compared before the costliest step is spent on the
+    before the stage names reported. ``finish=False`` stops ZoomOut before its all-vertex iterations
+    (:func:`_finished` runs them), so that candidate maps can be compared before the costliest step is spent on the
     one kept."""
     lo, hi = span
     ops_source, ops_target, score = pair.ops_source, pair.ops_target, pair.score
@@ -460,7 +460,8 @@ def _maps_for_settings(
 
     def refine(a, b, fields, feature_weight, full_iterations):
         return pointmap.zoomout(
-            C_ST, C_TS, ops_source, ops_target, cells_source=pair.cells_source, cells_target=pair.cells_target, k_end=opts.refine_k, should_stop=should_stop,
+            C_ST, C_TS, ops_source, ops_target, cells_source=pair.cells_source, cells_target=pair.cells_target,
+            k_end=opts.refine_k, should_stop=should_stop,
             progress=lambda f: report(stage_prefix + "refinement", a + (b - a) * f),
             full_iterations=full_iterations, features=features, feature_weight=feature_weight, **fields,
         )
@@ -513,7 +514,7 @@ def _wks_check(maps, opts, pair, stage, report, timings, notes, should_stop):
     if wks_maps.inconsistency < maps.inconsistency:
         notes.append(
             f"{WKS_KEPT_NOTE}: its round-trip inconsistency {wks_maps.inconsistency:.3f} is below "
-            f"the learned map's {maps.inconsistency:.3f} (before the final all-vertex ZoomOut iteration)"
+            f"the learned map's {maps.inconsistency:.3f} (before ZoomOut's final all-vertex iterations)"
         )
         maps, feature_source = wks_maps, "descriptors"
     timings["WKS check"] = time.perf_counter() - started
