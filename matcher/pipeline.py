@@ -60,11 +60,11 @@ LEARNED_ZOOMOUT_FEATURE_DIMS = 32
 DESCRIPTOR_K_INIT = 30
 # meshes above this size get their operators computed in two processes (see _operators_of_pair)
 PROCESS_OPERATORS_ABOVE = 20_000
-# ZoomOut's all-vertex iterations (pointmap.refine_on_all_vertices, ~0.06 s each per 5k pair): 24 FAUST_r / 24 SMAL_r
-# training pairs 2.38 / 4.25 with 1, 2.35 / 4.15 with 3 (learned features, WKS check)
+# ZoomOut's all-vertex iterations (pointmap.refine_on_all_vertices, ~0.1 s each per 5k pair, ~1.5 s at 50k): 24
+# FAUST_r / 24 SMAL_r training pairs 2.38 / 4.25 with 1, 2.35 / 4.15 with 3 (learned features, WKS check)
 ALL_VERTEX_ITERATIONS = 3
-# the WKS check costs a WKS match (~2 s at 50k vertices): larger meshes keep the learned map
-WKS_CHECK_MAX_VERTICES = 20_000
+# meshes above this size get one all-vertex iteration and no WKS check (a WKS match costs ~2 s at 50k vertices)
+LARGE_MESH_VERTICES = 20_000
 WKS_KEPT_NOTE = "kept the WKS-descriptor map"  # how the note starts when the WKS check replaces the learned map
 FLIP_NOTE = "the map may be broken or (partly) mirror-flipped"  # how the note starts when the orientation agreement is below 0
 
@@ -123,7 +123,7 @@ class MatchOptions:
         some shapes unlike their training shapes (TOSCA_r's david10) where WKS does not; on 48 FAUST_r and
         SMAL_r training pairs the lower score picked the map with the lower error every time. Costs a WKS
         match (README, Speed), so it is skipped, with a note, when a mesh has more than
-        WKS_CHECK_MAX_VERTICES (20k) vertices. Off: the learned map alone.
+        LARGE_MESH_VERTICES (20k) vertices. Off: the learned map alone.
     weights: path of a DiffusionNet weights file (``train ... --export --export-path P`` writes one, with its
         ``.json`` config and ``.sha256`` beside it) to use instead of the bundled weights. Unlike the bundled
         weights, an explicitly named file that cannot be loaded is an error (``WeightsUnavailable``), not a
@@ -290,9 +290,9 @@ def _match(source, target, progress, should_stop, options) -> Correspondence:
     timings["features"] = time.perf_counter() - started
 
     check = feature_source == "learned" and opts.wks_check
-    if check and max(source_mesh.n_vertices, target_mesh.n_vertices) > WKS_CHECK_MAX_VERTICES:
+    if check and max(source_mesh.n_vertices, target_mesh.n_vertices) > LARGE_MESH_VERTICES:
         notes.append(
-            f"WKS check skipped: meshes over {WKS_CHECK_MAX_VERTICES} vertices keep the learned map "
+            f"WKS check skipped: meshes over {LARGE_MESH_VERTICES} vertices keep the learned map "
             "(round-trip inconsistency in the result)"
         )
         check = False
@@ -478,7 +478,7 @@ def _maps_for_settings(
             best = candidate
     if compare:
         best.c_only_ST = refine(bounds[-2], bounds[-1], {}, best.options.feature_weight,
-                                full_iterations=ALL_VERTEX_ITERATIONS if finish else 0)[1]
+                                full_iterations=_all_vertex_iterations(pair) if finish else 0)[1]
     if finish:
         best = _finished(best, pair, should_stop)
     _add_time(timings, "refinement", started)
@@ -525,14 +525,20 @@ def _wks_check(maps, opts, pair, stage, report, timings, notes, should_stop):
     return maps, feature_source
 
 
+def _all_vertex_iterations(pair) -> int:
+    """ALL_VERTEX_ITERATIONS, or 1 when a mesh has more than LARGE_MESH_VERTICES vertices."""
+    large = max(pair.ops_source.n_vertices, pair.ops_target.n_vertices) > LARGE_MESH_VERTICES
+    return 1 if large else ALL_VERTEX_ITERATIONS
+
+
 def _finished(maps, pair, should_stop) -> _Maps:
-    """``maps`` after ZoomOut's ALL_VERTEX_ITERATIONS all-vertex iterations (made with ``finish=False``; unchanged
-    without refinement)."""
+    """``maps`` after ZoomOut's all-vertex iterations (:func:`_all_vertex_iterations`; made with ``finish=False``;
+    unchanged without refinement)."""
     if not maps.options.refine:
         return maps
     p2p_TS, p2p_ST, C_ST = pointmap.refine_on_all_vertices(
         maps.p2p_TS, maps.p2p_ST, maps.C, pair.ops_source, pair.ops_target, cells_source=pair.cells_source,
-        cells_target=pair.cells_target, iterations=ALL_VERTEX_ITERATIONS, features=maps.features,
+        cells_target=pair.cells_target, iterations=_all_vertex_iterations(pair), features=maps.features,
         feature_weight=maps.options.feature_weight, should_stop=should_stop,
     )
     return dataclasses.replace(maps, p2p_TS=p2p_TS, p2p_ST=p2p_ST, C=C_ST, inconsistency=pair.score(p2p_ST, p2p_TS))

@@ -231,13 +231,21 @@ def test_wks_check_replaces_an_inconsistent_learned_map(meshes, geodesic_error, 
     assert unrefined.feature_source == "descriptors" and unrefined.timings["point map"] > 0
     np.testing.assert_array_equal(unrefined.source_to_target, match(*meshes, **FAST).source_to_target)
 
-    # large meshes skip the check, with a note
-    from matcher import pipeline
+    # large meshes skip the check, with a note, and get one all-vertex iteration instead of three
+    from matcher import pipeline, pointmap
 
-    monkeypatch.setattr(pipeline, "WKS_CHECK_MAX_VERTICES", 1000)
+    iterations = []
+    real_refine = pointmap.refine_on_all_vertices
+    monkeypatch.setattr(pointmap, "refine_on_all_vertices",
+                        lambda *args, **kwargs: iterations.append(kwargs["iterations"]) or real_refine(*args, **kwargs))
+    match(*meshes)  # zoomout's own call does none: the candidates are compared first
+    assert [n for n in iterations if n] == [pipeline.ALL_VERTEX_ITERATIONS] and pipeline.ALL_VERTEX_ITERATIONS > 1
+    iterations.clear()
+    monkeypatch.setattr(pipeline, "LARGE_MESH_VERTICES", 1000)
     large = match(*meshes)
     assert large.feature_source == "learned" and "WKS check" not in large.timings
     assert any(note.startswith("WKS check skipped: meshes over 1000 vertices") for note in large.warnings)
+    assert [n for n in iterations if n] == [1]
 
 
 def test_large_meshes_get_the_targets_operators_from_a_second_process(meshes, monkeypatch, tmp_path):
