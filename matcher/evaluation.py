@@ -40,10 +40,12 @@ PCK_THRESHOLDS = np.linspace(0.0, 0.25, 101)
 class Dataset:
     """Where one benchmark's files are and which pairs it is tested on.
 
-    Shapes are ``<data_root>/<name>/<shape_folder>/<shape>.off``, ground truth
-    ``<data_root>/<name>/corres/<shape>.vts`` (and ``<shape>.sym.vts`` when `has_symmetry`).
-    Test pairs: the lines of `pairs_file` when set, else all ordered pairs of distinct shapes among
-    `test_shapes` (or, when that is None, all ``.off`` files of the shape folder), in sorted order.
+    Shapes are ``<data_root>/<directory>/<shape_folder>/<shape>.off``, ground truth
+    ``<data_root>/<directory>/corres/<shape>.vts`` (and ``<shape>.sym.vts`` when `has_symmetry`); the
+    directory is `name` unless `directory` says otherwise. Test pairs: the lines of `pairs_file` when set,
+    else all ordered pairs of distinct shapes among `test_shapes` (or, when that is None, all ``.off``
+    files of the shape folder), in sorted order. `tuning`: a set of *training* shapes, for choosing
+    settings without looking at the test sets (its numbers are not benchmark results).
     """
 
     name: str
@@ -51,9 +53,11 @@ class Dataset:
     has_symmetry: bool
     test_shapes: tuple[str, ...] | None = None
     pairs_file: str | None = None
+    directory: str | None = None
+    tuning: bool = False
 
     def folder(self, data_root: os.PathLike | str) -> Path:
-        return Path(data_root) / self.name
+        return Path(data_root) / (self.directory or self.name)
 
     def shape_path(self, data_root: os.PathLike | str, shape: str) -> Path:
         return self.folder(data_root) / self.shape_folder / f"{shape}.off"
@@ -91,6 +95,16 @@ DATASETS: dict[str, Dataset] = {
         Dataset("TOSCA_r", "", has_symmetry=True, pairs_file="test_pairs.txt"),
         Dataset("FAUST_a", "shapes_test", has_symmetry=False),
         Dataset("SCAPE_a", "shapes_test", has_symmetry=False),
+        # tuning sets: the training shapes (choose settings here with `--pairs 24`, never on the test sets)
+        Dataset("SMAL_r_train", "shapes_train", has_symmetry=False, directory="SMAL_r", tuning=True),
+        Dataset(
+            "FAUST_r_train",
+            "",
+            has_symmetry=True,
+            test_shapes=tuple(f"tr_reg_{index:03d}" for index in range(80)),
+            directory="FAUST_r",
+            tuning=True,
+        ),
     )
 }
 
@@ -200,8 +214,9 @@ class EvaluationResult:
 
     def summary_text(self) -> str:
         flipped = "n/a (no symmetric ground truth)" if self.flipped_pairs is None else f"{self.flipped_pairs}"
+        tuning = " (training shapes: a tuning set, not a benchmark result)" if get_dataset(self.dataset).tuning else ""
         return (
-            f"{self.dataset}: {len(self.pairs)} pairs | mean error x100 {100 * self.mean_error:.2f} | "
+            f"{self.dataset}{tuning}: {len(self.pairs)} pairs | mean error x100 {100 * self.mean_error:.2f} | "
             f"median x100 {100 * self.median_error:.2f} | flipped pairs {flipped} | "
             f"{self.seconds_per_pair:.2f} s per pair (matching only) | maps from "
             + ", ".join(f"{name} features {count}" for name, count in self.pairs_by_features.items())

@@ -137,7 +137,7 @@ def test_corrupt_cache_entry_is_recomputed(tmp_path):
     np.testing.assert_array_equal(again.distances, first.distances)
 
 
-EXPECTED_PAIRS = {"SMAL_r": 272, "FAUST_r": 380, "FAUST_a": 380, "SCAPE_a": 380}
+EXPECTED_PAIRS = {"SMAL_r": 272, "FAUST_r": 380, "FAUST_a": 380, "SCAPE_a": 380, "SMAL_r_train": 32 * 31, "FAUST_r_train": 80 * 79}
 
 
 @pytest.mark.parametrize("name", sorted(DATASETS))
@@ -156,6 +156,12 @@ def test_protocol_pairs_of_each_dataset(name):
     assert all(source != target for source, target in pairs)
     if name == "FAUST_r":
         assert {shape for pair in pairs for shape in pair} == {f"tr_reg_{i:03d}" for i in range(80, 100)}
+    # a tuning set holds training shapes only, a benchmark none (TOSCA_r's dog2 is not SMAL_r's: compare files)
+    training_files = {DATA_ROOT / "FAUST_r" / f"tr_reg_{i:03d}.off" for i in range(80)} | set(
+        (DATA_ROOT / "SMAL_r" / "shapes_train").glob("*.off")
+    )
+    files = {spec.shape_path(DATA_ROOT, shape) for pair in pairs for shape in pair}
+    assert files <= training_files if spec.tuning else not (files & training_files)
     for shape in {shape for pair in pairs for shape in pair}:
         assert spec.shape_path(DATA_ROOT, shape).is_file()
         assert spec.vts_path(DATA_ROOT, shape).is_file()
