@@ -45,7 +45,8 @@ class Dataset:
     directory is `name` unless `directory` says otherwise. Test pairs: the lines of `pairs_file` when set,
     else all ordered pairs of distinct shapes among `test_shapes` (or, when that is None, all ``.off``
     files of the shape folder), in sorted order. `tuning`: a set of *training* shapes, for choosing
-    settings without looking at the test sets (its numbers are not benchmark results).
+    settings without looking at the test sets (its numbers are not benchmark results); its pairs come in a fixed
+    shuffled order (seed 0), so that ``--pairs N`` picks N varied pairs rather than N pairs of a few sources.
     """
 
     name: str
@@ -79,7 +80,10 @@ class Dataset:
             shapes = sorted(path.stem for path in (folder / self.shape_folder).glob("*.off"))
             if not shapes:
                 raise ValueError(f"{folder / self.shape_folder}: no .off meshes found")
-        return list(itertools.permutations(shapes, 2))
+        pairs = list(itertools.permutations(shapes, 2))
+        if self.tuning:
+            pairs = [pairs[i] for i in np.random.default_rng(0).permutation(len(pairs))]
+        return pairs
 
 
 DATASETS: dict[str, Dataset] = {
@@ -95,7 +99,7 @@ DATASETS: dict[str, Dataset] = {
         Dataset("TOSCA_r", "", has_symmetry=True, pairs_file="test_pairs.txt"),
         Dataset("FAUST_a", "shapes_test", has_symmetry=False),
         Dataset("SCAPE_a", "shapes_test", has_symmetry=False),
-        # tuning sets: the training shapes (choose settings here with `--pairs 24`, never on the test sets)
+        # tuning sets: the training shapes (choose settings here with `--pairs 40`, never on the test sets)
         Dataset("SMAL_r_train", "shapes_train", has_symmetry=False, directory="SMAL_r", tuning=True),
         Dataset(
             "FAUST_r_train",
