@@ -182,11 +182,13 @@ def laplacian_and_mass(vertices, faces, *, robust=False) -> tuple[sp.csr_matrix,
 
 def generalized_eigenpairs(operator: sp.spmatrix, mass: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
     """Smallest k eigenpairs of ``operator x = lambda diag(mass) x`` (operator real symmetric or complex
-    Hermitian, PSD) by shift-invert Lanczos. Returns (k,) ascending eigenvalues and (n, k) M-orthonormal vectors.
-    Real eigenvectors get a deterministic sign (largest-magnitude entry positive).
+    Hermitian, PSD) by shift-invert block Lanczos (:func:`_block_lanczos`) when at least LANCZOS_MIN_PAIRS pairs are
+    wanted, else (or where it does not converge) by ARPACK's shift-invert Lanczos.
+    Returns (k,) ascending eigenvalues and (n, k) M-orthonormal vectors. Real eigenvectors get a deterministic
+    sign (largest-magnitude entry positive).
 
     A few more than k pairs are computed and the extra dropped: on a perfectly symmetric mesh (an icosphere,
-    eigenvalues repeated exactly) Lanczos asked for exactly k can miss a copy of a repeated eigenvalue."""
+    eigenvalues repeated exactly) a Krylov method asked for exactly k can miss a copy of a repeated eigenvalue."""
     mass_matrix = sp.diags(mass)
     shift = -1e-6 * float(abs(operator.diagonal()).mean() / mass.mean())
     # minimum-degree ordering on A^T + A with symmetric pivoting: far less fill than the default COLAMD on
@@ -194,16 +196,14 @@ def generalized_eigenpairs(operator: sp.spmatrix, mass: np.ndarray, k: int) -> t
     factor = spla.splu(
         (operator - shift * mass_matrix).tocsc(), permc_spec="MMD_AT_PLUS_A", options=dict(SymmetricMode=True)
     )
-    shifted_inverse = spla.LinearOperator(operator.shape, matvec=factor.solve, dtype=operator.dtype)
-    rng = np.random.default_rng(0)
-    start = rng.standard_normal(operator.shape[0]).astype(operator.dtype)
-    # a few more than k: Lanczos then also catches the copies of repeated eigenvalues near the k-th
     wanted = min(k + 8, operator.shape[0] - 2)
-    evals, evecs = spla.eigsh(
-        operator, k=wanted, M=mass_matrix, sigma=shift, which="LM", OPinv=shifted_inverse, v0=start, tol=1e-8
-    )
+    evecs = _block_lanczos(factor.solve, mass, wanted, operator.dtype) if wanted >= LANCZOS_MIN_PAIRS else None
+    if evecs is None:
+        shifted_inverse = spla.LinearOperator(operator.shape, matvec=factor.solve, dtype=operator.dtype)
+        start = np.random.default_rng(0).standard_normal(operator.shape[0]).astype(operator.dtype)
+        evecs = spla.eigsh(operator, k=wanted, M=mass_matrix, sigma=shift, which="LM", OPinv=shifted_inverse,
+                           v0=start, tol=1e-8)[1]
     # Rayleigh-Ritz in the found subspace: exact M-orthonormality also inside degenerate eigenspaces
-    # (ARPACK's complex path does not orthogonalise them).
     reduced_operator = evecs.conj().T @ (operator @ evecs)
     reduced_mass = evecs.conj().T @ (mass[:, None] * evecs)
     evals, rotation = scipy.linalg.eigh(
@@ -215,6 +215,68 @@ def generalized_eigenpairs(operator: sp.spmatrix, mass: np.ndarray, k: int) -> t
         peak = np.abs(evecs).argmax(axis=0)
         evecs = evecs * np.sign(evecs[peak, np.arange(k)])[None, :]
     return evals, evecs
+
+
+LANCZOS_BLOCK = 4
+LANCZOS_MIN_PAIRS = 64
+LANCZOS_TOLERANCE = 1e-6
+LANCZOS_MAX_DIMENSION = (3, 64)
+"""Block size of :func:`_block_lanczos`, its convergence threshold (Ritz residual relative to the Ritz value) and
+the largest Krylov space it builds, (a, b): a * wanted + b vectors (then ARPACK takes over). On the 5k sample mesh
+136 Laplace-Beltrami pairs converge with a 336-dimensional space, eigenvalues within 1e-11 of ARPACK's, in 60-90 %
+of ARPACK's time (its products are matrix-matrix); 38 connection-Laplacian pairs need about 150, where ARPACK needs
+77 and is faster: below LANCZOS_MIN_PAIRS wanted pairs ARPACK runs."""
+
+
+def _block_lanczos(solve, mass: np.ndarray, wanted: int, dtype) -> np.ndarray | None:
+    """Ritz vectors (n, wanted) of the ``wanted`` largest eigenvalues of the shift-inverted operator ``S x =
+    solve(mass * x)`` (self-adjoint in the mass inner product), i.e. of the smallest eigenvalues of the pencil, by
+    block Lanczos with full reorthogonalisation; None when LANCZOS_MAX_DIMENSION basis vectors do not reach
+    LANCZOS_TOLERANCE.
+
+    The basis V (n, m) is M-orthonormal; H = V^H M S V (m, m) is assembled from the orthogonalisation coefficients
+    (block j's image S V_j = V h_j + V_next R_j), so a convergence check costs an (m, m) eigendecomposition and
+    the residual of Ritz pair (theta, V y) is ``||R y_last||``, its coupling to the block not yet in the space."""
+    n = mass.shape[0]
+    limit = min(n, LANCZOS_MAX_DIMENSION[0] * wanted + LANCZOS_MAX_DIMENSION[1])
+    basis = np.empty((n, limit + LANCZOS_BLOCK), dtype=dtype)
+    projected = np.zeros((limit + LANCZOS_BLOCK, limit), dtype=dtype)
+    start_block = np.random.default_rng(0).standard_normal((n, LANCZOS_BLOCK)).astype(dtype)
+    block, _ = _mass_orthonormal(start_block, mass)
+    basis[:, : block.shape[1]] = block
+    done, size = 0, block.shape[1]  # basis[:, :done] has its image in `projected`; basis[:, :size] is built
+    next_check = 2 * wanted
+    while done < size and size <= limit:
+        image = solve(mass[:, None] * basis[:, done:size])
+        coefficients = np.zeros((size, size - done), dtype=dtype)
+        for _ in range(2):  # twice is enough (Kahan's rule)
+            step = basis[:, :size].conj().T @ (mass[:, None] * image)
+            image -= basis[:, :size] @ step
+            coefficients += step
+        block, coupling = _mass_orthonormal(image, mass)
+        projected[:size, done:size] = coefficients
+        projected[size : size + block.shape[1], done:size] = coupling
+        basis[:, size : size + block.shape[1]] = block
+        done, size = size, size + block.shape[1]
+        if done >= next_check:
+            next_check = done + 6 * LANCZOS_BLOCK
+            small = projected[:done, :done]
+            theta, vectors = scipy.linalg.eigh(0.5 * (small + small.conj().T))
+            largest = np.argsort(-theta)[:wanted]
+            residual = np.linalg.norm(projected[done:size, :done] @ vectors[:, largest], axis=0)
+            if len(largest) == wanted and np.all(residual <= LANCZOS_TOLERANCE * np.abs(theta[largest])):
+                return basis[:, :done] @ vectors[:, largest]
+    return None
+
+
+def _mass_orthonormal(block: np.ndarray, mass: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(Q, R) with ``block = Q R``, Q (n, r) M-orthonormal, r <= block width (directions that are numerically
+    dependent are dropped), from the eigendecomposition of the block's mass Gram matrix."""
+    gram = block.conj().T @ (mass[:, None] * block)
+    values, vectors = np.linalg.eigh(0.5 * (gram + gram.conj().T))
+    keep = values > 1e-12 * max(float(values.max()), 1e-300)
+    roots = np.sqrt(values[keep])
+    return block @ (vectors[:, keep] / roots), (vectors[:, keep] * roots).conj().T
 
 
 def unique_edges(faces: np.ndarray) -> np.ndarray:

@@ -109,6 +109,27 @@ def test_sphere_connection_laplacian_spectrum(sphere):
     _check_clusters(ops.conn_evals, expected, rtol=0.02)
 
 
+@pytest.mark.parametrize("max_dimension", [None, (0, 8)])
+def test_block_lanczos_and_its_arpack_fallback_find_the_dense_spectrum(monkeypatch, max_dimension):
+    """100 pairs (more than LANCZOS_MIN_PAIRS) go through the block Lanczos solver, which must find the exact
+    smallest eigenpairs, repeated ones included; with too small a Krylov space (0 * wanted + 8 vectors) it gives
+    up and ARPACK must find the same."""
+    vertices, faces = unit_area_sphere(3)
+    stiffness, mass = operators.laplacian_and_mass(vertices, faces)
+    calls = []
+    solver = operators._block_lanczos
+    monkeypatch.setattr(operators, "_block_lanczos", lambda *args: calls.append(solver(*args)) or calls[-1])
+    if max_dimension is not None:
+        monkeypatch.setattr(operators, "LANCZOS_MAX_DIMENSION", max_dimension)
+    evals, evecs = operators.generalized_eigenpairs(stiffness, mass, 100)
+    assert len(calls) == 1 and (calls[0] is None) == (max_dimension is not None)
+    dense = scipy.linalg.eigh(stiffness.toarray(), np.diag(mass), eigvals_only=True, subset_by_index=[0, 99])
+    np.testing.assert_allclose(evals, dense, atol=1e-8 * dense[-1])
+    np.testing.assert_allclose(evecs.T @ (mass[:, None] * evecs), np.eye(100), atol=1e-8)
+    residual = stiffness @ evecs - mass[:, None] * evecs * evals[None, :]
+    assert np.abs(residual).max() < 1e-6 * evals.max()
+
+
 @pytest.mark.parametrize("which, k", [("laplacian", 30), ("connection", 20)])
 def test_eigenpairs_agree_with_a_dense_solver(which, k):
     """The sparse solver returns exactly the k smallest eigenpairs of the dense problem, also on an icosphere
