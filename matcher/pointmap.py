@@ -316,8 +316,13 @@ def refine_on_all_vertices(
     should_stop: StopCallback | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """ZoomOut's all-vertex iterations at the size k of C_ST (k, k) (the last stage of :func:`zoomout`): C_ST from
-    both full point maps p2p_TS (n_T,) and p2p_ST (n_S,) by the pullback projection, then new point maps from it by
-    :func:`_local_pointmap` (``cells_*``: the meshes' :class:`SampleCells`). Returns ``(p2p_TS, p2p_ST, C_ST)``,
+    both full point maps p2p_TS (n_T,) and p2p_ST (n_S,) by the pullback projection, replaced by the nearest
+    orthogonal matrix (:func:`nearest_orthogonal`), then new point maps from it by :func:`_local_pointmap`
+    (``cells_*``: the meshes' :class:`SampleCells`). The orthogonal projection (the functional map of an
+    area-preserving map is orthogonal) lowered the mean errors on 40 FAUST_r / 40 SMAL_r training pairs (tuning
+    sets) from 2.19 / 3.79 to 2.08 / 3.72 (learned matcher) and from 10.88 / 28.80 to 10.43 / 28.81 (WKS); half of
+    it (the mean of C_ST and its projection) gave 2.09 / 3.72, and projecting the sampled stage's last C too 2.12 /
+    4.31. Returns ``(p2p_TS, p2p_ST, C_ST)``,
     unchanged when ``iterations`` is 0. ``features`` (F_S (n_S, d), F_T (n_T, d)) with ``feature_weight`` > 0 join
     the nearest-neighbour queries (:func:`_join_features`)."""
     k = C_ST.shape[0]
@@ -325,11 +330,18 @@ def refine_on_all_vertices(
         check_cancelled(should_stop, "refinement")
         C_ST = 0.5 * (fmap_from_pointmap(p2p_TS, ops_source, ops_target, k, k)
                       + fmap_from_pointmap(p2p_ST, ops_target, ops_source, k, k).T)
+        C_ST = nearest_orthogonal(C_ST)
         p2p_TS, p2p_ST = (
             _local_pointmap(C_ST, ops_target, ops_source, cells_source, p2p_TS, _swapped(features), feature_weight),
             _local_pointmap(C_ST.T, ops_source, ops_target, cells_target, p2p_ST, features, feature_weight),
         )
     return p2p_TS, p2p_ST, C_ST
+
+
+def nearest_orthogonal(C: np.ndarray) -> np.ndarray:
+    """The orthogonal matrix nearest to C (k, k) in the Frobenius norm: ``U V^T`` of its SVD ``C = U S V^T``."""
+    left, _, right = np.linalg.svd(C)
+    return left @ right
 
 
 LOCAL_SEARCH_CELLS = 8

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
+import scipy.linalg
 import torch
 import trimesh
 from scipy.spatial.transform import Rotation
@@ -520,11 +521,26 @@ def test_final_all_vertex_iteration_helps(creature, posed_creature, creature_geo
 def _all_pairs_iteration(p2p_TS, p2p_ST, C_ST, ops_source, ops_target, features, feature_weight):
     """Reference for refine_on_all_vertices: the same iteration with all-pairs nearest-neighbour queries."""
     k = C_ST.shape[0]
-    C_ST = 0.5 * (pointmap.fmap_from_pointmap(p2p_TS, ops_source, ops_target, k, k)
-                  + pointmap.fmap_from_pointmap(p2p_ST, ops_target, ops_source, k, k).T)
+    C_ST = pointmap.nearest_orthogonal(0.5 * (pointmap.fmap_from_pointmap(p2p_TS, ops_source, ops_target, k, k)
+                                              + pointmap.fmap_from_pointmap(p2p_ST, ops_target, ops_source, k, k).T))
     return (pointmap.pointmap_from_fmap(C_ST, ops_source, ops_target, features=features, feature_weight=feature_weight),
             pointmap.pointmap_from_fmap(C_ST.T, ops_target, ops_source, features=features[::-1],
                                         feature_weight=feature_weight))
+
+
+def test_nearest_orthogonal_matrix():
+    """U V^T of the SVD: orthogonal, unchanged for an orthogonal input, and nearer to C than other orthogonal
+    matrices (here: random ones and small rotations of it)."""
+    rng = np.random.default_rng(1)
+    C = rng.standard_normal((12, 12))
+    projected = pointmap.nearest_orthogonal(C)
+    np.testing.assert_allclose(projected.T @ projected, np.eye(12), atol=1e-12)
+    np.testing.assert_allclose(pointmap.nearest_orthogonal(projected), projected, atol=1e-12)
+    distance = np.linalg.norm(C - projected)
+    for _ in range(20):
+        other = np.linalg.qr(rng.standard_normal((12, 12)))[0]
+        nudged = projected @ scipy.linalg.expm(0.05 * (lambda a: a - a.T)(rng.standard_normal((12, 12))))
+        assert distance < np.linalg.norm(C - other) and distance < np.linalg.norm(C - nudged)
 
 
 def test_all_vertex_local_search_finds_the_all_pairs_nearest_neighbours(creature, posed_creature):
