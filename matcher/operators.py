@@ -28,7 +28,7 @@ from matcher import cache
 
 OPERATORS_VERSION = 2
 DEFAULT_K = 128
-DEFAULT_K_CONN = 30
+DEFAULT_K_CONN = 20  # the size of Q in matching and training (MatchOptions.k_conn, configs: k_conn)
 
 
 def _weighted_gram(left: np.ndarray, right: np.ndarray) -> np.ndarray:
