@@ -228,8 +228,8 @@ def zoomout(
     their weight is ``q_weight`` for the first point maps and fades linearly to 0 at the last size, so they
     hold the map in the right orientation while C is small and leave the final, precise maps to C alone.
     Then ``full_iterations`` all-vertex ZoomOut iterations at ``k_end`` (:func:`refine_on_all_vertices`: C_ST from
-    both full point maps by the pullback projection, then point maps by a local search that finds nearly every
-    all-pairs nearest neighbour, linear in n). One such iteration (then an all-pairs query) lowered the mean error of
+    both full point maps by the pullback projection, made orthogonal, then point maps by a local search that finds
+    nearly every all-pairs nearest neighbour, linear in n). One such iteration (then an all-pairs query) lowered the mean error of
     the learned matcher on 24 FAUST_r training pairs from 3.16 to 2.60 and on 24 SMAL_r training pairs from 7.78 to
     7.51: the sampled stage's C is fitted on ~1000 samples and its final maps are a local search around the
     samples' matches.
