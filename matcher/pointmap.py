@@ -72,13 +72,7 @@ def pointmap_from_fmap(
 
     ``features`` = (F_S (n_S, d), F_T (n_T, d)), per-vertex features of both meshes, with ``feature_weight`` > 0
     join the query (:func:`_join_features`)."""
-    k_target, k_source = C_ST.shape
-    query, database = ops_target.evecs[:, :k_target] @ C_ST, ops_source.evecs[:, :k_source]
-    if features is not None and feature_weight > 0:
-        features_source, features_target = features
-        query, database = _join_features(query, database, unit_mean_norm(features_target),
-                                         unit_mean_norm(features_source), feature_weight)
-    return knn(query, database)
+    return knn(*_pullback_rows(C_ST, ops_target, ops_source, _swapped(features), feature_weight))
 
 
 def unit_mean_norm(rows: np.ndarray) -> np.ndarray:
@@ -322,9 +316,8 @@ def refine_on_all_vertices(
     area-preserving map is orthogonal) lowered the mean errors on 40 FAUST_r / 40 SMAL_r training pairs (tuning
     sets) from 2.19 / 3.79 to 2.08 / 3.72 (learned matcher) and from 10.88 / 28.80 to 10.43 / 28.81 (WKS); half of
     it (the mean of C_ST and its projection) gave 2.09 / 3.72, and projecting the sampled stage's last C too 2.12 /
-    4.31. Returns ``(p2p_TS, p2p_ST, C_ST)``,
-    unchanged when ``iterations`` is 0. ``features`` (F_S (n_S, d), F_T (n_T, d)) with ``feature_weight`` > 0 join
-    the nearest-neighbour queries (:func:`_join_features`)."""
+    4.31. Returns ``(p2p_TS, p2p_ST, C_ST)``, unchanged when ``iterations`` is 0. ``features`` (F_S (n_S, d),
+    F_T (n_T, d)) with ``feature_weight`` > 0 join the nearest-neighbour queries (:func:`_join_features`)."""
     k = C_ST.shape[0]
     for _ in range(iterations):
         check_cancelled(should_stop, "refinement")
@@ -370,7 +363,7 @@ class SampleCells:
         self.candidates = [np.concatenate([members[c] for c in row]) for row in neighbours]
 
 
-def _local_search_rows(C_AB, ops_from, ops_to, features, feature_weight):
+def _pullback_rows(C_AB, ops_from, ops_to, features, feature_weight):
     """The nearest-neighbour problem of the pullback relation of C_AB (k_from, k_to): query rows
     ``evecs_from @ C_AB`` (n_from, k_to) against database rows ``evecs_to`` (n_to, k_to), with ``features``
     (F_from, F_to) joined at ``feature_weight`` (:func:`_join_features`)."""
@@ -409,7 +402,7 @@ def _local_pointmap(C_AB, ops_from, ops_to, cells_to, current, features, feature
     kept. On 24 FAUST_r / 24 SMAL_r training pairs (learned matcher) this gave the same mean errors as an all-pairs
     query (2.39 / 4.25 vs 2.39 / 4.24) at a fifth of the cost; the current match's cells alone gave 2.84 / 4.34 (parts
     of the map a cell or more away are fixed by the coarse query). ``features`` = (F_from, F_to)."""
-    query, database = _local_search_rows(C_AB, ops_from, ops_to, features, feature_weight)
+    query, database = _pullback_rows(C_AB, ops_from, ops_to, features, feature_weight)
     coarse = cells_to.samples[knn(query, database[cells_to.samples])]
     result = np.empty(len(current), dtype=np.int64)
     best_score = np.full(len(current), np.inf)
@@ -459,7 +452,7 @@ def extend_sampled_map(
     n_from * LOCAL_SEARCH_CELLS * n_to / len(samples_to), linear in the mesh size. ``features`` (F_from (n_from, d),
     F_to (n_to, d)) with ``feature_weight`` > 0 join that spectral search (:func:`_join_features`).
     """
-    query, database = _local_search_rows(C_AB, ops_from, ops_to, features, feature_weight)
+    query, database = _pullback_rows(C_AB, ops_from, ops_to, features, feature_weight)
     candidate_sets = [cells_to.candidates[position] for position in sampled_map]
     result = np.empty(ops_from.n_vertices, dtype=np.int64)
     _search_candidates(query, database, cells_from.cell_of_vertex, candidate_sets, result, np.full(len(result), np.inf))
