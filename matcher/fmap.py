@@ -101,6 +101,20 @@ def solve_complex_functional_map(
     return _solve(grad_coeffs_source, grad_coeffs_target, conn_evals_source, conn_evals_target, mu, regulariser, ridge)
 
 
+def commutativity_filtered(
+    C_ST: np.ndarray, evals_source: np.ndarray, evals_target: np.ndarray, weight: float, *, regulariser: str = "resolvent"
+) -> np.ndarray:
+    """The map X (k_T, k_S) nearest to a given C_ST (k_T, k_S) under the commutativity prior of
+    :func:`solve_functional_map`: ``argmin ||X - C||^2 + weight * sum_ij mask_ij X_ij^2``, i.e.
+    ``X_ij = C_ij / (1 + weight * mask_ij)`` with the eigenvalues (k_S,), (k_T,) of the two bases. Entries that
+    link eigenfunctions of very different frequency (which an isometry does not) shrink most."""
+    if weight <= 0:
+        return C_ST
+    k_target, k_source = C_ST.shape
+    mask = _mask(evals_source[:k_source], evals_target[:k_target], regulariser).numpy()
+    return C_ST / (1.0 + weight * mask)
+
+
 def _as_tensor(array) -> torch.Tensor:
     return torch.from_numpy(np.ascontiguousarray(array))
 

@@ -63,6 +63,14 @@ PROCESS_OPERATORS_ABOVE = 20_000
 # ZoomOut's all-vertex iterations (pointmap.refine_on_all_vertices, ~0.1 s each per 5k pair, ~1.5 s at 50k): 24
 # FAUST_r / 24 SMAL_r training pairs 2.38 / 4.25 with 1, 2.35 / 4.15 with 3 (learned features, WKS check)
 ALL_VERTEX_ITERATIONS = 3
+# weight of the commutativity prior on C in those iterations (pointmap.refine_on_all_vertices): C from the point
+# maps is pulled towards commuting with the Laplacians (fmap.commutativity_filtered, resolvent mask) before its
+# orthogonal projection. Chosen on the tuning sets (40 FAUST_r_train / 40 SMAL_r_train pairs; README, Accuracy):
+# learned 2.075 / 3.719 without it, 2.060 / 3.645 with 10, 2.034 / 3.658 with 30, 2.033 / 3.670 with 50, 2.024 /
+# 3.719 with 100; WKS (ZoomOut to k 60) 10.43 / 28.81 without, 9.56 / 24.95 with 30, 9.40 / 23.86 with 100, 8.68 /
+# 22.23 with 300, 8.19 / 22.11 with 1000, 7.80 / 23.24 with 3000 (median 2.56 -> 2.68), 8.24 on FAUST_r with 10000
+LEARNED_COMMUTATIVITY = 30.0
+DESCRIPTOR_COMMUTATIVITY = 1000.0
 # meshes above this size get one all-vertex iteration and no WKS check (a WKS match costs ~2 s at 50k vertices)
 LARGE_MESH_VERTICES = 20_000
 WKS_KEPT_NOTE = "kept the WKS-descriptor map"  # how the note starts when the WKS check replaces the learned map
@@ -75,8 +83,9 @@ class _FeatureSettings:
     initial C, ZoomOut's final size, whether C gets the descriptor operator terms (and the weight of their
     orientation part), the candidate weights of the features in ZoomOut's nearest-neighbour queries (each refines
     the maps; the lowest round-trip inconsistency wins), how many principal directions of the features ZoomOut's
-    queries keep (None: all) and whether a map that looks flipped is made again with stronger orientation terms
-    (see the DESCRIPTOR_* and LEARNED_* constants)."""
+    queries keep (None: all), whether a map that looks flipped is made again with stronger orientation terms, and
+    the weight of the commutativity prior on C in ZoomOut's all-vertex iterations (see the DESCRIPTOR_* and
+    LEARNED_* constants)."""
 
     k_init: int
     mu_c: float
@@ -89,6 +98,7 @@ class _FeatureSettings:
     orientation_weight: float = 0.0
     orientation_retry: bool = False
     zoomout_feature_dims: int | None = None
+    commutativity_weight: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -364,9 +374,9 @@ class _Pair:
 class _Maps:
     """What one feature source gave: the point maps p2p_TS (n_T,) and p2p_ST (n_S,) (internal numbering), the
     final C_ST, Q_ST, the C-only p2p_ST when asked for, the options as applied, the maps' round-trip
-    inconsistency (:class:`matcher.map_quality.RoundTripScore`) and the features ZoomOut used (F_S (n_S, d'),
-    F_T (n_T, d'); reduced to ``zoomout_feature_dims`` principal directions where the feature source says so), for
-    its all-vertex iterations."""
+    inconsistency (:class:`matcher.map_quality.RoundTripScore`), and the features ZoomOut used (F_S (n_S, d'),
+    F_T (n_T, d'); reduced to ``zoomout_feature_dims`` principal directions where the feature source says so) and
+    the commutativity weight of the feature source, for its all-vertex iterations."""
 
     p2p_TS: np.ndarray
     p2p_ST: np.ndarray
@@ -376,6 +386,7 @@ class _Maps:
     options: MatchOptions
     inconsistency: float
     features: tuple[np.ndarray, np.ndarray]
+    commutativity_weight: float
 
 
 def _maps_from_features(
@@ -445,7 +456,8 @@ def _maps_for_settings(
         p2p_TS, p2p_ST = _recover(opts.recovery, C_ST, C_TS, Q_ST, Q_TS, ops_source, ops_target, opts.q_weight)
         c_only = _recover("c", C_ST, C_TS, Q_ST, Q_TS, ops_source, ops_target, opts.q_weight)[1] if compare else None
         _add_time(timings, "point map", started)
-        return _Maps(p2p_TS, p2p_ST, C_ST, Q_ST, c_only, opts, score(p2p_ST, p2p_TS), features)
+        return _Maps(p2p_TS, p2p_ST, C_ST, Q_ST, c_only, opts, score(p2p_ST, p2p_TS), features,
+                     settings.commutativity_weight)
 
     # ZoomOut makes its own first point maps from C (and Q) on its samples
     start_refine = lo + 0.05 * (hi - lo)
@@ -463,7 +475,8 @@ def _maps_for_settings(
             C_ST, C_TS, ops_source, ops_target, cells_source=pair.cells_source, cells_target=pair.cells_target,
             k_end=opts.refine_k, should_stop=should_stop,
             progress=lambda f: report(stage_prefix + "refinement", a + (b - a) * f),
-            full_iterations=full_iterations, features=features, feature_weight=feature_weight, **fields,
+            full_iterations=full_iterations, features=features, feature_weight=feature_weight,
+            commutativity_weight=settings.commutativity_weight, **fields,
         )
 
     # candidates are compared before ZoomOut's all-vertex iterations, which then run once, for the one kept
@@ -473,7 +486,7 @@ def _maps_for_settings(
     for run, weight in enumerate(settings.feature_weights):
         p2p_TS, p2p_ST, C_final = refine(bounds[run], bounds[run + 1], orientation, weight, full_iterations=0)
         candidate = _Maps(p2p_TS, p2p_ST, C_final, Q_ST, None, dataclasses.replace(opts, feature_weight=weight),
-                          score(p2p_ST, p2p_TS), features)
+                          score(p2p_ST, p2p_TS), features, settings.commutativity_weight)
         if best is None or candidate.inconsistency < best.inconsistency:
             best = candidate
     if compare:
@@ -539,7 +552,8 @@ def _finished(maps, pair, should_stop) -> _Maps:
     p2p_TS, p2p_ST, C_ST = pointmap.refine_on_all_vertices(
         maps.p2p_TS, maps.p2p_ST, maps.C, pair.ops_source, pair.ops_target, cells_source=pair.cells_source,
         cells_target=pair.cells_target, iterations=_all_vertex_iterations(pair), features=maps.features,
-        feature_weight=maps.options.feature_weight, should_stop=should_stop,
+        feature_weight=maps.options.feature_weight, commutativity_weight=maps.commutativity_weight,
+        should_stop=should_stop,
     )
     return dataclasses.replace(maps, p2p_TS=p2p_TS, p2p_ST=p2p_ST, C=C_ST, inconsistency=pair.score(p2p_ST, p2p_TS))
 
@@ -577,6 +591,7 @@ def _features(source_mesh, ops_source, target_mesh, ops_target, opts, notes, sho
                 operator_terms=False,
                 feature_weights=LEARNED_FEATURE_WEIGHTS,
                 zoomout_feature_dims=LEARNED_ZOOMOUT_FEATURE_DIMS,
+                commutativity_weight=LEARNED_COMMUTATIVITY,
             )
             return np.asarray(features_source, np.float64), np.asarray(features_target, np.float64), "learned", settings
     elif opts.adapt_steps > 0:
@@ -594,6 +609,7 @@ def _descriptor_features(ops_source, ops_target):
             k_init=DESCRIPTOR_K_INIT, mu_c=DESCRIPTOR_MU, mu_q=DESCRIPTOR_MU, ridge=0.0, q_weight=DESCRIPTOR_Q_WEIGHT,
             refine_k=DESCRIPTOR_REFINE_K, operator_terms=True, feature_weights=DESCRIPTOR_FEATURE_WEIGHTS,
             orientation_weight=DESCRIPTOR_ORIENTATION_WEIGHT, orientation_retry=True,
+            commutativity_weight=DESCRIPTOR_COMMUTATIVITY,
         ),
     )
 

@@ -13,6 +13,7 @@ import numpy as np
 import scipy.linalg
 import torch
 
+from matcher import fmap
 from matcher.operators import SpectralOperators
 from matcher.progress import StopCallback, check_cancelled
 
@@ -204,6 +205,7 @@ def zoomout(
     full_iterations: int = 1,
     features: tuple[np.ndarray, np.ndarray] | None = None,
     feature_weight: float = 0.0,
+    commutativity_weight: float = 0.0,
     should_stop: StopCallback | None = None,
     progress: Callable[[float], None] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -222,8 +224,9 @@ def zoomout(
     their weight is ``q_weight`` for the first point maps and fades linearly to 0 at the last size, so they
     hold the map in the right orientation while C is small and leave the final, precise maps to C alone.
     Then ``full_iterations`` all-vertex ZoomOut iterations at ``k_end`` (:func:`refine_on_all_vertices`: C_ST from
-    both full point maps by the pullback projection, made orthogonal, then point maps by a local search that finds
-    nearly every all-pairs nearest neighbour, linear in n). One such iteration (then an all-pairs query) lowered the mean error of
+    both full point maps by the pullback projection, filtered by the commutativity prior with
+    ``commutativity_weight`` and made orthogonal, then point maps by a local search that finds nearly every
+    all-pairs nearest neighbour, linear in n). One such iteration (then an all-pairs query) lowered the mean error of
     the learned matcher on 24 FAUST_r training pairs from 3.16 to 2.60 and on 24 SMAL_r training pairs from 7.78 to
     7.51: the sampled stage's C is fitted on ~1000 samples and its final maps are a local search around the
     samples' matches.
@@ -292,7 +295,8 @@ def zoomout(
                                 features=features, feature_weight=feature_weight)
     return refine_on_all_vertices(p2p_TS, p2p_ST, C_ST, ops_source, ops_target, cells_source=cells_source,
                                   cells_target=cells_target, iterations=full_iterations, features=features,
-                                  feature_weight=feature_weight, should_stop=should_stop)
+                                  feature_weight=feature_weight, commutativity_weight=commutativity_weight,
+                                  should_stop=should_stop)
 
 
 def refine_on_all_vertices(
@@ -307,11 +311,13 @@ def refine_on_all_vertices(
     iterations: int = 1,
     features: tuple[np.ndarray, np.ndarray] | None = None,
     feature_weight: float = 0.0,
+    commutativity_weight: float = 0.0,
     should_stop: StopCallback | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """ZoomOut's all-vertex iterations at the size k of C_ST (k, k) (the last stage of :func:`zoomout`): C_ST from
-    both full point maps p2p_TS (n_T,) and p2p_ST (n_S,) by the pullback projection, replaced by the nearest
-    orthogonal matrix (:func:`nearest_orthogonal`), then new point maps from it by :func:`_local_pointmap`
+    both full point maps p2p_TS (n_T,) and p2p_ST (n_S,) by the pullback projection, filtered by the commutativity
+    prior (:func:`matcher.fmap.commutativity_filtered` with ``commutativity_weight``; 0 = off), replaced by the
+    nearest orthogonal matrix (:func:`nearest_orthogonal`), then new point maps from it by :func:`_local_pointmap`
     (``cells_*``: the meshes' :class:`SampleCells`). The orthogonal projection (the functional map of an
     area-preserving map is orthogonal) lowered the mean errors on 40 FAUST_r / 40 SMAL_r training pairs (tuning
     sets) from 2.19 / 3.79 to 2.08 / 3.72 (learned matcher) and from 10.88 / 28.80 to 10.43 / 28.81 (WKS); half of
@@ -323,6 +329,7 @@ def refine_on_all_vertices(
         check_cancelled(should_stop, "refinement")
         C_ST = 0.5 * (fmap_from_pointmap(p2p_TS, ops_source, ops_target, k, k)
                       + fmap_from_pointmap(p2p_ST, ops_target, ops_source, k, k).T)
+        C_ST = fmap.commutativity_filtered(C_ST, ops_source.evals, ops_target.evals, commutativity_weight)
         C_ST = nearest_orthogonal(C_ST)
         p2p_TS, p2p_ST = (
             _local_pointmap(C_ST, ops_target, ops_source, cells_source, p2p_TS, _swapped(features), feature_weight),

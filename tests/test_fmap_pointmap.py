@@ -186,6 +186,10 @@ def test_all_vertex_iteration_with_features_recovers_an_isometry(blob, moved_blo
     p2p_TS, p2p_ST, _ = pointmap.refine_on_all_vertices(noisy_TS, noisy_ST, C, ops_source, ops_target, **cells,
                                                        features=features, feature_weight=2.0)
     assert np.mean(p2p_TS == truth_TS) > 0.95 and np.mean(p2p_ST == truth_ST) > 0.95
+    # an isometry's C commutes with the Laplacians, so the commutativity prior keeps the maps exact
+    p2p_TS, p2p_ST, _ = pointmap.refine_on_all_vertices(noisy_TS, noisy_ST, C, ops_source, ops_target, **cells,
+                                                       features=features, feature_weight=2.0, commutativity_weight=30.0)
+    assert np.mean(p2p_TS == truth_TS) > 0.95 and np.mean(p2p_ST == truth_ST) > 0.95
 
 
 def _per_row_reference(coeffs_source, coeffs_target, mask, mu):
@@ -228,6 +232,22 @@ def test_numpy_solvers_use_the_regularised_solution():
     complex_target = coeffs_target + 1j * rng.standard_normal(coeffs_target.shape)
     Q = fmap.solve_complex_functional_map(complex_source, complex_target, evals_source, evals_target, mu=0.1)
     np.testing.assert_allclose(Q, _per_row_reference(complex_source, complex_target, mask, 0.1), atol=1e-10)
+
+
+def test_commutativity_filter_is_the_minimiser_of_its_objective():
+    """commutativity_filtered(C) minimises ||X - C||^2 + w sum mask_ij X_ij^2 (zero gradient), keeps C with weight 0,
+    and shrinks the entries linking different frequencies, not those on the diagonal of equal spectra."""
+    rng = np.random.default_rng(9)
+    evals_source, evals_target = np.sort(rng.uniform(0, 50, 10)), np.sort(rng.uniform(0, 50, 8))
+    C = rng.standard_normal((8, 10))
+    mask = fmap._mask(evals_source, evals_target, "resolvent").numpy()
+    filtered = fmap.commutativity_filtered(C, evals_source, evals_target, 5.0)
+    np.testing.assert_allclose(2 * (filtered - C) + 2 * 5.0 * mask * filtered, 0.0, atol=1e-12)
+    assert fmap.commutativity_filtered(C, evals_source, evals_target, 0.0) is C
+    evals = np.array([0.0, 3.0, 7.0, 20.0])
+    shrunk = fmap.commutativity_filtered(np.ones((4, 4)), evals, evals, 10.0)
+    np.testing.assert_allclose(np.diag(shrunk), 1.0)
+    assert np.all(shrunk[~np.eye(4, dtype=bool)] < 1.0)
 
 
 def test_masks_vanish_on_equal_eigenvalues():
