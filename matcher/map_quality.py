@@ -76,6 +76,39 @@ class RoundTripScore:
 
 
 
+def fuse_by_round_trip(
+    candidates: list[tuple[np.ndarray, np.ndarray]],
+    ops_source: SpectralOperators,
+    ops_target: SpectralOperators,
+    *,
+    margin: float = 0.5,
+) -> tuple[np.ndarray, np.ndarray]:
+    """One map pair from several candidate map pairs of the same two meshes, chosen vertex by vertex.
+
+    ``candidates``: ``(p2p_ST (n_S,), p2p_TS (n_T,))`` pairs (internal numbering), the best one overall first.
+    Each target vertex y takes ``p2p_TS[y]`` from the candidate whose round trip ``p2p_ST[p2p_TS[y]]`` lands
+    closest to y (distance in :func:`spectral_embedding`), and each source vertex likewise; a candidate other than
+    the first wins a vertex only where its round trip is shorter than the first's by more than ``margin`` times
+    the first's mean round-trip distance on that mesh, so the best map is kept wherever the others are not
+    clearly more consistent. Returns the fused ``(p2p_ST, p2p_TS)``; the first candidate's when it is alone.
+    Candidates usually agree nearly everywhere and each goes wrong or imprecise in its own places (the learned
+    map on one body part, the WKS map on another), which a round trip exposes there and not elsewhere.
+    """
+    if len(candidates) < 2:
+        return candidates[0]
+    fused = []
+    for ops, forward, backward in ((ops_source, 0, 1), (ops_target, 1, 0)):
+        embedding = spectral_embedding(ops, np.arange(ops.n_vertices))
+        distances = np.stack([
+            np.linalg.norm(embedding - embedding[candidate[backward][candidate[forward]]], axis=1)
+            for candidate in candidates
+        ])  # (n_candidates, n)
+        distances[1:] += margin * distances[0].mean()
+        choice = distances.argmin(axis=0)
+        fused.append(np.stack([candidate[forward] for candidate in candidates])[choice, np.arange(ops.n_vertices)])
+    return fused[0], fused[1]
+
+
 # ------------------------------------------------------------------------------------------ orientation
 
 ORIENTATION_FUNCTIONS = 8  # eigenfunctions 1..7 of the source (the constant one carries no orientation)

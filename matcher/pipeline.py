@@ -63,6 +63,10 @@ PROCESS_OPERATORS_ABOVE = 20_000
 # ZoomOut's all-vertex iterations (pointmap.refine_on_all_vertices, ~0.1 s each per 5k pair, ~1.5 s at 50k): 24
 # FAUST_r / 24 SMAL_r training pairs 2.38 / 4.25 with 1, 2.35 / 4.15 with 3 (learned features, WKS check)
 ALL_VERTEX_ITERATIONS = 3
+# the WKS check fuses all candidate maps of the pair vertex by vertex before those iterations
+# (map_quality.fuse_by_round_trip): another candidate wins a vertex where its round trip is shorter than the kept
+# map's by more than FUSION_MARGIN times the kept map's mean round trip (README, Accuracy)
+FUSION_MARGIN = 0.5
 # weight of the commutativity prior on C in those iterations (pointmap.refine_on_all_vertices): C from the point
 # maps is pulled towards commuting with the Laplacians (fmap.commutativity_filtered, resolvent mask) before its
 # orthogonal projection. Chosen on the tuning sets (40 FAUST_r_train / 40 SMAL_r_train pairs; README, Accuracy):
@@ -376,7 +380,9 @@ class _Maps:
     final C_ST, Q_ST, the C-only p2p_ST when asked for, the options as applied, the maps' round-trip
     inconsistency (:class:`matcher.map_quality.RoundTripScore`), and the features ZoomOut used (F_S (n_S, d'),
     F_T (n_T, d'); reduced to ``zoomout_feature_dims`` principal directions where the feature source says so) and
-    the commutativity weight of the feature source, for its all-vertex iterations."""
+    the commutativity weight of the feature source, for its all-vertex iterations. ``rivals``: the
+    ``(p2p_ST, p2p_TS)`` of the other candidates made for the pair and not kept (other feature weights, the
+    orientation retry, the other feature source), which the WKS check fuses with the kept maps."""
 
     p2p_TS: np.ndarray
     p2p_ST: np.ndarray
@@ -387,6 +393,7 @@ class _Maps:
     inconsistency: float
     features: tuple[np.ndarray, np.ndarray]
     commutativity_weight: float
+    rivals: tuple[tuple[np.ndarray, np.ndarray], ...] = ()
 
 
 def _maps_from_features(
@@ -411,8 +418,7 @@ def _maps_from_features(
     if map_quality.orientation_agreement(maps.p2p_TS, pair.ops_source, pair.ops_target) < DESCRIPTOR_RETRY_BELOW:
         stronger = dataclasses.replace(settings, orientation_weight=DESCRIPTOR_RETRY_ORIENTATION_WEIGHT)
         retry = maps_for(stronger, (middle, hi), stage_prefix + "orientation retry: ")
-        if retry.inconsistency < maps.inconsistency:
-            maps = retry
+        maps = _more_consistent(maps, retry)
     return maps
 
 
@@ -487,8 +493,7 @@ def _maps_for_settings(
         p2p_TS, p2p_ST, C_final = refine(bounds[run], bounds[run + 1], orientation, weight, full_iterations=0)
         candidate = _Maps(p2p_TS, p2p_ST, C_final, Q_ST, None, dataclasses.replace(opts, feature_weight=weight),
                           score(p2p_ST, p2p_TS), features, settings.commutativity_weight)
-        if best is None or candidate.inconsistency < best.inconsistency:
-            best = candidate
+        best = _more_consistent(best, candidate)
     if compare:
         best.c_only_ST = refine(bounds[-2], bounds[-1], {}, best.options.feature_weight,
                                 full_iterations=_all_vertex_iterations(pair) if finish else 0)[1]
@@ -529,13 +534,28 @@ def _wks_check(maps, opts, pair, stage, report, timings, notes, should_stop):
             f"{WKS_KEPT_NOTE}: its round-trip inconsistency {wks_maps.inconsistency:.3f} is below "
             f"the learned map's {maps.inconsistency:.3f} (before ZoomOut's final all-vertex iterations)"
         )
-        maps, feature_source = wks_maps, "descriptors"
+        feature_source = "descriptors"
+    maps = _more_consistent(maps, wks_maps)
     timings["WKS check"] = time.perf_counter() - started
     last_stage = "refinement" if opts.refine else "point map"
     started = stage(last_stage, 0.95)
+    if opts.refine:
+        fused_ST, fused_TS = map_quality.fuse_by_round_trip(
+            [(maps.p2p_ST, maps.p2p_TS), *maps.rivals], pair.ops_source, pair.ops_target, margin=FUSION_MARGIN
+        )
+        maps = dataclasses.replace(maps, p2p_ST=fused_ST, p2p_TS=fused_TS)
     maps = _finished(maps, pair, should_stop)
     timings[last_stage] += time.perf_counter() - started
     return maps, feature_source
+
+
+def _more_consistent(kept: _Maps | None, candidate: _Maps) -> _Maps:
+    """Of two candidate maps of one pair, the one with the lower round-trip inconsistency (``kept`` on a tie; the
+    candidate when ``kept`` is None), the other's maps and rivals added to its ``rivals``."""
+    if kept is None:
+        return candidate
+    winner, loser = (candidate, kept) if candidate.inconsistency < kept.inconsistency else (kept, candidate)
+    return dataclasses.replace(winner, rivals=winner.rivals + ((loser.p2p_ST, loser.p2p_TS),) + loser.rivals)
 
 
 def _all_vertex_iterations(pair) -> int:

@@ -107,3 +107,37 @@ def test_orientation_agreement_of_a_random_map_is_near_zero(mesh_and_ops):
     mesh, ops = mesh_and_ops
     random_map = np.random.default_rng(1).integers(0, mesh.n_vertices, mesh.n_vertices)
     assert abs(map_quality.orientation_agreement(random_map, ops, ops)) < 0.5
+
+
+def test_fusion_takes_each_region_from_the_candidate_that_is_consistent_there(mesh_and_ops):
+    """Two candidate map pairs of a mesh with itself: the first (best overall) is scrambled on the vertices with
+    x > 0.3 (both directions: random, inconsistent images), the second is scrambled on x < -0.3. The fused maps are the
+    identity everywhere except where both are scrambled (nowhere); a rival that is only slightly more consistent
+    does not replace the first."""
+    mesh, ops = mesh_and_ops
+    n = mesh.n_vertices
+    rng = np.random.default_rng(4)
+    identity = np.arange(n)
+    x = mesh.vertices[:, 0]
+    span = np.ptp(x)
+
+    def scrambled(where):
+        p2p = identity.copy()
+        p2p[where] = rng.integers(0, n, int(where.sum()))
+        return p2p
+
+    right, left = x > x.min() + 0.7 * span, x < x.min() + 0.3 * span
+    first = (scrambled(right), scrambled(right))
+    second = (scrambled(left), scrambled(left))
+    fused_ST, fused_TS = map_quality.fuse_by_round_trip([first, second], ops, ops, margin=0.5)
+    assert np.mean(fused_ST == identity) > 0.97 and np.mean(fused_TS == identity) > 0.97
+    assert np.mean(first[0] == identity) < 0.9  # the fusion repaired a real region
+    # on the region where the first is right, the second's scrambled images never win
+    assert np.all(fused_ST[left] == identity[left]) and np.all(fused_TS[left] == identity[left])
+    # a rival with one-ring round trips, slightly worse than the identity, never wins against the identity
+    neighbour = identity.copy()
+    neighbour[mesh.faces[:, 0]] = mesh.faces[:, 1]
+    fused_ST, fused_TS = map_quality.fuse_by_round_trip([(identity, identity), (neighbour, identity)], ops, ops)
+    assert np.array_equal(fused_ST, identity) and np.array_equal(fused_TS, identity)
+    alone = (neighbour, identity)
+    assert map_quality.fuse_by_round_trip([alone], ops, ops) is alone
