@@ -158,8 +158,9 @@ def add_matcher_options(parser: argparse.ArgumentParser) -> None:
                              "(default: 2 for WKS descriptors; learned features try 0 and 2 and keep the more consistent "
                              "maps; 0: the spectral embedding alone)")
     parser.add_argument("--no-wks-check", dest="wks_check", action="store_const", const=False, default=None,
-                        help="keep the learned map even when its round-trip inconsistency is high (default: "
-                             "such maps are checked against the WKS-descriptor map and the more consistent is kept)")
+                        help="do not match with WKS descriptors beside the learned features (default: the more "
+                             "consistent of the learned and the WKS map is kept, fused vertex by vertex with the other "
+                             "candidates where they are clearly more consistent)")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -3,6 +3,9 @@
 Stages: load/validate meshes -> spectral operators (disk-cached) -> per-vertex features (learned DiffusionNet,
 or WKS descriptors) -> functional maps C and complex functional maps Q in both directions -> point maps
 (orientation-aware C+Q recovery, or C only) -> optional ZoomOut refinement -> maps in the user's numbering.
+With learned features several candidate maps are made (two feature weights in ZoomOut, and the WKS check's WKS
+maps); the most consistent one is kept and, in the WKS check, fused vertex by vertex with the others before
+ZoomOut's all-vertex iterations.
 """
 from __future__ import annotations
 
@@ -133,7 +136,8 @@ class MatchOptions:
     compare_c_only: also compute the C-only map (``Correspondence.c_only_source_to_target``).
     wks_check: with learned features, also match with WKS descriptors and keep the map with the lower
         round-trip inconsistency (:mod:`matcher.map_quality`; a note says when the WKS map is kept and
-        ``Correspondence.feature_source`` names the features of the map returned). Learned features fail on
+        ``Correspondence.feature_source`` names the features of the map kept), fused vertex by vertex with the
+        other candidates where their round trips are clearly shorter (``FUSION_MARGIN``; with refinement only). Learned features fail on
         some shapes unlike their training shapes (TOSCA_r's david10) where WKS does not; on 48 FAUST_r and
         SMAL_r training pairs the lower score picked the map with the lower error every time. Costs a WKS
         match (README, Speed), so it is skipped, with a note, when a mesh has more than
