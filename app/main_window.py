@@ -218,9 +218,8 @@ class MainWindow(QtWidgets.QMainWindow):
         self.compare_box.setToolTip("Needed for the 'C vs C+Q disagreement' view")
         self.wks_check_box = QtWidgets.QCheckBox("Cross-check learned maps with WKS")
         self.wks_check_box.setChecked(True)
-        self.wks_check_box.setToolTip("Also match with WKS descriptors, keep the map with the lower round-trip "
-                                      "inconsistency and take the other maps' matches where they are clearly more "
-                                      "consistent (catches shapes the network handles badly; about 0.4 s more)")
+        self.wks_check_box.setToolTip("Also match with WKS descriptors and keep the map with the lower round-trip "
+                                      "inconsistency (catches shapes the network handles badly; about 0.4 s more)")
         form.addRow("Features", self.features_box)
         form.addRow("Recovery", self.recovery_box)
         form.addRow("", self.refine_box)

@@ -158,9 +158,12 @@ def add_matcher_options(parser: argparse.ArgumentParser) -> None:
                              "(default: 2 for WKS descriptors; learned features try 0 and 2 and keep the more consistent "
                              "maps; 0: the spectral embedding alone)")
     parser.add_argument("--no-wks-check", dest="wks_check", action="store_const", const=False, default=None,
-                        help="do not match with WKS descriptors beside the learned features (default: the more "
-                             "consistent of the learned and the WKS map is kept, fused vertex by vertex with the other "
-                             "candidates where they are clearly more consistent)")
+                        help="keep the learned map even when its round-trip inconsistency is high (default: "
+                             "such maps are checked against the WKS-descriptor map and the more consistent is kept)")
+    parser.add_argument("--fuse", dest="fuse", action="store_const", const=True, default=None,
+                        help="with the WKS check, fuse the kept map vertex by vertex with the other candidate maps "
+                             "where their round trips are clearly shorter (experimental: better on FAUST_r and TOSCA_r, "
+                             "but it broke a few SCAPE_a pairs; README, Accuracy)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -244,6 +247,7 @@ def matcher_options(args: argparse.Namespace) -> dict:
         "k_init": args.k_init,
         "weights": args.weights,
         "wks_check": args.wks_check,
+        "fuse": args.fuse,
         "feature_weight": args.feature_weight,
     }
     return {name: value for name, value in options.items() if value is not None}

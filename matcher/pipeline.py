@@ -4,8 +4,8 @@ Stages: load/validate meshes -> spectral operators (disk-cached) -> per-vertex f
 or WKS descriptors) -> functional maps C and complex functional maps Q in both directions -> point maps
 (orientation-aware C+Q recovery, or C only) -> optional ZoomOut refinement -> maps in the user's numbering.
 With learned features several candidate maps are made (two feature weights in ZoomOut, and the WKS check's WKS
-maps); the most consistent one is kept and, in the WKS check, fused vertex by vertex with the others before
-ZoomOut's all-vertex iterations.
+maps); the most consistent one is kept (and, with ``fuse``, fused vertex by vertex with the others before ZoomOut's
+all-vertex iterations).
 """
 from __future__ import annotations
 
@@ -66,9 +66,9 @@ PROCESS_OPERATORS_ABOVE = 20_000
 # ZoomOut's all-vertex iterations (pointmap.refine_on_all_vertices, ~0.1 s each per 5k pair, ~1.5 s at 50k): 24
 # FAUST_r / 24 SMAL_r training pairs 2.38 / 4.25 with 1, 2.35 / 4.15 with 3 (learned features, WKS check)
 ALL_VERTEX_ITERATIONS = 3
-# the WKS check fuses all candidate maps of the pair vertex by vertex before those iterations
+# with MatchOptions.fuse the WKS check fuses all candidate maps of the pair vertex by vertex before those iterations
 # (map_quality.fuse_by_round_trip): another candidate wins a vertex where its round trip is shorter than the kept
-# map's by more than FUSION_MARGIN times the kept map's mean round trip (README, Accuracy)
+# map's by more than FUSION_MARGIN times the kept map's mean round trip (tuning sets; README, Accuracy)
 FUSION_MARGIN = 0.5
 # weight of the commutativity prior on C in those iterations (pointmap.refine_on_all_vertices): C from the point
 # maps is pulled towards commuting with the Laplacians (fmap.commutativity_filtered, resolvent mask) before its
@@ -136,12 +136,16 @@ class MatchOptions:
     compare_c_only: also compute the C-only map (``Correspondence.c_only_source_to_target``).
     wks_check: with learned features, also match with WKS descriptors and keep the map with the lower
         round-trip inconsistency (:mod:`matcher.map_quality`; a note says when the WKS map is kept and
-        ``Correspondence.feature_source`` names the features of the map kept), fused vertex by vertex with the
-        other candidates where their round trips are clearly shorter (``FUSION_MARGIN``; with refinement only). Learned features fail on
+        ``Correspondence.feature_source`` names the features of the map kept). Learned features fail on
         some shapes unlike their training shapes (TOSCA_r's david10) where WKS does not; on 48 FAUST_r and
         SMAL_r training pairs the lower score picked the map with the lower error every time. Costs a WKS
         match (README, Speed), so it is skipped, with a note, when a mesh has more than
         LARGE_MESH_VERTICES (20k) vertices. Off: the learned map alone.
+    fuse: with the WKS check and refinement, fuse the kept maps vertex by vertex with the other candidates of the
+        pair (other feature weight, the other feature source, the orientation retry) where their round trips are
+        clearly shorter (:func:`matcher.map_quality.fuse_by_round_trip`, ``FUSION_MARGIN``) before ZoomOut's
+        all-vertex iterations. Off by default: on the test sets it lowered FAUST_r 1.84 -> 1.74 and helped TOSCA_r
+        and FAUST_a, but broke a few SCAPE_a pairs (errors ~3 -> ~15; README, Accuracy).
     weights: path of a DiffusionNet weights file (``train ... --export --export-path P`` writes one, with its
         ``.json`` config and ``.sha256`` beside it) to use instead of the bundled weights. Unlike the bundled
         weights, an explicitly named file that cannot be loaded is an error (``WeightsUnavailable``), not a
@@ -161,6 +165,7 @@ class MatchOptions:
     feature_weight: float | None = None
     compare_c_only: bool = False
     wks_check: bool = True
+    fuse: bool = False
     weights: str | None = None
 
     def __post_init__(self):
@@ -543,7 +548,7 @@ def _wks_check(maps, opts, pair, stage, report, timings, notes, should_stop):
     timings["WKS check"] = time.perf_counter() - started
     last_stage = "refinement" if opts.refine else "point map"
     started = stage(last_stage, 0.95)
-    if opts.refine:
+    if opts.refine and opts.fuse:
         fused_ST, fused_TS = map_quality.fuse_by_round_trip(
             [(maps.p2p_ST, maps.p2p_TS), *maps.rivals], pair.ops_source, pair.ops_target, margin=FUSION_MARGIN
         )

@@ -224,14 +224,15 @@ def test_wks_check_replaces_an_inconsistent_learned_map(meshes, geodesic_error, 
     assert unchecked.feature_source == "learned" and "WKS check" not in unchecked.timings
     assert checked.feature_source == "descriptors" and checked.timings["WKS check"] > 0
     assert any("kept the WKS-descriptor map" in note for note in checked.warnings)
-    # the check fuses the candidates vertex by vertex: the noise maps' rare consistent vertices may win a few
-    assert np.mean(checked.source_to_target == wks.source_to_target) > 0.99
-    assert checked.inconsistency < 1.1 * wks.inconsistency and checked.inconsistency < unchecked.inconsistency
-    with monkeypatch.context() as patch:  # with a margin no rival overcomes, the check returns the WKS map itself
+    np.testing.assert_array_equal(checked.source_to_target, wks.source_to_target)
+    assert checked.inconsistency == pytest.approx(wks.inconsistency) and checked.inconsistency < unchecked.inconsistency
+    # with fuse, the noise maps' rare consistent vertices may win a few vertices of the WKS map
+    fused = match(*meshes, fuse=True)
+    assert fused.feature_source == "descriptors" and np.mean(fused.source_to_target == wks.source_to_target) > 0.99
+    assert fused.inconsistency < 1.1 * wks.inconsistency
+    with monkeypatch.context() as patch:  # with a margin no rival overcomes, fusing returns the WKS map itself
         patch.setattr(pipeline, "FUSION_MARGIN", 1e9)
-        unfused = match(*meshes)
-    np.testing.assert_array_equal(unfused.source_to_target, wks.source_to_target)
-    assert unfused.inconsistency == pytest.approx(wks.inconsistency)
+        np.testing.assert_array_equal(match(*meshes, fuse=True).source_to_target, wks.source_to_target)
     assert checked.options.refine_k == wks.options.refine_k  # the WKS map was made with the WKS path's settings
     assert geodesic_error(checked.source_to_target)[0].mean() < 0.5 * geodesic_error(unchecked.source_to_target)[0].mean()
 
