@@ -537,14 +537,15 @@ def _wks_check(maps, opts, pair, stage, report, timings, notes, should_stop):
         features_source, features_target, wks_settings, opts, pair, stage, report, {}, should_stop, span=(0.85, 0.95),
         apply_user_overrides=False, stage_prefix="WKS check: ", finish=False,
     )
-    feature_source = "learned"
-    if wks_maps.inconsistency < maps.inconsistency:
+    learned_inconsistency = maps.inconsistency
+    maps = _more_consistent(maps, wks_maps)
+    # the kept maps carry the features they were made with (same object)
+    feature_source = "descriptors" if maps.features is wks_maps.features else "learned"
+    if feature_source == "descriptors":
         notes.append(
             f"{WKS_KEPT_NOTE}: its round-trip inconsistency {wks_maps.inconsistency:.3f} is below "
-            f"the learned map's {maps.inconsistency:.3f} (before ZoomOut's final all-vertex iterations)"
+            f"the learned map's {learned_inconsistency:.3f} (before ZoomOut's final all-vertex iterations)"
         )
-        feature_source = "descriptors"
-    maps = _more_consistent(maps, wks_maps)
     timings["WKS check"] = time.perf_counter() - started
     last_stage = "refinement" if opts.refine else "point map"
     started = stage(last_stage, 0.95)
