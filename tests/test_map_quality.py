@@ -110,10 +110,10 @@ def test_orientation_agreement_of_a_random_map_is_near_zero(mesh_and_ops):
 
 
 def test_fusion_takes_each_region_from_the_candidate_that_is_consistent_there(mesh_and_ops):
-    """Two candidate map pairs of a mesh with itself: the first (best overall) is scrambled on the vertices with
-    x > 0.3 (both directions: random, inconsistent images), the second is scrambled on x < -0.3. The fused maps are the
-    identity everywhere except where both are scrambled (nowhere); a rival that is only slightly more consistent
-    does not replace the first."""
+    """Two candidate map pairs of a mesh with itself: the first (best overall) is scrambled on the vertices in the
+    top 30 % of the x range (both directions: random, inconsistent images), the second on the bottom 30 %. The fused
+    maps are the identity nearly everywhere (no vertex is scrambled in both); a rival that is only slightly less
+    consistent never replaces the first."""
     mesh, ops = mesh_and_ops
     n = mesh.n_vertices
     rng = np.random.default_rng(4)
