@@ -549,14 +549,29 @@ def _wks_check(maps, opts, pair, stage, report, timings, notes, should_stop):
     timings["WKS check"] = time.perf_counter() - started
     last_stage = "refinement" if opts.refine else "point map"
     started = stage(last_stage, 0.95)
+    plain = _finished(maps, pair, should_stop)
     if opts.refine and opts.fuse:
-        fused_ST, fused_TS = map_quality.fuse_by_round_trip(
-            [(maps.p2p_ST, maps.p2p_TS), *maps.rivals], pair.ops_source, pair.ops_target, margin=FUSION_MARGIN
-        )
-        maps = dataclasses.replace(maps, p2p_ST=fused_ST, p2p_TS=fused_TS)
-    maps = _finished(maps, pair, should_stop)
+        maps = _fused_if_more_consistent(maps, plain, pair, should_stop)
+    else:
+        maps = plain
     timings[last_stage] += time.perf_counter() - started
     return maps, feature_source
+
+
+def _fused_if_more_consistent(maps, plain, pair, should_stop) -> _Maps:
+    """The safeguarded fusion of the WKS check: ``maps`` (not yet finished) fused vertex by vertex with their
+    ``rivals`` (:func:`matcher.map_quality.fuse_by_round_trip`, ``FUSION_MARGIN``) and finished; kept only when
+    its final round-trip inconsistency is below that of ``plain`` (``maps`` finished unfused), else ``plain``.
+    Fusion can pull a whole region onto a wrong candidate (SCAPE_a pairs, session 9); the final comparison caught
+    all five such pairs seen (fused / plain inconsistency 1.02 to 1.10) and keeps about half of fusion's gain on the
+    tuning sets (README, Accuracy). Costs a second set of all-vertex iterations (~0.3 s per 5k pair)."""
+    fused_ST, fused_TS = map_quality.fuse_by_round_trip(
+        [(maps.p2p_ST, maps.p2p_TS), *maps.rivals], pair.ops_source, pair.ops_target, margin=FUSION_MARGIN
+    )
+    if np.array_equal(fused_ST, maps.p2p_ST) and np.array_equal(fused_TS, maps.p2p_TS):
+        return plain
+    fused = _finished(dataclasses.replace(maps, p2p_ST=fused_ST, p2p_TS=fused_TS), pair, should_stop)
+    return fused if fused.inconsistency < plain.inconsistency else plain
 
 
 def _more_consistent(kept: _Maps | None, candidate: _Maps) -> _Maps:
