@@ -5,6 +5,8 @@ sqrt(area of B), averaged over the vertices of A (the benchmark protocol).
 """
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -229,7 +231,7 @@ def test_wks_check_replaces_an_inconsistent_learned_map(meshes, geodesic_error, 
     # with fuse, the noise maps' rare consistent vertices may win a few vertices of the WKS map
     fused = match(*meshes, fuse=True)
     assert fused.feature_source == "descriptors" and np.mean(fused.source_to_target == wks.source_to_target) > 0.99
-    assert fused.inconsistency < 1.1 * wks.inconsistency
+    assert fused.inconsistency <= wks.inconsistency  # the fused maps are kept only when more consistent
     with monkeypatch.context() as patch:  # with a margin no rival overcomes, fusing returns the WKS map itself
         patch.setattr(pipeline, "FUSION_MARGIN", 1e9)
         np.testing.assert_array_equal(match(*meshes, fuse=True).source_to_target, wks.source_to_target)
@@ -253,6 +255,43 @@ def test_wks_check_replaces_an_inconsistent_learned_map(meshes, geodesic_error, 
     assert large.feature_source == "learned" and "WKS check" not in large.timings
     assert any(note.startswith("WKS check skipped: meshes over 1000 vertices") for note in large.warnings)
     assert [n for n in iterations if n] == [1]
+
+
+def test_fusion_is_kept_only_when_its_finished_maps_are_more_consistent(meshes, monkeypatch):
+    """The WKS check's fusion is finished beside the unfused maps and kept only with the lower final round-trip
+    inconsistency: a fusion that scrambles the maps (stand-in for one that pulls a region onto a wrong candidate)
+    gives exactly the unfused result; one that changes nothing costs no second finish."""
+    from matcher import map_quality, pipeline
+
+    plain = match(*meshes)
+    rng = np.random.default_rng(0)
+
+    def scrambling(candidates, ops_source, ops_target, margin):
+        p2p_ST, p2p_TS = candidates[0]
+        return rng.integers(0, ops_target.n_vertices, p2p_ST.shape), rng.integers(0, ops_source.n_vertices, p2p_TS.shape)
+
+    monkeypatch.setattr(map_quality, "fuse_by_round_trip", scrambling)
+    finished = []
+    real_finished = pipeline._finished
+    monkeypatch.setattr(pipeline, "_finished", lambda maps, *args: finished.append(maps) or real_finished(maps, *args))
+    guarded = match(*meshes, fuse=True)
+    np.testing.assert_array_equal(guarded.source_to_target, plain.source_to_target)
+    np.testing.assert_array_equal(guarded.target_to_source, plain.target_to_source)
+    assert len(finished) == 2 and guarded.inconsistency == pytest.approx(plain.inconsistency)
+
+    # a fused map that the final comparison prefers is kept: scoring that favours the fused (scrambled) maps
+    finished.clear()
+    monkeypatch.setattr(pipeline, "_finished", lambda maps, *args: finished.append(maps) or dataclasses.replace(
+        real_finished(maps, *args), inconsistency=-float(len(finished))))
+    preferred = match(*meshes, fuse=True)
+    assert len(finished) == 2 and preferred.inconsistency == -2.0
+    assert not np.array_equal(preferred.source_to_target, plain.source_to_target)
+
+    finished.clear()
+    monkeypatch.setattr(map_quality, "fuse_by_round_trip", lambda candidates, *args, **kwargs: candidates[0])
+    unchanged = match(*meshes, fuse=True)
+    assert len(finished) == 1
+    assert unchanged.inconsistency == -1.0
 
 
 def test_large_meshes_get_the_targets_operators_from_a_second_process(meshes, monkeypatch, tmp_path):
