@@ -160,10 +160,10 @@ def add_matcher_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-wks-check", dest="wks_check", action="store_const", const=False, default=None,
                         help="keep the learned map even when its round-trip inconsistency is high (default: "
                              "such maps are checked against the WKS-descriptor map and the more consistent is kept)")
-    parser.add_argument("--fuse", dest="fuse", action="store_const", const=True, default=None,
-                        help="with the WKS check, fuse the kept map vertex by vertex with the other candidate maps "
-                             "where their round trips are clearly shorter (experimental: better on FAUST_r and TOSCA_r, "
-                             "but it broke a few SCAPE_a pairs; README, Accuracy)")
+    parser.add_argument("--no-fuse", dest="fuse", action="store_const", const=False, default=None,
+                        help="with the WKS check, keep the most consistent candidate map as it is (default: also fuse "
+                             "it vertex by vertex with the other candidates where their round trips are clearly "
+                             "shorter, and keep the fused map when it ends more consistent; README, Accuracy)")
 
 
 def build_parser() -> argparse.ArgumentParser:

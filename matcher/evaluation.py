@@ -170,6 +170,7 @@ class PairResult:
     features: str = ""
     inconsistency: float = float("nan")
     orientation: float = float("nan")
+    fused: bool = False
 
 
 @dataclass
@@ -252,7 +253,7 @@ class EvaluationResult:
             writer = csv.writer(stream)
             writer.writerow(
                 ["source", "target", "error_x100", "sym_error_x100", "flipped", "seconds", "features", "inconsistency",
-                 "orientation"]
+                 "orientation", "fused"]
             )
             for pair in self.pairs:
                 writer.writerow(
@@ -266,6 +267,7 @@ class EvaluationResult:
                         pair.features,
                         f"{pair.inconsistency:.4f}",
                         f"{pair.orientation:.4f}",
+                        int(pair.fused),
                     ]
                 )
         (out_dir / "summary.json").write_text(json.dumps(self.summary_dict(), indent=2) + "\n")
@@ -366,7 +368,8 @@ def evaluate(
         n_points += len(per_point)
         results.append(
             PairResult(source_name, target_name, error, symmetric_error, flipped, seconds,
-                       correspondence.feature_source, correspondence.inconsistency, correspondence.orientation)
+                       correspondence.feature_source, correspondence.inconsistency, correspondence.orientation,
+                       correspondence.options.fuse)
         )
         if progress:
             symmetric = ""

@@ -4,8 +4,8 @@ Stages: load/validate meshes -> spectral operators (disk-cached) -> per-vertex f
 or WKS descriptors) -> functional maps C and complex functional maps Q in both directions -> point maps
 (orientation-aware C+Q recovery, or C only) -> optional ZoomOut refinement -> maps in the user's numbering.
 With learned features several candidate maps are made (two feature weights in ZoomOut, and the WKS check's WKS
-maps); the most consistent one is kept (and, with ``fuse``, fused vertex by vertex with the others before ZoomOut's
-all-vertex iterations).
+maps); the most consistent one is kept, and also fused vertex by vertex with the others before ZoomOut's
+all-vertex iterations (``fuse``): the fused maps replace it when they end more consistent.
 """
 from __future__ import annotations
 
@@ -66,9 +66,11 @@ PROCESS_OPERATORS_ABOVE = 20_000
 # ZoomOut's all-vertex iterations (pointmap.refine_on_all_vertices, ~0.1 s each per 5k pair, ~1.5 s at 50k): 24
 # FAUST_r / 24 SMAL_r training pairs 2.38 / 4.25 with 1, 2.35 / 4.15 with 3 (learned features, WKS check)
 ALL_VERTEX_ITERATIONS = 3
-# with MatchOptions.fuse the WKS check fuses all candidate maps of the pair vertex by vertex before those iterations
-# (map_quality.fuse_by_round_trip): another candidate wins a vertex where its round trip is shorter than the kept
-# map's by more than FUSION_MARGIN times the kept map's mean round trip (tuning sets; README, Accuracy)
+# with MatchOptions.fuse (default) the WKS check fuses all candidate maps of the pair vertex by vertex before those
+# iterations (map_quality.fuse_by_round_trip): another candidate wins a vertex where its round trip is shorter than
+# the kept map's by more than FUSION_MARGIN times the kept map's mean round trip; the fused maps are kept when they
+# end more consistent than the unfused ones (tuning sets, 40 FAUST_r_train / 40 SMAL_r_train pairs: 2.035 / 3.658
+# unfused, 1.965 / 3.632 always fused, 2.003 / 3.635 with that final comparison; README, Accuracy)
 FUSION_MARGIN = 0.5
 # weight of the commutativity prior on C in those iterations (pointmap.refine_on_all_vertices): C from the point
 # maps is pulled towards commuting with the Laplacians (fmap.commutativity_filtered, resolvent mask) before its
@@ -141,11 +143,13 @@ class MatchOptions:
         SMAL_r training pairs the lower score picked the map with the lower error every time. Costs a WKS
         match (README, Speed), so it is skipped, with a note, when a mesh has more than
         LARGE_MESH_VERTICES (20k) vertices. Off: the learned map alone.
-    fuse: with the WKS check and refinement, fuse the kept maps vertex by vertex with the other candidates of the
-        pair (other feature weight, the other feature source, the orientation retry) where their round trips are
+    fuse: with the WKS check and refinement, also fuse the kept maps vertex by vertex with the other candidates of
+        the pair (other feature weight, the other feature source, the orientation retry) where their round trips are
         clearly shorter (:func:`matcher.map_quality.fuse_by_round_trip`, ``FUSION_MARGIN``) before ZoomOut's
-        all-vertex iterations. Off by default: on the test sets it lowered FAUST_r 1.84 -> 1.74 and helped TOSCA_r
-        and FAUST_a, but broke a few SCAPE_a pairs (errors ~3 -> ~15; README, Accuracy).
+        all-vertex iterations, finish both the fused and the unfused maps, and keep the fused ones only when their
+        final round-trip inconsistency is lower (``options.fuse`` of the result says which was kept). Costs a second
+        set of all-vertex iterations (~0.3 s per 5k pair). Without the final comparison (session 9) fusion broke a few
+        SCAPE_a pairs (errors ~3 -> ~15); with it, see README, Accuracy.
     weights: path of a DiffusionNet weights file (``train ... --export --export-path P`` writes one, with its
         ``.json`` config and ``.sha256`` beside it) to use instead of the bundled weights. Unlike the bundled
         weights, an explicitly named file that cannot be loaded is an error (``WeightsUnavailable``), not a
@@ -165,7 +169,7 @@ class MatchOptions:
     feature_weight: float | None = None
     compare_c_only: bool = False
     wks_check: bool = True
-    fuse: bool = False
+    fuse: bool = True
     weights: str | None = None
 
     def __post_init__(self):
@@ -201,7 +205,7 @@ class Correspondence:
     C: (k_T, k_S) functional map C_ST (source functions -> target functions), internal eigenbases.
     Q: (kc_T, kc_S) complex functional map Q_ST (source tangent fields -> target tangent fields).
     timings: seconds per stage. options: the MatchOptions used, with k_init, q_weight, refine_k and feature_weight resolved to the
-    values that were applied. warnings: everything worth telling the user. feature_source: 'learned' or
+    values that were applied, and fuse True only where the fused maps were kept. warnings: everything worth telling the user. feature_source: 'learned' or
     'descriptors', the features of the maps returned. inconsistency: their round-trip inconsistency
     (:class:`matcher.map_quality.RoundTripScore`; 0 for a bijection, good maps score below ~0.1). orientation:
     the orientation agreement of the returned target -> source map (:func:`matcher.map_quality.orientation_agreement`:
@@ -458,7 +462,7 @@ def _maps_for_settings(
 
     opts = dataclasses.replace(
         opts, q_weight=resolved("q_weight"), refine_k=resolved("refine_k"), feature_weight=settings.feature_weights[0],
-        k_init=min(resolved("k_init"), opts.k, ops_source.k, ops_target.k),
+        k_init=min(resolved("k_init"), opts.k, ops_source.k, ops_target.k), fuse=False,  # (fused maps say so)
     )
     C_ST, C_TS = _functional_maps(features_source, features_target, ops_source, ops_target, opts.k_init, settings)
     Q_ST, Q_TS = _complex_functional_maps(features_source, features_target, ops_source, ops_target, opts.k_conn, settings)
@@ -570,7 +574,10 @@ def _fused_if_more_consistent(maps, plain, pair, should_stop) -> _Maps:
     )
     if np.array_equal(fused_ST, maps.p2p_ST) and np.array_equal(fused_TS, maps.p2p_TS):
         return plain
-    fused = _finished(dataclasses.replace(maps, p2p_ST=fused_ST, p2p_TS=fused_TS), pair, should_stop)
+    fused = _finished(
+        dataclasses.replace(maps, p2p_ST=fused_ST, p2p_TS=fused_TS, options=dataclasses.replace(maps.options, fuse=True)),
+        pair, should_stop,
+    )
     return fused if fused.inconsistency < plain.inconsistency else plain
 
 

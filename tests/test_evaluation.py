@@ -211,6 +211,7 @@ def fake_match(mirror):
         return SimpleNamespace(
             source_to_target=source_to_target, feature_source="learned" if flip else "descriptors", warnings=notes,
             inconsistency=0.25 if flip else 0.0, orientation=-0.9 if flip else 1.0,
+            options=SimpleNamespace(fuse=not flip),
         )
 
     return matcher
@@ -234,9 +235,9 @@ def test_evaluate_scores_pairs_and_writes_outputs(tiny_tosca, tmp_path, monkeypa
     rows = list(csv.DictReader((out / "per_pair.csv").open()))
     assert [row["flipped"] for row in rows] == ["0", "1"]
     assert set(rows[0]) == {"source", "target", "error_x100", "sym_error_x100", "flipped", "seconds", "features",
-                            "inconsistency", "orientation"}
-    assert [(row["features"], row["inconsistency"], row["orientation"]) for row in rows] == [
-        ("descriptors", "0.0000", "1.0000"), ("learned", "0.2500", "-0.9000")]
+                            "inconsistency", "orientation", "fused"}
+    assert [(row["features"], row["inconsistency"], row["orientation"], row["fused"]) for row in rows] == [
+        ("descriptors", "0.0000", "1.0000", "1"), ("learned", "0.2500", "-0.9000", "0")]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["pairs"] == 2 and summary["flipped_pairs"] == 1
     assert summary["mean_error_x100"] == pytest.approx(100 * result.mean_error)
@@ -261,7 +262,7 @@ def test_errors_are_normalised_by_the_target_area(tiny_tosca, monkeypatch):
 
     def shifted_match(source, target, **options):
         return SimpleNamespace(source_to_target=neighbour, feature_source="descriptors", warnings=[], inconsistency=0.0,
-                               orientation=1.0)
+                               orientation=1.0, options=SimpleNamespace(fuse=False))
 
     monkeypatch.setattr(evaluation, "match", shifted_match)
     result = evaluate("TOSCA_r", data_root, pairs=1, progress=False)

@@ -193,6 +193,7 @@ def test_bad_option_values_are_value_errors(meshes, bad):
 def test_options_defaults():
     options = MatchOptions()
     assert (options.features, options.recovery, options.refine, options.compare_c_only) == ("learned", "cq", True, False)
+    assert options.wks_check and options.fuse
 
 
 def test_learned_features_fall_back_to_descriptors_with_a_warning(meshes, monkeypatch):
@@ -221,15 +222,15 @@ def test_wks_check_replaces_an_inconsistent_learned_map(meshes, geodesic_error, 
     from matcher import pipeline, pointmap
 
     unchecked = match(*meshes, wks_check=False)
-    checked = match(*meshes)
+    checked = match(*meshes, fuse=False)
     wks = match(*meshes, features="descriptors")
     assert unchecked.feature_source == "learned" and "WKS check" not in unchecked.timings
     assert checked.feature_source == "descriptors" and checked.timings["WKS check"] > 0
     assert any("kept the WKS-descriptor map" in note for note in checked.warnings)
     np.testing.assert_array_equal(checked.source_to_target, wks.source_to_target)
     assert checked.inconsistency == pytest.approx(wks.inconsistency) and checked.inconsistency < unchecked.inconsistency
-    # with fuse, the noise maps' rare consistent vertices may win a few vertices of the WKS map
-    fused = match(*meshes, fuse=True)
+    # fusing (the default), the noise maps' rare consistent vertices may win a few vertices of the WKS map
+    fused = match(*meshes)
     assert fused.feature_source == "descriptors" and np.mean(fused.source_to_target == wks.source_to_target) > 0.99
     assert fused.inconsistency <= wks.inconsistency  # the fused maps are kept only when more consistent
     with monkeypatch.context() as patch:  # with a margin no rival overcomes, fusing returns the WKS map itself
@@ -247,7 +248,7 @@ def test_wks_check_replaces_an_inconsistent_learned_map(meshes, geodesic_error, 
     real_refine = pointmap.refine_on_all_vertices
     monkeypatch.setattr(pointmap, "refine_on_all_vertices",
                         lambda *args, **kwargs: iterations.append(kwargs["iterations"]) or real_refine(*args, **kwargs))
-    match(*meshes)  # zoomout's own call does none: the candidates are compared first
+    match(*meshes, fuse=False)  # zoomout's own call does none: the candidates are compared first
     assert [n for n in iterations if n] == [pipeline.ALL_VERTEX_ITERATIONS] and pipeline.ALL_VERTEX_ITERATIONS > 1
     iterations.clear()
     monkeypatch.setattr(pipeline, "LARGE_MESH_VERTICES", 1000)
@@ -263,7 +264,7 @@ def test_fusion_is_kept_only_when_its_finished_maps_are_more_consistent(meshes, 
     gives exactly the unfused result; one that changes nothing costs no second finish."""
     from matcher import map_quality, pipeline
 
-    plain = match(*meshes)
+    plain = match(*meshes, fuse=False)
     rng = np.random.default_rng(0)
 
     def scrambling(candidates, ops_source, ops_target, margin):
@@ -278,13 +279,14 @@ def test_fusion_is_kept_only_when_its_finished_maps_are_more_consistent(meshes, 
     np.testing.assert_array_equal(guarded.source_to_target, plain.source_to_target)
     np.testing.assert_array_equal(guarded.target_to_source, plain.target_to_source)
     assert len(finished) == 2 and guarded.inconsistency == pytest.approx(plain.inconsistency)
+    assert guarded.options.fuse is False  # the options as applied
 
     # a fused map that the final comparison prefers is kept: scoring that favours the fused (scrambled) maps
     finished.clear()
     monkeypatch.setattr(pipeline, "_finished", lambda maps, *args: finished.append(maps) or dataclasses.replace(
         real_finished(maps, *args), inconsistency=-float(len(finished))))
     preferred = match(*meshes, fuse=True)
-    assert len(finished) == 2 and preferred.inconsistency == -2.0
+    assert len(finished) == 2 and preferred.inconsistency == -2.0 and preferred.options.fuse is True
     assert not np.array_equal(preferred.source_to_target, plain.source_to_target)
 
     finished.clear()
