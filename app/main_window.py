@@ -220,12 +220,18 @@ class MainWindow(QtWidgets.QMainWindow):
         self.wks_check_box.setChecked(True)
         self.wks_check_box.setToolTip("Also match with WKS descriptors and keep the map with the lower round-trip "
                                       "inconsistency (catches shapes the network handles badly; about 0.4 s more)")
+        self.fuse_box = QtWidgets.QCheckBox("Fuse the candidate maps")
+        self.fuse_box.setChecked(True)
+        self.fuse_box.setToolTip("With the WKS cross-check: also fuse the kept map vertex by vertex with the other "
+                                 "candidates and keep the fused map when it ends more consistent (about 0.3-0.5 s more)")
+        self.wks_check_box.toggled.connect(self.fuse_box.setEnabled)
         form.addRow("Features", self.features_box)
         form.addRow("Recovery", self.recovery_box)
         form.addRow("", self.refine_box)
         form.addRow("Adaptation steps", self.adapt_box)
         form.addRow("", self.compare_box)
         form.addRow("", self.wks_check_box)
+        form.addRow("", self.fuse_box)
         match_button = QtWidgets.QPushButton("Match (Ctrl+M)")
         match_button.clicked.connect(self.start_match)
         form.addRow(match_button)
@@ -304,6 +310,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.refine_box.setChecked(_as_bool(self.settings.value("match/refine", True)))
         self.compare_box.setChecked(_as_bool(self.settings.value("match/compare_c_only", True)))
         self.wks_check_box.setChecked(_as_bool(self.settings.value("match/wks_check", True)))
+        self.fuse_box.setChecked(_as_bool(self.settings.value("match/fuse", True)))
         self.adapt_box.setValue(int(self.settings.value("match/adapt_steps", 0)))
         self.geodesic_box.setChecked(_as_bool(self.settings.value("view/geodesic_error", False)))
         self._rebuild_recent_menu()
@@ -314,7 +321,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.settings.setValue("view/linked", self.cameras_linked)
         self.settings.setValue("view/geodesic_error", self.geodesic_box.isChecked())
         options = self.match_options()
-        for key in ("features", "recovery", "refine", "adapt_steps", "compare_c_only", "wks_check"):
+        for key in ("features", "recovery", "refine", "adapt_steps", "compare_c_only", "wks_check", "fuse"):
             self.settings.setValue(f"match/{key}", options[key])
         self.settings.sync()
 
@@ -516,6 +523,7 @@ class MainWindow(QtWidgets.QMainWindow):
             "adapt_steps": self.adapt_box.value(),
             "compare_c_only": self.compare_box.isChecked() and self.recovery_box.currentData() == "cq",
             "wks_check": self.wks_check_box.isChecked(),
+            "fuse": self.fuse_box.isChecked(),
         }
 
     @property

@@ -9,8 +9,9 @@ process that computes the target's operators of a large mesh (``matcher.pipeline
        cold (fresh empty operator cache) then warm (the same cache again, new process).
        Targets: cold <= 3 s, warm <= 1 s (learned features: cold <= 2 s, warm <= 0.5 s). With ``--adapt N``
        (learned features only) another warm run adapts the features for N steps and the cost per step is
-       printed (its wall time minus the plain warm run's, divided by N). Learned features also get a warm run
-       without the WKS check (``wks_check=False``), to show what the check costs.
+       printed (its wall time minus the plain warm run's, divided by N). Learned features also get warm runs
+       without fusion (``fuse=False``) and without the WKS check (``wks_check=False``, so no fusion either), to
+       show what each costs.
   50k  a procedural creature pair of 50000 -> 48000 vertices (matcher.synthetic.make_creature_pair, written to
        .off files first; generating it is not timed), cold. Targets: <= 30 s and <= 4 GB.
 Times are those of ``match()`` (file loading included, Python and library imports excluded). Learned features
@@ -55,7 +56,7 @@ def _child(spec: dict) -> None:
         warnings.simplefilter("always")
         started = time.perf_counter()
         result = match(spec["source"], spec["target"], features=spec["features"], adapt_steps=spec.get("adapt", 0),
-                       wks_check=spec.get("wks_check", True))
+                       **spec.get("options", {}))
         wall = time.perf_counter() - started
     unit = 1 if sys.platform == "darwin" else 1024  # Linux reports KiB, macOS bytes
     peak_bytes = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * unit
@@ -74,13 +75,14 @@ def _child(spec: dict) -> None:
 
 
 def run_case(source: Path, target: Path, features: str, cache_dir: Path, threads: int | None, adapt: int = 0,
-             wks_check: bool = True) -> dict:
-    """Run one match (``adapt`` adaptation steps) in a child process with ``CORRVIEW_CACHE=cache_dir``; its result dict."""
+             options: dict | None = None) -> dict:
+    """Run one match (``adapt`` adaptation steps, other ``match`` keyword ``options``) in a child process with
+    ``CORRVIEW_CACHE=cache_dir``; its result dict."""
     env = dict(os.environ, CORRVIEW_CACHE=str(cache_dir), PYTHONPATH=str(ROOT))
     if threads:
         env.update({name: str(threads) for name in THREAD_VARIABLES})
     spec = {"source": str(source), "target": str(target), "features": features, "threads": threads, "adapt": adapt,
-            "wks_check": wks_check}
+            "options": options or {}}
     process = subprocess.run([sys.executable, __file__, "--child", json.dumps(spec)], env=env,
                              capture_output=True, text=True)
     lines = [line for line in process.stdout.splitlines() if line.startswith(RESULT_PREFIX)]
@@ -130,8 +132,9 @@ def bench_5k(feature_kinds: list[str], threads: int | None, adapt: int = 0) -> N
                 results[cache_state] = run_case(source, target, features, Path(cache_dir), threads)
                 print_result("5k", cache_state, features, results[cache_state])
             if features == "learned":
-                print_result("5k", "warm, no WKS check", features,
-                             run_case(source, target, features, Path(cache_dir), threads, wks_check=False))
+                for label, options in (("no fusion", {"fuse": False}), ("no WKS check", {"wks_check": False})):
+                    print_result("5k", f"warm, {label}", features,
+                                 run_case(source, target, features, Path(cache_dir), threads, options=options))
             if adapt and features == "learned":
                 adapted = run_case(source, target, features, Path(cache_dir), threads, adapt=adapt)
                 print_result("5k", f"warm, --adapt {adapt}", features, adapted)

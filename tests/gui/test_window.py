@@ -216,8 +216,11 @@ def test_cameras_link_and_settings_persist(matched_window, settings, torus_files
     source.camera.Azimuth(40)
     assert not np.allclose(target.camera.position, source.camera.position)
     window.set_cameras_linked(True)
+    assert window.fuse_box.isEnabled() and window.match_options()["fuse"] is True
+    window.fuse_box.setChecked(False)
     window.wks_check_box.setChecked(False)
-    assert window.match_options()["wks_check"] is False
+    assert window.match_options()["wks_check"] is False and window.match_options()["fuse"] is False
+    assert not window.fuse_box.isEnabled()  # fusion happens inside the WKS check
 
     window.open_mesh(Side.SOURCE, torus_files["source"])
     assert window.recent_files()[0] == ("source", str(torus_files["source"].resolve()))
@@ -229,7 +232,7 @@ def test_cameras_link_and_settings_persist(matched_window, settings, torus_files
     reopened = MainWindow(settings=settings)
     qtbot.addWidget(reopened)
     assert reopened.recent_files()[0][0] == "source" and reopened.features_box.currentData() == "descriptors"
-    assert not reopened.wks_check_box.isChecked()
+    assert not reopened.wks_check_box.isChecked() and not reopened.fuse_box.isChecked()
     reopened.open_recent("source", str(torus_files["source"]))
     assert reopened.state.source is not None
     reopened.close()
