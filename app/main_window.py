@@ -223,7 +223,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.fuse_box = QtWidgets.QCheckBox("Fuse the candidate maps")
         self.fuse_box.setChecked(True)
         self.fuse_box.setToolTip("With the WKS cross-check: also fuse the kept map vertex by vertex with the other "
-                                 "candidates and keep the fused map when it ends more consistent (about 0.3-0.5 s more)")
+                                 "candidates and keep the fused map when it ends more consistent (about 0.5 s more)")
         self.wks_check_box.toggled.connect(self.fuse_box.setEnabled)
         form.addRow("Features", self.features_box)
         form.addRow("Recovery", self.recovery_box)

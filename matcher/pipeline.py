@@ -148,8 +148,9 @@ class MatchOptions:
         clearly shorter (:func:`matcher.map_quality.fuse_by_round_trip`, ``FUSION_MARGIN``) before ZoomOut's
         all-vertex iterations, finish both the fused and the unfused maps, and keep the fused ones only when their
         final round-trip inconsistency is lower (``options.fuse`` of the result says which was kept). Costs a second
-        set of all-vertex iterations (~0.3 s per 5k pair). Without the final comparison (session 9) fusion broke a few
-        SCAPE_a pairs (errors ~3 -> ~15); with it, see README, Accuracy.
+        set of all-vertex iterations (0.35-0.65 s per 5k pair). Without the final comparison (session 9) fusion broke
+        a few SCAPE_a pairs (errors ~3 -> ~15); with it, test sets FAUST_r 1.84 -> 1.76, SCAPE_a 2.47 -> 2.40,
+        TOSCA_r 3.07 -> 2.97, FAUST_a 2.29 -> 2.25, SMAL_r 3.61 -> 3.61 (README, Accuracy).
     weights: path of a DiffusionNet weights file (``train ... --export --export-path P`` writes one, with its
         ``.json`` config and ``.sha256`` beside it) to use instead of the bundled weights. Unlike the bundled
         weights, an explicitly named file that cannot be loaded is an error (``WeightsUnavailable``), not a
@@ -568,7 +569,7 @@ def _fused_if_more_consistent(maps, plain, pair, should_stop) -> _Maps:
     its final round-trip inconsistency is below that of ``plain`` (``maps`` finished unfused), else ``plain``.
     Fusion can pull a whole region onto a wrong candidate (SCAPE_a pairs, session 9); the final comparison caught
     all five such pairs seen (fused / plain inconsistency 1.02 to 1.10) and keeps about half of fusion's gain on the
-    tuning sets (README, Accuracy). Costs a second set of all-vertex iterations (~0.3 s per 5k pair)."""
+    tuning sets (README, Accuracy). Costs a second set of all-vertex iterations (0.35-0.65 s per 5k pair)."""
     fused_ST, fused_TS = map_quality.fuse_by_round_trip(
         [(maps.p2p_ST, maps.p2p_TS), *maps.rivals], pair.ops_source, pair.ops_target, margin=FUSION_MARGIN
     )
