@@ -347,7 +347,8 @@ def test_match_uses_an_explicit_weights_file_and_refuses_a_bad_one(saved_model, 
     from matcher.pipeline import match
 
     source, target = pair_operators[0]
-    result = match(source, target, weights=str(saved_model), refine=False, k=40, k_init=12, k_conn=8)
+    # (an untrained network: without wks_check=False its map may lose the WKS check to the WKS map)
+    result = match(source, target, weights=str(saved_model), refine=False, k=40, k_init=12, k_conn=8, wks_check=False)
     assert result.feature_source == "learned" and not any("unavailable" in note for note in result.warnings)
     assert result.source_to_target.shape == (len(source.input_vertices),)
     # a named file is what the user asked for: no silent fallback to WKS
