@@ -385,7 +385,8 @@ def _pullback_rows(C_AB, ops_from, ops_to, features, feature_weight):
 def _search_candidates(query, database, groups, candidate_sets, best, best_score):
     """For each query row i (query (n, e)), the database row (database (n_db, e)) nearest to it among
     ``candidate_sets[groups[i]]``, written to ``best`` (n,) where it beats ``best_score`` (n,) (squared distance
-    minus ||query_i||^2, updated too). Rows of one group share one matrix product."""
+    minus ||query_i||^2, updated too); rows whose group is -1 are skipped. Rows of one group share one matrix
+    product."""
     database_sq = np.einsum("ij,ij->i", database, database)
     order = np.argsort(groups, kind="stable")
     bounds = np.searchsorted(groups[order], np.arange(len(candidate_sets) + 1))
@@ -413,8 +414,11 @@ def _local_pointmap(C_AB, ops_from, ops_to, cells_to, current, features, feature
     coarse = cells_to.samples[knn(query, database[cells_to.samples])]
     result = np.empty(len(current), dtype=np.int64)
     best_score = np.full(len(current), np.inf)
-    for start in (current, coarse):
-        _search_candidates(query, database, cells_to.cell_of_vertex[start], cells_to.candidates, result, best_score)
+    current_cells, coarse_cells = cells_to.cell_of_vertex[current], cells_to.cell_of_vertex[coarse]
+    _search_candidates(query, database, current_cells, cells_to.candidates, result, best_score)
+    # where both starts lie in the same cell the second search would find the same vertex again
+    coarse_cells[coarse_cells == current_cells] = -1
+    _search_candidates(query, database, coarse_cells, cells_to.candidates, result, best_score)
     return result
 
 
