@@ -589,8 +589,7 @@ class MainWindow(QtWidgets.QMainWindow):
         notes = f"; {len(warnings)} warning{'s' * (len(warnings) > 1)} (hover here)" if warnings else ""
         self.statusBar().setToolTip("\n".join(warnings))
         self.report(
-            f"Matched in {elapsed:.1f} s with {correspondence.feature_source} features (round-trip inconsistency "
-            f"{correspondence.inconsistency:.3f}, orientation agreement {correspondence.orientation:+.2f}){notes}"
+            f"Matched in {elapsed:.1f} s with {correspondence.describe()}{notes}"
         )
         self.match_completed.emit(correspondence)
 

@@ -312,9 +312,7 @@ def _run_match(args: argparse.Namespace) -> int:
         print(
             f"matched {_file_label(source)} ({source.n_input_vertices} vertices) -> "
             f"{_file_label(target)} ({target.n_input_vertices} vertices) in {elapsed:.1f} s with "
-            f"{correspondence.feature_source} features (round-trip inconsistency {correspondence.inconsistency:.3f}, "
-            f"orientation agreement {correspondence.orientation:+.2f}); "
-            f"wrote {output}"
+            f"{correspondence.describe()}; wrote {output}"
         )
     return EXIT_OK
 

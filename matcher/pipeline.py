@@ -227,6 +227,13 @@ class Correspondence:
     inconsistency: float = float("nan")
     orientation: float = float("nan")
 
+    def describe(self) -> str:
+        """How the maps were made, for summary lines: e.g. 'learned features, fused with the other candidate maps
+        (round-trip inconsistency 0.014, orientation agreement +0.97)'."""
+        fused = ", fused with the other candidate maps" if self.options.fuse else ""
+        return (f"{self.feature_source} features{fused} (round-trip inconsistency {self.inconsistency:.3f}, "
+                f"orientation agreement {self.orientation:+.2f})")
+
 
 def operators_for(mesh: Mesh, k: int = DEFAULT_K, k_conn: int = DEFAULT_K_CONN) -> SpectralOperators:
     """The (disk-cached) spectral operators of a loaded mesh, in its internal numbering. At least

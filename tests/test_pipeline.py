@@ -280,6 +280,7 @@ def test_fusion_is_kept_only_when_its_finished_maps_are_more_consistent(meshes, 
     np.testing.assert_array_equal(guarded.target_to_source, plain.target_to_source)
     assert len(finished) == 2 and guarded.inconsistency == pytest.approx(plain.inconsistency)
     assert guarded.options.fuse is False  # the options as applied
+    assert "fused" not in guarded.describe() and guarded.describe().endswith(f"{guarded.orientation:+.2f})")
 
     # a fused map that the final comparison prefers is kept: scoring that favours the fused (scrambled) maps
     finished.clear()
@@ -287,6 +288,7 @@ def test_fusion_is_kept_only_when_its_finished_maps_are_more_consistent(meshes, 
         real_finished(maps, *args), inconsistency=-float(len(finished))))
     preferred = match(*meshes, fuse=True)
     assert len(finished) == 2 and preferred.inconsistency == -2.0 and preferred.options.fuse is True
+    assert ", fused with the other candidate maps (round-trip inconsistency -2.000" in preferred.describe()
     assert not np.array_equal(preferred.source_to_target, plain.source_to_target)
 
     finished.clear()
