@@ -206,9 +206,9 @@ class Correspondence:
     C: (k_T, k_S) functional map C_ST (source functions -> target functions), internal eigenbases.
     Q: (kc_T, kc_S) complex functional map Q_ST (source tangent fields -> target tangent fields).
     timings: seconds per stage. options: the MatchOptions used, with k_init, q_weight, refine_k and feature_weight resolved to the
-    values that were applied, and fuse True only where the fused maps were kept. warnings: everything worth telling the user. feature_source: 'learned' or
-    'descriptors', the features of the maps returned. inconsistency: their round-trip inconsistency
-    (:class:`matcher.map_quality.RoundTripScore`; 0 for a bijection, good maps score below ~0.1). orientation:
+    values that were applied, and fuse True only where the fused maps were kept. warnings: everything worth telling
+    the user. feature_source: 'learned' or 'descriptors', the features of the maps returned. inconsistency: their
+    round-trip inconsistency (:class:`matcher.map_quality.RoundTripScore`; 0 for a bijection, good maps score below ~0.1). orientation:
     the orientation agreement of the returned target -> source map (:func:`matcher.map_quality.orientation_agreement`:
     ~+1 orientation kept, ~-1 mirror-flipped; a note says when it is below 0).
     """
@@ -470,7 +470,8 @@ def _maps_for_settings(
 
     opts = dataclasses.replace(
         opts, q_weight=resolved("q_weight"), refine_k=resolved("refine_k"), feature_weight=settings.feature_weights[0],
-        k_init=min(resolved("k_init"), opts.k, ops_source.k, ops_target.k), fuse=False,  # (fused maps say so)
+        # fuse: not applied to these maps; the WKS check sets it on the fused maps it keeps
+        k_init=min(resolved("k_init"), opts.k, ops_source.k, ops_target.k), fuse=False,
     )
     C_ST, C_TS = _functional_maps(features_source, features_target, ops_source, ops_target, opts.k_init, settings)
     Q_ST, Q_TS = _complex_functional_maps(features_source, features_target, ops_source, ops_target, opts.k_conn, settings)
@@ -562,10 +563,7 @@ def _wks_check(maps, opts, pair, stage, report, timings, notes, should_stop):
     last_stage = "refinement" if opts.refine else "point map"
     started = stage(last_stage, 0.95)
     plain = _finished(maps, pair, should_stop)
-    if opts.refine and opts.fuse:
-        maps = _fused_if_more_consistent(maps, plain, pair, should_stop)
-    else:
-        maps = plain
+    maps = _fused_if_more_consistent(maps, plain, pair, should_stop) if opts.refine and opts.fuse else plain
     timings[last_stage] += time.perf_counter() - started
     return maps, feature_source
 
@@ -573,7 +571,8 @@ def _wks_check(maps, opts, pair, stage, report, timings, notes, should_stop):
 def _fused_if_more_consistent(maps, plain, pair, should_stop) -> _Maps:
     """The safeguarded fusion of the WKS check: ``maps`` (not yet finished) fused vertex by vertex with their
     ``rivals`` (:func:`matcher.map_quality.fuse_by_round_trip`, ``FUSION_MARGIN``) and finished; kept only when
-    its final round-trip inconsistency is below that of ``plain`` (``maps`` finished unfused), else ``plain``.
+    its final round-trip inconsistency is below that of ``plain`` (``maps`` finished unfused), else ``plain``
+    (:func:`_more_consistent`).
     Fusion can pull a whole region onto a wrong candidate (SCAPE_a pairs, session 9); the final comparison caught
     all five such pairs seen (fused / plain inconsistency 1.02 to 1.10) and keeps about half of fusion's gain on the
     tuning sets (README, Accuracy). Costs a second set of all-vertex iterations (0.35-0.65 s per 5k pair)."""
@@ -586,7 +585,7 @@ def _fused_if_more_consistent(maps, plain, pair, should_stop) -> _Maps:
         dataclasses.replace(maps, p2p_ST=fused_ST, p2p_TS=fused_TS, options=dataclasses.replace(maps.options, fuse=True)),
         pair, should_stop,
     )
-    return fused if fused.inconsistency < plain.inconsistency else plain
+    return _more_consistent(plain, fused)
 
 
 def _more_consistent(kept: _Maps | None, candidate: _Maps) -> _Maps:
