@@ -109,6 +109,9 @@ DATASETS: dict[str, Dataset] = {
             directory="FAUST_r",
             tuning=True,
         ),
+        # 20 FAUST_r training shapes remeshed unevenly like FAUST_a; written by benchmarks/make_density_tuning_set.py
+        # into a data root of its own (it derives from the benchmark data: never in the repository)
+        Dataset("FAUST_r_train_remeshed", "shapes", has_symmetry=False, tuning=True),
     )
 }
 

@@ -31,7 +31,8 @@ import numpy as np
 import torch
 
 from matcher.fmap_torch import LossSettings, unsupervised_losses
-from matcher.learned import DEFAULT_WEIGHTS, WeightsUnavailable, build_model, input_features, save_weights
+from matcher.learned import (DEFAULT_WEIGHTS, WeightsUnavailable, build_model, input_features, load_bundled_model,
+                             save_weights)
 from matcher.network import OperatorTensors
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "default.json"
@@ -105,6 +106,11 @@ def validate_config(config: dict) -> None:
         if int(config[name]) < 1:
             raise ValueError(f"config {name} must be >= 1")
     LossSettings.from_config(config)   # checks the loss names
+    if int(config["augment_remesh"]) < 0:
+        raise ValueError("config augment_remesh (remeshed copies per training shape) must be >= 0")
+    low, high = config["augment_remesh_vertices"]
+    if not 0 < float(low) <= float(high):
+        raise ValueError("config augment_remesh_vertices must be [low, high] with 0 < low <= high")
 
 
 # ------------------------------------------------------------------------------------------ data
@@ -152,6 +158,28 @@ def prepare_shape(path: Path, config: dict) -> TrainingShape:
     from matcher.mesh import load_mesh
 
     return shape_from_mesh(load_mesh(path), config)
+
+
+def remeshed_copies(path: Path, config: dict, shape_index: int) -> list[TrainingShape]:
+    """``config['augment_remesh']`` unevenly sampled remeshings of the mesh file ``path``
+    (:func:`matcher.remesh.density_varied_remesh`, about ``augment_remesh_vertices`` times the file's
+    vertex count), named ``<name>~remesh<i>``. Deterministic in ``(seed, shape_index, i)``; their operators
+    go through the disk cache like the originals'."""
+    from matcher.mesh import load_mesh, mesh_from_arrays
+    from matcher.remesh import density_varied_remesh
+
+    copies = int(config["augment_remesh"])
+    if copies == 0:
+        return []
+    mesh = load_mesh(path)
+    low, high = config["augment_remesh_vertices"]
+    shapes = []
+    for copy in range(copies):
+        rng = np.random.default_rng([int(config["seed"]), shape_index, copy])
+        target = int(rng.uniform(float(low), float(high)) * mesh.n_vertices)
+        vertices, faces = density_varied_remesh(mesh.vertices, mesh.faces, rng, target_vertices=target)
+        shapes.append(shape_from_mesh(mesh_from_arrays(vertices, faces, name=f"{mesh.name}~remesh{copy}"), config))
+    return shapes
 
 
 def shape_from_mesh(mesh, config: dict, *, use_cache: bool = True) -> TrainingShape:
@@ -300,7 +328,7 @@ def run_training(config: dict | None, out_dir: Path, data_root: Path, *, resume:
     state = None
     if resume:
         state = load_checkpoint(out_dir)
-        config = dict(state["config"])
+        config = {**load_config(), **state["config"]}   # keys added after the run was made: their defaults
     elif (out_dir / "checkpoint.pt").exists():
         raise ValueError(f"{out_dir}: run folder already has a checkpoint (use --resume or another --out)")
     if steps is not None:
@@ -314,14 +342,21 @@ def run_training(config: dict | None, out_dir: Path, data_root: Path, *, resume:
     (out_dir / "config.json").write_text(json.dumps(config, indent=2, sort_keys=True) + "\n")
     shapes: dict[str, list[TrainingShape]] = {}
     all_paths = [(name, path) for name, paths in files.items() for path in paths]
-    for name, path in tqdm(all_paths, desc="operators", unit="mesh", disable=not show_progress):
+    for index, (name, path) in enumerate(tqdm(all_paths, desc="operators", unit="mesh", disable=not show_progress)):
         shapes.setdefault(name, []).append(prepare_shape(path, config))
+        shapes[name].extend(remeshed_copies(path, config, index))
 
     trainer = Trainer(config, shapes, device)
     log_path = out_dir / "losses.jsonl"
     if state is not None:
         trainer.load_state(state)
         _truncate_log(log_path, trainer.step)
+    elif config["init_weights"]:
+        try:
+            trainer.model.load_state_dict(load_bundled_model(config["init_weights"]).model.state_dict())
+        except RuntimeError as error:
+            raise ValueError(f"init_weights {config['init_weights']}: the model does not fit this run's config "
+                             f"({str(error).strip().splitlines()[0]})") from None
     total_steps = int(config["steps"])
     window: dict[str, list[float]] = {}
     window_start = time.perf_counter()

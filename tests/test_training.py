@@ -233,6 +233,38 @@ def test_resume_reproduces_an_uninterrupted_run_and_export_roundtrip(tiny_data, 
     assert features.shape == (mesh.vertices.shape[0], 16) and features.dtype == np.float32
 
 
+def test_remeshed_copies_join_the_training_shapes(tiny_data, tmp_path):
+    pytest.importorskip("gpytoolbox")
+    from matcher.training import remeshed_copies
+
+    config = load_config(overrides=SMALL + ["augment_remesh=2"])
+    path = tiny_data / "SMAL_r" / "shapes_train" / "capsule.off"
+    copies = remeshed_copies(path, config, shape_index=0)
+    assert [shape.name for shape in copies] == ["capsule~remesh0", "capsule~remesh1"]
+    assert len(copies[0].vertices) != len(copies[1].vertices)          # two different meshings
+    assert all(shape.inputs.shape == (len(shape.vertices), 16) for shape in copies)
+    again = remeshed_copies(path, config, shape_index=0)
+    torch.testing.assert_close(again[0].vertices, copies[0].vertices)  # deterministic in (seed, shape, copy)
+    assert remeshed_copies(path, load_config(overrides=SMALL), shape_index=0) == []
+    with pytest.raises(ValueError, match="augment_remesh"):
+        load_config(overrides=["augment_remesh=-1"])
+
+
+def test_a_run_can_start_from_saved_weights(tiny_data, tmp_path, small_config):
+    torch.manual_seed(7)                                               # not the run's own initialisation (seed 0)
+    saved_model = tmp_path / "start" / "net.pt"
+    save_weights(build_model(small_config), small_config, saved_model)
+    config = load_config(overrides=SMALL + ["datasets.FAUST_r=0", "lr=0", f"init_weights={saved_model}"])
+    run_training(dict(config), tmp_path / "run", tiny_data, steps=1, show_progress=False)
+    trained = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=False)["model"]
+    start = torch.load(saved_model, weights_only=True)
+    for name in start:                                                 # lr 0: the step left the loaded weights
+        torch.testing.assert_close(trained[name], start[name])
+    wider = load_config(overrides=SMALL + ["datasets.FAUST_r=0", "width=24", f"init_weights={saved_model}"])
+    with pytest.raises(ValueError, match="does not fit"):
+        run_training(wider, tmp_path / "wider", tiny_data, steps=1, show_progress=False)
+
+
 def test_train_command_reports_errors(tmp_path, capsys):
     import argparse
 
