@@ -3,7 +3,7 @@
 FAUST_a is sampled unevenly (one part of each body is meshed about 3.6 times coarser than the rest) and
 there is no training split of it, so settings for such meshings cannot be chosen on it without looking
 at the test set. This script makes a stand-in from training shapes only: 20 of FAUST_r's ``tr_reg_000``-
-``079`` (every fourth), each remeshed once by :func:`matcher.remesh.density_varied_remesh` with seeds
+``079`` (every fourth), each remeshed once (coarser in one random region) by :func:`matcher.remesh.density_varied_remesh` with seeds
 that the training augmentation (``augment_remesh``, seeds ``[config seed, shape index, copy]``) does not
 use. Ground truth: template point k goes to the new mesh's vertex nearest (in space) to the original's
 ``.vts`` vertex (the new vertices lie on the original surface).
@@ -48,9 +48,7 @@ def main(argv=None) -> int:
         source = args.data / "FAUST_r" / f"{name}.off"
         mesh = load_mesh(source)
         vertices, faces = mesh.input_vertices, mesh.input_faces
-        rng = np.random.default_rng([SEED, index])
-        target = int(rng.uniform(1.0, 1.3) * len(vertices))
-        new_vertices, new_faces = density_varied_remesh(vertices, faces, rng, target_vertices=target)
+        new_vertices, new_faces = density_varied_remesh(vertices, faces, np.random.default_rng([SEED, index]))
         vts = read_vts(args.data / "FAUST_r" / "corres" / f"{name}.vts", n_vertices=len(vertices))
         _, nearest = cKDTree(new_vertices).query(vertices[vts])
         trimesh.Trimesh(new_vertices, new_faces, process=False).export(shape_dir / f"{name}.off")

@@ -108,9 +108,6 @@ def validate_config(config: dict) -> None:
     LossSettings.from_config(config)   # checks the loss names
     if int(config["augment_remesh"]) < 0:
         raise ValueError("config augment_remesh (remeshed copies per training shape) must be >= 0")
-    low, high = config["augment_remesh_vertices"]
-    if not 0 < float(low) <= float(high):
-        raise ValueError("config augment_remesh_vertices must be [low, high] with 0 < low <= high")
 
 
 # ------------------------------------------------------------------------------------------ data
@@ -161,10 +158,9 @@ def prepare_shape(path: Path, config: dict) -> TrainingShape:
 
 
 def remeshed_copies(path: Path, config: dict, shape_index: int) -> list[TrainingShape]:
-    """``config['augment_remesh']`` unevenly sampled remeshings of the mesh file ``path``
-    (:func:`matcher.remesh.density_varied_remesh`, about ``augment_remesh_vertices`` times the file's
-    vertex count), named ``<name>~remesh<i>``. Deterministic in ``(seed, shape_index, i)``; their operators
-    go through the disk cache like the originals'."""
+    """``config['augment_remesh']`` remeshings of the mesh file ``path``, each coarser in one random region
+    (:func:`matcher.remesh.density_varied_remesh`), named ``<name>~remesh<i>``. Deterministic in
+    ``(seed, shape_index, i)``; their operators go through the disk cache like the originals'."""
     from matcher.mesh import load_mesh, mesh_from_arrays
     from matcher.remesh import density_varied_remesh
 
@@ -172,12 +168,10 @@ def remeshed_copies(path: Path, config: dict, shape_index: int) -> list[Training
     if copies == 0:
         return []
     mesh = load_mesh(path)
-    low, high = config["augment_remesh_vertices"]
     shapes = []
     for copy in range(copies):
         rng = np.random.default_rng([int(config["seed"]), shape_index, copy])
-        target = int(rng.uniform(float(low), float(high)) * mesh.n_vertices)
-        vertices, faces = density_varied_remesh(mesh.vertices, mesh.faces, rng, target_vertices=target)
+        vertices, faces = density_varied_remesh(mesh.vertices, mesh.faces, rng)
         shapes.append(shape_from_mesh(mesh_from_arrays(vertices, faces, name=f"{mesh.name}~remesh{copy}"), config))
     return shapes
 

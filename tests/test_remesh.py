@@ -1,12 +1,13 @@
-"""Unevenly sampled remeshing (matcher.remesh) and its use as a training augmentation."""
+"""Remeshing with a coarser region (matcher.remesh), the training augmentation's meshes."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from matcher.remesh import _subdivide_faces, density_varied_remesh
+from matcher.remesh import density_varied_remesh
 
 trimesh = pytest.importorskip("trimesh")
+pytest.importorskip("gpytoolbox")
 
 
 def _edge_use_counts(faces: np.ndarray) -> np.ndarray:
@@ -14,41 +15,23 @@ def _edge_use_counts(faces: np.ndarray) -> np.ndarray:
     return np.unique(edges, axis=0, return_counts=True)[1]
 
 
-def test_partial_subdivision_has_no_t_junctions_and_keeps_area_and_orientation():
-    sphere = trimesh.creation.icosphere(subdivisions=1)
+def test_one_region_is_remeshed_coarser_and_the_rest_kept():
+    sphere = trimesh.creation.icosphere(subdivisions=4)          # 2562 vertices, radius 1, even sampling
     vertices, faces = np.asarray(sphere.vertices), np.asarray(sphere.faces)
-    refine = vertices[faces].mean(axis=1)[:, 0] > 0.2          # about a third of the faces
-    new_vertices, new_faces = _subdivide_faces(vertices, faces, refine)
+    new_vertices, new_faces = density_varied_remesh(vertices, faces, np.random.default_rng(3),
+                                                    coarse_fraction=(0.4, 0.4), coarse_edge_factor=(2.0, 2.0))
     result = trimesh.Trimesh(new_vertices, new_faces, process=False)
-    assert (_edge_use_counts(new_faces) == 2).all()              # closed, every edge shared by exactly two faces
-    assert result.is_winding_consistent and result.volume > 0
-    assert np.isclose(result.area, sphere.area)                   # midpoints lie on the flat triangles
-    assert np.allclose(new_vertices[: len(vertices)], vertices)   # old vertices first, unchanged
-    # a refined face becomes 4 triangles; its unrefined neighbours 2 or 3; the others stay
-    assert len(new_faces) > len(faces) + 3 * refine.sum()
-
-
-def test_one_refined_triangle_becomes_four_similar_triangles():
-    vertices = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
-    new_vertices, new_faces = _subdivide_faces(vertices, np.array([[0, 1, 2]]), np.array([True]))
-    assert new_vertices.shape == (6, 3) and new_faces.shape == (4, 3)
-    normals = np.cross(new_vertices[new_faces[:, 1]] - new_vertices[new_faces[:, 0]],
-                       new_vertices[new_faces[:, 2]] - new_vertices[new_faces[:, 0]])
-    np.testing.assert_allclose(normals, [[0, 0, 0.25]] * 4)       # same orientation, a quarter of the area each
-
-
-def test_density_varied_remesh_samples_one_region_coarser():
-    pytest.importorskip("gpytoolbox")
-    sphere = trimesh.creation.icosphere(subdivisions=4)          # 2562 vertices, radius 1
-    vertices, faces = np.asarray(sphere.vertices), np.asarray(sphere.faces)
-    new_vertices, new_faces = density_varied_remesh(vertices, faces, np.random.default_rng(3), target_vertices=2000,
-                                                    coarse_fraction=(0.3, 0.3))
-    result = trimesh.Trimesh(new_vertices, new_faces, process=False)
-    assert 1500 < len(new_vertices) < 2500
     assert (_edge_use_counts(new_faces) == 2).all() and result.is_winding_consistent and result.volume > 0
+    assert result.euler_number == 2
     np.testing.assert_allclose(np.linalg.norm(new_vertices, axis=1), 1.0, atol=0.01)   # on the input surface
+    # 60 % of the vertices are kept where they were; the other 40 % of the surface gets ~1/4 as many
+    kept = (np.linalg.norm(new_vertices[:, None, :] - vertices[None, :, :], axis=2) < 1e-9).any(axis=1)
+    assert 0.55 * len(vertices) < kept.sum() <= 0.62 * len(vertices)
+    assert 0.6 * len(vertices) < len(new_vertices) < 0.8 * len(vertices)
     areas = result.area_faces
-    assert np.percentile(areas, 95) / np.percentile(areas, 5) > 3.0   # two densities, about 4x apart
-    again, _ = density_varied_remesh(vertices, faces, np.random.default_rng(3), target_vertices=2000,
-                                     coarse_fraction=(0.3, 0.3))
-    np.testing.assert_array_equal(again, new_vertices)                 # deterministic in the generator
+    assert 2.5 < np.percentile(areas, 90) / np.percentile(areas, 10) < 8     # two sampling densities
+    again, _ = density_varied_remesh(vertices, faces, np.random.default_rng(3),
+                                     coarse_fraction=(0.4, 0.4), coarse_edge_factor=(2.0, 2.0))
+    np.testing.assert_array_equal(again, new_vertices)                         # deterministic in the generator
+    other, _ = density_varied_remesh(vertices, faces, np.random.default_rng(4))
+    assert len(other) != len(new_vertices)                                     # another region, another factor
