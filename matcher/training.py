@@ -7,6 +7,9 @@ losses of :mod:`matcher.fmap_torch` (no ground truth is used).
 Training data (and nothing else, so the benchmarks stay unseen): ``SMAL_r/shapes_train/*.off`` and
 ``FAUST_r/tr_reg_000.off`` ... ``tr_reg_079.off`` under ``--data``. Operators come from
 :func:`matcher.operators.compute_operators` (disk-cached) and stay in memory as torch tensors.
+``augment_remesh`` N > 0 adds N remeshings of every training shape, each coarser in one random region
+(:mod:`matcher.remesh`, like FAUST_a's meshing), to the pool pairs are drawn from. ``init_weights``
+(a weights file, as written by ``--export``) starts the run from that model instead of a random one.
 
 A run folder ``--out`` holds ``config.json``, ``checkpoint.pt`` (model, optimiser, scheduler, step;
 written every ``checkpoint_every`` steps and at the end) and ``losses.jsonl`` (one line per
