@@ -304,3 +304,35 @@ def test_cli_passes_match_options(tiny_tosca, tmp_path, monkeypatch):
     assert args.func(args) == 0
     assert seen == [{"features": "descriptors", "refine": False, "recovery": "c", "adapt_steps": 3}]
     assert (out / "per_pair.csv").is_file()
+
+
+def test_density_tuning_set_is_written_from_training_shapes(tmp_path):
+    """benchmarks/make_density_tuning_set.py: 20 remeshed FAUST_r training shapes whose ground truth points
+    lie where the original shapes' do."""
+    pytest.importorskip("gpytoolbox")
+    if not (DATA_ROOT / "FAUST_r").is_dir():
+        pytest.skip("benchmark data not available")
+    import importlib.util
+
+    from matcher.correspondence_io import read_vts
+    from matcher.mesh import load_mesh
+
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "make_density_tuning_set.py"
+    module_spec = importlib.util.spec_from_file_location("make_density_tuning_set", script)
+    module = importlib.util.module_from_spec(module_spec)
+    module_spec.loader.exec_module(module)
+    assert module.main(["--data", str(DATA_ROOT), "--out", str(tmp_path)]) == 0
+    spec = get_dataset("FAUST_r_train_remeshed")
+    pairs = spec.test_pairs(tmp_path)
+    assert len(pairs) == 20 * 19 and {shape for pair in pairs for shape in pair} == set(module.SHAPES)
+    for name in ("tr_reg_000", "tr_reg_076"):
+        original = load_mesh(DATA_ROOT / "FAUST_r" / f"{name}.off")
+        remeshed = load_mesh(spec.shape_path(tmp_path, name))
+        assert remeshed.n_input_vertices < original.n_input_vertices          # coarser in one region
+        vts = read_vts(spec.vts_path(tmp_path, name), n_vertices=remeshed.n_input_vertices)
+        original_vts = read_vts(DATA_ROOT / "FAUST_r" / "corres" / f"{name}.vts")
+        offsets = np.linalg.norm(remeshed.input_vertices[vts] - original.input_vertices[original_vts], axis=1)
+        edge = np.sqrt(surface_area(original.input_vertices, original.input_faces) / original.n_input_vertices)
+        # exact where the input's vertices were kept; within about a coarse edge elsewhere (thin parts such as
+        # fingers lose some detail in the coarse region)
+        assert np.median(offsets) < 0.01 * edge and np.percentile(offsets, 95) < 2 * edge and offsets.max() < 6 * edge
