@@ -37,6 +37,7 @@ from matcher.fmap_torch import LossSettings, unsupervised_losses
 from matcher.learned import (DEFAULT_WEIGHTS, WeightsUnavailable, build_model, input_features, load_bundled_model,
                              save_weights)
 from matcher.network import OperatorTensors
+from matcher.remesh import RemeshUnavailable
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "default.json"
 MAX_EXPORT_BYTES = 20 * 1024 * 1024
@@ -437,7 +438,7 @@ def train_command(args: argparse.Namespace) -> int:
         if args.export:
             path = export_weights(args.out, args.export_path)
             print(f"exported weights to {path}")
-    except (ValueError, OSError, FloatingPointError, WeightsUnavailable) as error:
+    except (ValueError, OSError, FloatingPointError, WeightsUnavailable, RemeshUnavailable) as error:
         print(f"train: error: {error}", file=sys.stderr)
         return 2
     return 0

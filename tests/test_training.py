@@ -250,6 +250,22 @@ def test_remeshed_copies_join_the_training_shapes(tiny_data, tmp_path):
         load_config(overrides=["augment_remesh=-1"])
 
 
+def test_train_command_reports_missing_gpytoolbox_in_one_line(tiny_data, tmp_path, capsys, monkeypatch):
+    import argparse
+    import sys
+
+    from matcher.training import register_cli
+
+    monkeypatch.setitem(sys.modules, "gpytoolbox", None)               # import gpytoolbox now fails
+    parser = argparse.ArgumentParser()
+    register_cli(parser.add_subparsers())
+    args = parser.parse_args(["train", "--data", str(tiny_data), "--out", str(tmp_path / "run"), "--steps", "1",
+                              "--no-progress", "--set", "datasets.FAUST_r=0", "--set", "augment_remesh=1"]
+                             + [item for override in SMALL for item in ("--set", override)])
+    assert train_command(args) == 2
+    assert "remeshing needs gpytoolbox" in capsys.readouterr().err
+
+
 def test_a_run_can_start_from_saved_weights(tiny_data, tmp_path, small_config):
     torch.manual_seed(7)                                               # not the run's own initialisation (seed 0)
     saved_model = tmp_path / "start" / "net.pt"
