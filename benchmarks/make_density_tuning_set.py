@@ -39,17 +39,17 @@ def main(argv=None) -> int:
     parser.add_argument("--data", type=Path, default=Path("../shared/data"), help="benchmark data folder")
     parser.add_argument("--out", type=Path, required=True, help="data root to write (outside the repository)")
     args = parser.parse_args(argv)
+    originals = get_dataset("FAUST_r_train")
     spec = get_dataset("FAUST_r_train_remeshed")
     shape_dir = spec.folder(args.out) / spec.shape_folder
     corres_dir = spec.folder(args.out) / "corres"
     shape_dir.mkdir(parents=True, exist_ok=True)
     corres_dir.mkdir(parents=True, exist_ok=True)
     for index, name in enumerate(SHAPES):
-        source = args.data / "FAUST_r" / f"{name}.off"
-        mesh = load_mesh(source)
+        mesh = load_mesh(originals.shape_path(args.data, name))
         vertices, faces = mesh.input_vertices, mesh.input_faces
         new_vertices, new_faces = density_varied_remesh(vertices, faces, np.random.default_rng([SEED, index]))
-        vts = read_vts(args.data / "FAUST_r" / "corres" / f"{name}.vts", n_vertices=len(vertices))
+        vts = read_vts(originals.vts_path(args.data, name), n_vertices=len(vertices))
         _, nearest = cKDTree(new_vertices).query(vertices[vts])
         trimesh.Trimesh(new_vertices, new_faces, process=False).export(shape_dir / f"{name}.off")
         (corres_dir / f"{name}.vts").write_text("".join(f"{i + 1}\n" for i in nearest))

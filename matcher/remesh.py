@@ -23,6 +23,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from matcher.operators import unique_edges
+
 
 class RemeshUnavailable(RuntimeError):
     """gpytoolbox, which the remeshing needs, is not installed."""
@@ -56,7 +58,7 @@ def density_varied_remesh(
     direction /= np.linalg.norm(direction)
     height = vertices @ direction
     fixed = np.flatnonzero(height < np.quantile(height, 1.0 - share)).astype(np.int32)
-    edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    edges = unique_edges(faces)
     median_edge = float(np.median(np.linalg.norm(vertices[edges[:, 0]] - vertices[edges[:, 1]], axis=1)))
     new_vertices, new_faces = gpytoolbox.remesh_botsch(vertices, faces, 10, factor * median_edge, True,
                                                        feature=fixed)

@@ -37,7 +37,7 @@ from matcher.fmap_torch import LossSettings, unsupervised_losses
 from matcher.learned import (DEFAULT_WEIGHTS, WeightsUnavailable, build_model, input_features, load_bundled_model,
                              save_weights)
 from matcher.network import OperatorTensors
-from matcher.remesh import RemeshUnavailable
+from matcher.remesh import RemeshUnavailable, density_varied_remesh
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "default.json"
 MAX_EXPORT_BYTES = 20 * 1024 * 1024
@@ -154,26 +154,14 @@ class TrainingShape:
     vertices: torch.Tensor
 
 
-def prepare_shape(path: Path, config: dict) -> TrainingShape:
-    """Load a mesh file (internal normalisation) and prepare it with :func:`shape_from_mesh`."""
-    from matcher.mesh import load_mesh
-
-    return shape_from_mesh(load_mesh(path), config)
-
-
-def remeshed_copies(path: Path, config: dict, shape_index: int) -> list[TrainingShape]:
-    """``config['augment_remesh']`` remeshings of the mesh file ``path``, each coarser in one random region
-    (:func:`matcher.remesh.density_varied_remesh`), named ``<name>~remesh<i>``. Deterministic in
+def remeshed_copies(mesh, config: dict, shape_index: int) -> list[TrainingShape]:
+    """``config['augment_remesh']`` remeshings of the :class:`matcher.mesh.Mesh` ``mesh``, each coarser in one
+    random region (:func:`matcher.remesh.density_varied_remesh`), named ``<name>~remesh<i>``. Deterministic in
     ``(seed, shape_index, i)``; their operators go through the disk cache like the originals'."""
-    from matcher.mesh import load_mesh, mesh_from_arrays
-    from matcher.remesh import density_varied_remesh
+    from matcher.mesh import mesh_from_arrays
 
-    copies = int(config["augment_remesh"])
-    if copies == 0:
-        return []
-    mesh = load_mesh(path)
     shapes = []
-    for copy in range(copies):
+    for copy in range(int(config["augment_remesh"])):
         rng = np.random.default_rng([int(config["seed"]), shape_index, copy])
         vertices, faces = density_varied_remesh(mesh.vertices, mesh.faces, rng)
         shapes.append(shape_from_mesh(mesh_from_arrays(vertices, faces, name=f"{mesh.name}~remesh{copy}"), config))
@@ -322,6 +310,8 @@ def run_training(config: dict | None, out_dir: Path, data_root: Path, *, resume:
     reached. ``resume`` continues from the run's checkpoint with its stored config (``config`` unused)."""
     from tqdm import tqdm
 
+    from matcher.mesh import load_mesh
+
     out_dir = Path(out_dir)
     state = None
     if resume:
@@ -341,8 +331,9 @@ def run_training(config: dict | None, out_dir: Path, data_root: Path, *, resume:
     shapes: dict[str, list[TrainingShape]] = {}
     all_paths = [(name, path) for name, paths in files.items() for path in paths]
     for index, (name, path) in enumerate(tqdm(all_paths, desc="operators", unit="mesh", disable=not show_progress)):
-        shapes.setdefault(name, []).append(prepare_shape(path, config))
-        shapes[name].extend(remeshed_copies(path, config, index))
+        mesh = load_mesh(path)
+        shapes.setdefault(name, []).append(shape_from_mesh(mesh, config))
+        shapes[name].extend(remeshed_copies(mesh, config, index))
 
     trainer = Trainer(config, shapes, device)
     log_path = out_dir / "losses.jsonl"

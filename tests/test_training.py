@@ -238,14 +238,16 @@ def test_remeshed_copies_join_the_training_shapes(tiny_data, tmp_path):
     from matcher.training import remeshed_copies
 
     config = load_config(overrides=SMALL + ["augment_remesh=2"])
-    path = tiny_data / "SMAL_r" / "shapes_train" / "capsule.off"
-    copies = remeshed_copies(path, config, shape_index=0)
+    from matcher.mesh import load_mesh
+
+    mesh = load_mesh(tiny_data / "SMAL_r" / "shapes_train" / "capsule.off")
+    copies = remeshed_copies(mesh, config, shape_index=0)
     assert [shape.name for shape in copies] == ["capsule~remesh0", "capsule~remesh1"]
     assert len(copies[0].vertices) != len(copies[1].vertices)          # two different meshings
     assert all(shape.inputs.shape == (len(shape.vertices), 16) for shape in copies)
-    again = remeshed_copies(path, config, shape_index=0)
+    again = remeshed_copies(mesh, config, shape_index=0)
     torch.testing.assert_close(again[0].vertices, copies[0].vertices)  # deterministic in (seed, shape, copy)
-    assert remeshed_copies(path, load_config(overrides=SMALL), shape_index=0) == []
+    assert remeshed_copies(mesh, load_config(overrides=SMALL), shape_index=0) == []
     with pytest.raises(ValueError, match="augment_remesh"):
         load_config(overrides=["augment_remesh=-1"])
 
