@@ -151,6 +151,9 @@ class MatchOptions:
         set of all-vertex iterations (0.35-0.65 s per 5k pair). Without the final comparison (session 9) fusion broke
         a few SCAPE_a pairs (errors ~3 -> ~15); with it, test sets FAUST_r 1.84 -> 1.76, SCAPE_a 2.47 -> 2.40,
         TOSCA_r 3.07 -> 2.97, FAUST_a 2.29 -> 2.25, SMAL_r 3.61 -> 3.61 (README, Accuracy).
+    all_vertex_iterations: how many of ZoomOut's all-vertex iterations finish the maps
+        (:func:`matcher.pointmap.refine_on_all_vertices`, ~0.1 s each per 5k pair); None: ALL_VERTEX_ITERATIONS (3),
+        or 1 when a mesh has more than LARGE_MESH_VERTICES vertices.
     weights: path of a DiffusionNet weights file (``train ... --export --export-path P`` writes one, with its
         ``.json`` config and ``.sha256`` beside it) to use instead of the bundled weights. Unlike the bundled
         weights, an explicitly named file that cannot be loaded is an error (``WeightsUnavailable``), not a
@@ -171,6 +174,7 @@ class MatchOptions:
     compare_c_only: bool = False
     wks_check: bool = True
     fuse: bool = True
+    all_vertex_iterations: int | None = None
     weights: str | None = None
 
     def __post_init__(self):
@@ -182,6 +186,8 @@ class MatchOptions:
             raise ValueError(f"adapt_steps must be >= 0, not {self.adapt_steps}")
         if not (2 <= self.k and 2 <= self.k_conn and all(size is None or 2 <= size for size in (self.k_init, self.refine_k))):
             raise ValueError("need k, k_init, k_conn and refine_k >= 2")
+        if self.all_vertex_iterations is not None and self.all_vertex_iterations < 0:
+            raise ValueError(f"all_vertex_iterations must be >= 0, not {self.all_vertex_iterations}")
         if self.feature_weight is not None and not self.feature_weight >= 0:
             raise ValueError(f"feature_weight must be >= 0, not {self.feature_weight}")
         if self.k_init is not None and self.k_init > self.k:
@@ -518,7 +524,7 @@ def _maps_for_settings(
         best = _more_consistent(best, candidate)
     if compare:
         best.c_only_ST = refine(bounds[-2], bounds[-1], {}, best.options.feature_weight,
-                                full_iterations=_all_vertex_iterations(pair) if finish else 0)[1]
+                                full_iterations=_all_vertex_iterations(pair, opts) if finish else 0)[1]
     if finish:
         best = _finished(best, pair, should_stop)
     _add_time(timings, "refinement", started)
@@ -597,8 +603,11 @@ def _more_consistent(kept: _Maps | None, candidate: _Maps) -> _Maps:
     return dataclasses.replace(winner, rivals=winner.rivals + ((loser.p2p_ST, loser.p2p_TS),) + loser.rivals)
 
 
-def _all_vertex_iterations(pair) -> int:
-    """ALL_VERTEX_ITERATIONS, or 1 when a mesh has more than LARGE_MESH_VERTICES vertices."""
+def _all_vertex_iterations(pair, opts: MatchOptions) -> int:
+    """``opts.all_vertex_iterations``; when None, ALL_VERTEX_ITERATIONS, or 1 when a mesh has more than
+    LARGE_MESH_VERTICES vertices."""
+    if opts.all_vertex_iterations is not None:
+        return opts.all_vertex_iterations
     large = max(pair.ops_source.n_vertices, pair.ops_target.n_vertices) > LARGE_MESH_VERTICES
     return 1 if large else ALL_VERTEX_ITERATIONS
 
@@ -610,7 +619,7 @@ def _finished(maps, pair, should_stop) -> _Maps:
         return maps
     p2p_TS, p2p_ST, C_ST = pointmap.refine_on_all_vertices(
         maps.p2p_TS, maps.p2p_ST, maps.C, pair.ops_source, pair.ops_target, cells_source=pair.cells_source,
-        cells_target=pair.cells_target, iterations=_all_vertex_iterations(pair), features=maps.features,
+        cells_target=pair.cells_target, iterations=_all_vertex_iterations(pair, maps.options), features=maps.features,
         feature_weight=maps.options.feature_weight, commutativity_weight=maps.commutativity_weight,
         should_stop=should_stop,
     )
