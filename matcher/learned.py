@@ -8,7 +8,9 @@ Public API (used by :mod:`matcher.pipeline`)::
         message) when a file is missing, a checksum differs or the weights do not fit the config.
     FeatureExtractor.features(vertices (n, 3), ops: SpectralOperators) -> np.ndarray (n, d) float32
         ``vertices`` are the mesh's internal (centred, unit-area) coordinates; only XYZ-input models
-        use them. Input descriptors (WKS by default, HKS or XYZ) follow the config.
+        use them. Input descriptors (WKS by default, HKS or XYZ) follow the config. Features of weights
+        loaded by load_bundled_model are disk-cached per mesh (matcher.cache, namespace "features", keyed by
+        the operators' cache key and the weights' checksums).
     adapt(extractor, vertices_S, ops_S, vertices_T, ops_T, *, steps, lr=None, progress=None,
           should_stop=None) -> (features_S (n_S, d), features_T (n_T, d)) float32
         Test-time adaptation: ``steps`` Adam steps of the unsupervised training losses on this pair
@@ -28,7 +30,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import torch
 
-from matcher import descriptors
+from matcher import cache, descriptors
 from matcher.fmap_torch import LossSettings, unsupervised_losses
 from matcher.network import DiffusionNet, OperatorTensors
 from matcher.progress import ProgressCallback, StopCallback, check_cancelled
@@ -39,6 +41,7 @@ if TYPE_CHECKING:
 DEFAULT_WEIGHTS = Path(__file__).resolve().parents[1] / "resources" / "weights" / "diffusionnet_default.pt"
 INPUT_KINDS = ("wks", "hks", "xyz")
 DEFAULT_ADAPT_LR = 1e-4
+FEATURES_CACHE_VERSION = 1
 
 
 class WeightsUnavailable(ValueError):
@@ -92,13 +95,17 @@ def input_features(config: dict, vertices: np.ndarray | None, ops: "SpectralOper
 class FeatureExtractor:
     """A trained DiffusionNet with its config: per-vertex features for any mesh.
 
-    Attributes: ``model`` (DiffusionNet, eval mode), ``config`` (dict), ``device`` (torch.device).
+    Attributes: ``model`` (DiffusionNet, eval mode), ``config`` (dict), ``device`` (torch.device),
+    ``weights_digest``: the SHA-256 checksums of the weights and config files it was loaded from
+    (:func:`load_bundled_model`), or None for a model built in memory; only then are its features disk-cached.
     """
 
-    def __init__(self, model: DiffusionNet, config: dict, device: torch.device | str = "cpu"):
+    def __init__(self, model: DiffusionNet, config: dict, device: torch.device | str = "cpu", *,
+                 weights_digest: str | None = None):
         self.device = torch.device(device)
         self.model = model.to(self.device).eval()
         self.config = config
+        self.weights_digest = weights_digest
 
     @property
     def k_diffusion(self) -> int:
@@ -109,17 +116,47 @@ class FeatureExtractor:
 
         Warns (RuntimeWarning) when the mesh has fewer eigenpairs than the network was trained with.
         """
-        if ops.evecs.shape[1] < self.k_diffusion:
-            warnings.warn(f"learned features use {ops.evecs.shape[1]} eigenpairs but the network was trained "
-                          f"with {self.k_diffusion}; features may be degraded", RuntimeWarning, stacklevel=3)
+        self._check_eigenpairs(ops)
         tensors = OperatorTensors.from_operators(ops, k_diffusion=self.k_diffusion).to(self.device)
         inputs = torch.from_numpy(input_features(self.config, vertices, ops)).to(self.device)
         return tensors, inputs
 
     def features(self, vertices: np.ndarray | None, ops: "SpectralOperators") -> np.ndarray:
-        """Learned features ``(n, d)`` float32 of the mesh with internal ``vertices`` ``(n, 3)`` and ``ops``."""
+        """Learned features ``(n, d)`` float32 of the mesh with internal ``vertices`` ``(n, 3)`` and ``ops``.
+
+        From the disk cache when this extractor's weights came from files and ``ops`` from the operator cache
+        (``ops.cache_key``): the entry is keyed by both, so other weights or another mesh never hit it. The cached
+        array is the one computed, bit for bit."""
+        key = self._features_key(vertices, ops)
+        if key is not None:
+            stored = cache.load("features", key)
+            if stored is not None and _fits(stored.get("features"), ops.n_vertices, int(self.config["out_channels"])):
+                self._check_eigenpairs(ops)
+                return stored["features"]
         tensors, inputs = self.prepare(vertices, ops)
-        return _evaluate(self.model, tensors, inputs)
+        result = _evaluate(self.model, tensors, inputs)
+        if key is not None:
+            cache.store("features", key, {"features": result})
+        return result
+
+    def _features_key(self, vertices: np.ndarray | None, ops: "SpectralOperators") -> str | None:
+        """The feature cache key of a mesh, or None when the weights or the operators have no key of their own."""
+        if self.weights_digest is None or ops.cache_key is None:
+            return None
+        # XYZ input reads the vertices themselves (the operators' key covers the mesh they were computed on)
+        arrays = (np.asarray(vertices, dtype=np.float64),) if self.config["input"] == "xyz" else ()
+        return cache.content_key(*arrays, operators=ops.cache_key, weights=self.weights_digest,
+                                 device=self.device.type, version=FEATURES_CACHE_VERSION)
+
+    def _check_eigenpairs(self, ops: "SpectralOperators") -> None:
+        if ops.evecs.shape[1] < self.k_diffusion:
+            warnings.warn(f"learned features use {ops.evecs.shape[1]} eigenpairs but the network was trained "
+                          f"with {self.k_diffusion}; features may be degraded", RuntimeWarning, stacklevel=4)
+
+
+def _fits(features: np.ndarray | None, n_vertices: int, channels: int) -> bool:
+    """Whether a cached feature array is float32 (n_vertices, channels)."""
+    return features is not None and features.dtype == np.float32 and features.shape == (n_vertices, channels)
 
 
 def _evaluate(model: DiffusionNet, tensors: OperatorTensors, inputs: torch.Tensor) -> np.ndarray:
@@ -163,7 +200,8 @@ def load_bundled_model(path: Path | str = DEFAULT_WEIGHTS, device: torch.device 
     except (ValueError, KeyError, TypeError, RuntimeError, OSError) as error:
         first_line = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
         raise WeightsUnavailable(f"{path}: weights do not fit their config ({first_line})") from None
-    return FeatureExtractor(model, config, device)
+    return FeatureExtractor(model, config, device,
+                            weights_digest=f"{expected[path.name]}:{expected[config_path.name]}")
 
 
 def _read_checksums(checksum_path: Path) -> dict[str, str]:

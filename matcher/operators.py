@@ -17,6 +17,7 @@ normalised to unit total area, so eigenvalues are comparable between meshes.
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -51,6 +52,9 @@ class SpectralOperators:
     conn_evals: np.ndarray  # (kc,) float64
     conn_evecs: np.ndarray  # (n, kc) complex128
     robust: bool = False
+    # the disk-cache key of these operators (a digest of the mesh and the parameters) when compute_operators made
+    # them, else None; per-mesh results derived from them (learned features) are cached under keys built from it
+    cache_key: str | None = None
 
     @property
     def n_vertices(self) -> int:
@@ -105,19 +109,21 @@ def compute_operators(
     """All operators of the mesh ``vertices`` (n, 3), ``faces`` (m, 3), from the disk cache when possible.
 
     ``k`` and ``k_conn`` are clipped to ``n - 2``. ``robust`` selects the tufted Laplacian (non-manifold meshes).
+    With ``use_cache`` the result carries its cache key (``cache_key``), else None.
     """
     vertices, faces, k, k_conn, key = _cache_entry(vertices, faces, k, k_conn, robust)
     if use_cache:
         stored = cache.load("operators", key)
         if stored is not None:
             try:
-                return _from_arrays(stored)
+                return dataclasses.replace(_from_arrays(stored), cache_key=key)
             except (KeyError, ValueError):
                 pass
     operators = _compute(vertices, faces, k, k_conn, robust)
-    if use_cache:
-        cache.store("operators", key, _to_arrays(operators))
-    return operators
+    if not use_cache:
+        return operators
+    cache.store("operators", key, _to_arrays(operators))
+    return dataclasses.replace(operators, cache_key=key)
 
 
 def operators_cached(vertices: np.ndarray, faces: np.ndarray, *, k: int = DEFAULT_K, k_conn: int = DEFAULT_K_CONN,
@@ -368,9 +374,12 @@ def connection_laplacian(vertices, edges, frames, stiffness) -> sp.csr_matrix:
 _SPARSE = ("stiffness", "grad_x", "grad_y")
 
 
+_NOT_STORED = ("cache_key",)
+
+
 def _to_arrays(operators: SpectralOperators) -> dict[str, np.ndarray]:
     arrays = {}
-    for field in fields(SpectralOperators):
+    for field in _stored_fields():
         value = getattr(operators, field.name)
         if field.name in _SPARSE:
             arrays[f"{field.name}.data"] = value.data
@@ -384,7 +393,7 @@ def _to_arrays(operators: SpectralOperators) -> dict[str, np.ndarray]:
 def _from_arrays(arrays: dict[str, np.ndarray]) -> SpectralOperators:
     n = arrays["mass"].shape[0]
     values = {}
-    for field in fields(SpectralOperators):
+    for field in _stored_fields():
         if field.name in _SPARSE:
             values[field.name] = sp.csr_matrix(
                 (arrays[f"{field.name}.data"], arrays[f"{field.name}.indices"], arrays[f"{field.name}.indptr"]),
@@ -395,3 +404,8 @@ def _from_arrays(arrays: dict[str, np.ndarray]) -> SpectralOperators:
         else:
             values[field.name] = arrays[field.name]
     return SpectralOperators(**values)
+
+
+def _stored_fields():
+    """The fields of SpectralOperators that a cache entry holds (all but ``cache_key``, which names the entry)."""
+    return [field for field in fields(SpectralOperators) if field.name not in _NOT_STORED]

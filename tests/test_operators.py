@@ -225,6 +225,15 @@ def test_second_call_loads_from_cache(private_cache, monkeypatch):
     assert_same_operators(first, second)
 
 
+def test_operators_carry_their_cache_key(private_cache):
+    vertices, faces = jittered_blob()
+    computed = compute_operators(vertices, faces, k=12, k_conn=6)
+    loaded = compute_operators(vertices, faces, k=12, k_conn=6)
+    assert computed.cache_key is not None and loaded.cache_key == computed.cache_key
+    assert compute_operators(vertices, faces, k=14, k_conn=6).cache_key != computed.cache_key
+    assert compute_operators(vertices, faces, k=12, k_conn=6, use_cache=False).cache_key is None
+
+
 def test_different_mesh_or_parameters_give_different_entries(private_cache):
     vertices, faces = jittered_blob()
     compute_operators(vertices, faces, k=12, k_conn=6)

@@ -328,6 +328,43 @@ def test_weights_roundtrip_and_checksum_mismatch(saved_model):
         load_bundled_model(saved_model)
 
 
+def test_features_of_saved_weights_are_disk_cached_per_mesh_and_weights(saved_model, small_config, tmp_path,
+                                                                       monkeypatch):
+    from matcher import cache, learned
+    from matcher.operators import compute_operators
+
+    monkeypatch.setenv("CORRVIEW_CACHE", str(tmp_path / "cache"))
+    entries = lambda: sorted((tmp_path / "cache" / f"v{cache.CACHE_VERSION}" / "features").glob("*.npz"))
+    mesh = sphere_pair()[0]
+    ops = compute_operators(mesh.vertices, mesh.faces)
+    assert ops.cache_key is not None
+    extractor = load_bundled_model(saved_model)
+    computed = extractor.features(mesh.vertices, ops)
+    assert len(entries()) == 1
+
+    real_evaluate = learned._evaluate
+    monkeypatch.setattr(learned, "_evaluate", lambda *args: pytest.fail("cached features recomputed"))
+    np.testing.assert_array_equal(load_bundled_model(saved_model).features(mesh.vertices, ops), computed)
+    monkeypatch.setattr(learned, "_evaluate", real_evaluate)
+
+    # other weights: their own entry and their own features
+    torch.manual_seed(1)
+    other_path = tmp_path / "other" / "net.pt"
+    save_weights(build_model(small_config), small_config, other_path)
+    other = load_bundled_model(other_path).features(mesh.vertices, ops)
+    assert len(entries()) == 2 and not np.allclose(other, computed)
+    # a model built in memory, or operators computed without the cache, have no key: nothing is stored
+    learned.FeatureExtractor(build_model(small_config), small_config).features(mesh.vertices, ops)
+    uncached_ops = compute_operators(mesh.vertices, mesh.faces, use_cache=False)
+    assert uncached_ops.cache_key is None
+    extractor.features(mesh.vertices, uncached_ops)
+    assert len(entries()) == 2
+    # an entry of the wrong shape is a miss, recomputed and replaced
+    cache.store("features", extractor._features_key(mesh.vertices, ops), {"features": computed[:10]})
+    np.testing.assert_array_equal(extractor.features(mesh.vertices, ops), computed)
+    assert load_bundled_model(saved_model).features(mesh.vertices, ops).shape == computed.shape
+
+
 def test_config_edit_and_missing_files_are_reported(saved_model):
     config_path = saved_model.with_suffix(".json")
     config_path.write_text(config_path.read_text().replace('"width": 16', '"width": 32'))
