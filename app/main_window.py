@@ -224,12 +224,18 @@ class MainWindow(QtWidgets.QMainWindow):
         self.fuse_box.setChecked(True)
         self.fuse_box.setToolTip("With the WKS cross-check: also fuse the kept map vertex by vertex with the other "
                                  "candidates and keep the fused map when it ends more consistent (about 0.5 s more)")
-        self.wks_check_box.toggled.connect(self.fuse_box.setEnabled)
+        self.fast_box = QtWidgets.QCheckBox("Fast match")
+        self.fast_box.setToolTip("About 2.5x faster: one refinement candidate, no WKS cross-check or fusion, one "
+                                 "all-vertex iteration. As accurate on shapes like the network's training shapes "
+                                 "(humans, quadrupeds), without the safeguards for others")
+        self.wks_check_box.toggled.connect(self._update_option_boxes)
+        self.fast_box.toggled.connect(self._update_option_boxes)
         form.addRow("Features", self.features_box)
         form.addRow("Recovery", self.recovery_box)
         form.addRow("", self.refine_box)
         form.addRow("Adaptation steps", self.adapt_box)
         form.addRow("", self.compare_box)
+        form.addRow("", self.fast_box)
         form.addRow("", self.wks_check_box)
         form.addRow("", self.fuse_box)
         match_button = QtWidgets.QPushButton("Match (Ctrl+M)")
@@ -311,6 +317,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.compare_box.setChecked(_as_bool(self.settings.value("match/compare_c_only", True)))
         self.wks_check_box.setChecked(_as_bool(self.settings.value("match/wks_check", True)))
         self.fuse_box.setChecked(_as_bool(self.settings.value("match/fuse", True)))
+        self.fast_box.setChecked(_as_bool(self.settings.value("match/fast", False)))
         self.adapt_box.setValue(int(self.settings.value("match/adapt_steps", 0)))
         self.geodesic_box.setChecked(_as_bool(self.settings.value("view/geodesic_error", False)))
         self._rebuild_recent_menu()
@@ -321,7 +328,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.settings.setValue("view/linked", self.cameras_linked)
         self.settings.setValue("view/geodesic_error", self.geodesic_box.isChecked())
         options = self.match_options()
-        for key in ("features", "recovery", "refine", "adapt_steps", "compare_c_only", "wks_check", "fuse"):
+        for key in ("features", "recovery", "refine", "adapt_steps", "compare_c_only", "wks_check", "fuse", "fast"):
             self.settings.setValue(f"match/{key}", options[key])
         self.settings.sync()
 
@@ -515,7 +522,8 @@ class MainWindow(QtWidgets.QMainWindow):
     # ================================================================== matching
 
     def match_options(self) -> dict:
-        """Keyword options for matcher.match from the options dock."""
+        """Keyword options for matcher.match from the options dock (with "Fast match" the matcher ignores the
+        cross-check and fusion boxes: ``MatchOptions.fast``)."""
         return {
             "features": self.features_box.currentData(),
             "recovery": self.recovery_box.currentData(),
@@ -524,7 +532,14 @@ class MainWindow(QtWidgets.QMainWindow):
             "compare_c_only": self.compare_box.isChecked() and self.recovery_box.currentData() == "cq",
             "wks_check": self.wks_check_box.isChecked(),
             "fuse": self.fuse_box.isChecked(),
+            "fast": self.fast_box.isChecked(),
         }
+
+    def _update_option_boxes(self, _checked: bool = False) -> None:
+        """The cross-check box is live unless the fast preset is on; the fusion box only with the cross-check."""
+        fast = self.fast_box.isChecked()
+        self.wks_check_box.setEnabled(not fast)
+        self.fuse_box.setEnabled(not fast and self.wks_check_box.isChecked())
 
     @property
     def is_matching(self) -> bool:

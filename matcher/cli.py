@@ -139,6 +139,11 @@ def _add_match_options(parser: argparse.ArgumentParser) -> None:
 def add_matcher_options(parser: argparse.ArgumentParser) -> None:
     """The options of the matcher itself (shared by ``match``, ``batch`` and ``evaluate``); read them back with
     :func:`matcher_options`."""
+    parser.add_argument("--fast", action="store_true",
+                        help="fast preset, ~2.5x faster: one refinement candidate, no WKS check (so no fusion), one "
+                             "all-vertex iteration; as accurate on shapes like the training shapes (humans, "
+                             "quadrupeds), without the safeguards for others (README, Speed and Accuracy); "
+                             "--feature-weight given beside it wins")
     parser.add_argument("--no-refine", dest="refine", action="store_const", const=False, default=None,
                         help="skip the ZoomOut refinement")
     parser.add_argument("--features", choices=("learned", "descriptors"), default=None,
@@ -249,6 +254,7 @@ def matcher_options(args: argparse.Namespace) -> dict:
         "wks_check": args.wks_check,
         "fuse": args.fuse,
         "feature_weight": args.feature_weight,
+        "fast": args.fast or None,
     }
     return {name: value for name, value in options.items() if value is not None}
 

@@ -82,6 +82,14 @@ LEARNED_COMMUTATIVITY = 30.0
 DESCRIPTOR_COMMUTATIVITY = 1000.0
 # meshes above this size get one all-vertex iteration and no WKS check (a WKS match costs ~2 s at 50k vertices)
 LARGE_MESH_VERTICES = 20_000
+# the fast preset (MatchOptions.fast; CLI --fast, the viewer's "Fast match"): one ZoomOut candidate (learned features
+# weighted FAST_FEATURE_WEIGHT in its queries), no WKS check (so no fusion) and FAST_ALL_VERTEX_ITERATIONS all-vertex
+# iteration, ~2.5x faster than the default on a warm 5k pair (README, Speed). Tuning sets (40 pairs each,
+# FAUST_r_train / SMAL_r_train / FAUST_r_train_remeshed): 2.026 / 3.639 / 2.80 against the default's 1.997 / 3.596 /
+# 2.82; with feature weight 0 instead 2.215 / 4.658 / 3.02. It gives up the safeguards for shapes unlike the training
+# shapes (README, Accuracy).
+FAST_FEATURE_WEIGHT = 2.0
+FAST_ALL_VERTEX_ITERATIONS = 1
 WKS_KEPT_NOTE = "kept the WKS-descriptor map"  # how the note starts when the WKS check replaces the learned map
 FLIP_NOTE = "the map may be broken or (partly) mirror-flipped"  # how the note starts when the orientation agreement is below 0
 
@@ -151,6 +159,9 @@ class MatchOptions:
         set of all-vertex iterations (0.35-0.65 s per 5k pair). Without the final comparison (session 9) fusion broke
         a few SCAPE_a pairs (errors ~3 -> ~15); with it, test sets FAUST_r 1.84 -> 1.76, SCAPE_a 2.47 -> 2.40,
         TOSCA_r 3.07 -> 2.97, FAUST_a 2.29 -> 2.25, SMAL_r 3.61 -> 3.61 (README, Accuracy).
+    fast: the fast preset (see FAST_FEATURE_WEIGHT): no WKS check (and so no fusion); ``feature_weight`` and
+        ``all_vertex_iterations`` left at None become FAST_FEATURE_WEIGHT (2) and FAST_ALL_VERTEX_ITERATIONS (1).
+        ~2.5x faster; about as accurate on shapes like the training shapes, without the safeguards for others.
     all_vertex_iterations: how many of ZoomOut's all-vertex iterations finish the maps
         (:func:`matcher.pointmap.refine_on_all_vertices`, ~0.1 s each per 5k pair); None: ALL_VERTEX_ITERATIONS (3),
         or 1 when a mesh has more than LARGE_MESH_VERTICES vertices.
@@ -174,6 +185,7 @@ class MatchOptions:
     compare_c_only: bool = False
     wks_check: bool = True
     fuse: bool = True
+    fast: bool = False
     all_vertex_iterations: int | None = None
     weights: str | None = None
 
@@ -303,7 +315,7 @@ def match(
 
 
 def _match(source, target, progress, should_stop, options) -> Correspondence:
-    opts = MatchOptions.from_kwargs(**options)
+    opts = _with_preset(MatchOptions.from_kwargs(**options))
     report = progress or (lambda stage, fraction: None)
     timings: dict[str, float] = {}
     notes: list[str] = []
@@ -367,6 +379,18 @@ def _match(source, target, progress, should_stop, options) -> Correspondence:
         timings=timings,
         warnings=notes,
         feature_source=feature_source,
+    )
+
+
+def _with_preset(opts: MatchOptions) -> MatchOptions:
+    """``opts`` with the fast preset's settings applied when ``opts.fast`` (see MatchOptions.fast)."""
+    if not opts.fast:
+        return opts
+    return dataclasses.replace(
+        opts, wks_check=False, fuse=False,
+        feature_weight=FAST_FEATURE_WEIGHT if opts.feature_weight is None else opts.feature_weight,
+        all_vertex_iterations=(FAST_ALL_VERTEX_ITERATIONS if opts.all_vertex_iterations is None
+                               else opts.all_vertex_iterations),
     )
 
 

@@ -352,6 +352,42 @@ def test_learned_maps_keep_the_more_consistent_feature_weight(meshes, monkeypatc
     assert match(*meshes, wks_check=False, feature_weight=1.5).options.feature_weight == 1.5
 
 
+def test_fast_preset_is_one_candidate_without_the_wks_check(meshes, monkeypatch):
+    """``fast``: the learned maps of feature weight FAST_FEATURE_WEIGHT alone, without the WKS check, finished by
+    FAST_ALL_VERTEX_ITERATIONS all-vertex iteration: the same maps as those options given one by one; a feature
+    weight or iteration count named beside it wins."""
+    from matcher import pipeline, pointmap
+
+    monkeypatch.setattr(learned, "load_bundled_model", lambda *args, **kwargs: _NoiseExtractor())
+    stages, iterations = [], []
+    real_refine = pointmap.refine_on_all_vertices
+    monkeypatch.setattr(pointmap, "refine_on_all_vertices",
+                        lambda *args, **kwargs: iterations.append(kwargs["iterations"]) or real_refine(*args, **kwargs))
+    fast = match(*meshes, fast=True, progress=lambda stage, fraction: stages.append(stage))
+    assert not any(stage.startswith("WKS check") for stage in stages) and "WKS check" not in fast.timings
+    # (ZoomOut's sampled stage calls it with 0 iterations: the all-vertex ones run once, for the candidate kept)
+    assert [n for n in iterations if n] == [pipeline.FAST_ALL_VERTEX_ITERATIONS]
+    assert (fast.options.fast, fast.options.wks_check, fast.options.fuse) == (True, False, False)
+    assert fast.options.feature_weight == pipeline.FAST_FEATURE_WEIGHT
+    assert fast.options.all_vertex_iterations == pipeline.FAST_ALL_VERTEX_ITERATIONS
+    spelled_out = match(*meshes, wks_check=False, feature_weight=pipeline.FAST_FEATURE_WEIGHT,
+                        all_vertex_iterations=pipeline.FAST_ALL_VERTEX_ITERATIONS)
+    np.testing.assert_array_equal(fast.source_to_target, spelled_out.source_to_target)
+    np.testing.assert_array_equal(fast.target_to_source, spelled_out.target_to_source)
+    iterations.clear()
+    named = match(*meshes, fast=True, feature_weight=0.0, all_vertex_iterations=0)
+    assert (named.options.feature_weight, named.options.all_vertex_iterations) == (0.0, 0)
+    assert not any(iterations)
+
+
+def test_all_vertex_iterations_option(meshes):
+    none, three = (match(*meshes, features="descriptors", all_vertex_iterations=n) for n in (0, 3))
+    assert not np.array_equal(none.source_to_target, three.source_to_target)
+    assert three.inconsistency < none.inconsistency
+    with pytest.raises(ValueError, match="all_vertex_iterations"):
+        match(*meshes, features="descriptors", all_vertex_iterations=-1)
+
+
 @pytest.mark.parametrize("retry_below", [2.0, -2.0])
 def test_wks_orientation_retry_keeps_the_more_consistent_map(meshes, monkeypatch, retry_below):
     """A WKS map whose orientation agreement is below DESCRIPTOR_RETRY_BELOW is made again with stronger orientation

@@ -221,6 +221,14 @@ def test_cameras_link_and_settings_persist(matched_window, settings, torus_files
     window.wks_check_box.setChecked(False)
     assert window.match_options()["wks_check"] is False and window.match_options()["fuse"] is False
     assert not window.fuse_box.isEnabled()  # fusion happens inside the WKS check
+    window.wks_check_box.setChecked(True)
+    window.fast_box.setChecked(True)  # the fast preset has neither (MatchOptions.fast)
+    assert window.match_options()["fast"] is True
+    assert not window.wks_check_box.isEnabled() and not window.fuse_box.isEnabled()
+    window.fast_box.setChecked(False)
+    assert window.wks_check_box.isEnabled() and window.fuse_box.isEnabled()
+    window.wks_check_box.setChecked(False)
+    window.fast_box.setChecked(True)
 
     window.open_mesh(Side.SOURCE, torus_files["source"])
     assert window.recent_files()[0] == ("source", str(torus_files["source"].resolve()))
@@ -233,6 +241,7 @@ def test_cameras_link_and_settings_persist(matched_window, settings, torus_files
     qtbot.addWidget(reopened)
     assert reopened.recent_files()[0][0] == "source" and reopened.features_box.currentData() == "descriptors"
     assert not reopened.wks_check_box.isChecked() and not reopened.fuse_box.isChecked()
+    assert reopened.fast_box.isChecked() and not reopened.wks_check_box.isEnabled()
     reopened.open_recent("source", str(torus_files["source"]))
     assert reopened.state.source is not None
     reopened.close()
