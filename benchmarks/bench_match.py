@@ -6,12 +6,13 @@
 Cases (each one runs in its own child process, so that its peak resident memory, ``ru_maxrss``, is its own; the
 process that computes the target's operators of a large mesh (``matcher.pipeline``) is reported beside it):
   5k   the bundled sample pair resources/samples/creature_a.off (5000 vertices) -> creature_b.off (4800),
-       cold (fresh empty operator cache) then warm (the same cache again, new process).
-       Targets: cold <= 3 s, warm <= 1 s (learned features: cold <= 2 s, warm <= 0.5 s). With ``--adapt N``
-       (learned features only) another warm run adapts the features for N steps and the cost per step is
-       printed (its wall time minus the plain warm run's, divided by N). Learned features also get warm runs
-       without fusion (``fuse=False``) and without the WKS check (``wks_check=False``, so no fusion either), to
-       show what each costs.
+       cold (fresh empty cache) then warm (the same cache again, new process: operators and, for learned
+       features, the features themselves cached). Targets: cold <= 3 s, warm <= 1 s (learned features: cold <=
+       2 s, warm <= 0.5 s). With ``--adapt N`` (learned features only) another warm run adapts the features for
+       N steps and the cost per step is printed (its wall time minus the plain warm run's, divided by N).
+       Learned features also get warm runs without fusion (``fuse=False``) and without the WKS check
+       (``wks_check=False``, so no fusion either), to show what each costs, the fast preset (``fast=True``) cold
+       and warm, and warm runs with the feature cache entries removed (operators cached only).
   50k  a procedural creature pair of 50000 -> 48000 vertices (matcher.synthetic.make_creature_pair, written to
        .off files first; generating it is not timed), cold. Targets: <= 30 s and <= 4 GB.
 Times are those of ``match()`` (file loading included, Python and library imports excluded). Learned features
@@ -21,6 +22,7 @@ fall back to WKS descriptors with a warning when the bundled weights are missing
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import subprocess
@@ -126,17 +128,28 @@ def bench_5k(feature_kinds: list[str], threads: int | None, adapt: int = 0) -> N
         print(f"5k: sample pair missing ({source}); regenerate it with scripts/make_samples.py")
         return
     for features in feature_kinds:
-        with tempfile.TemporaryDirectory(prefix="corrview-bench-cache-") as cache_dir:
-            results = {}
-            for cache_state in ("cold", "warm"):
-                results[cache_state] = run_case(source, target, features, Path(cache_dir), threads)
-                print_result("5k", cache_state, features, results[cache_state])
-            if features == "learned":
-                for label, options in (("no fusion", {"fuse": False}), ("no WKS check", {"wks_check": False})):
-                    print_result("5k", f"warm, {label}", features,
-                                 run_case(source, target, features, Path(cache_dir), threads, options=options))
+        # (label, match options, fresh cache first, learned-feature cache entries removed first)
+        cases = [("cold", {}, True, False), ("warm", {}, False, False)]
+        if features == "learned":
+            cases += [("warm, no fusion", {"fuse": False}, False, False),
+                      ("warm, no WKS check", {"wks_check": False}, False, False),
+                      ("cold, --fast", {"fast": True}, True, False),
+                      ("warm, --fast", {"fast": True}, False, False),
+                      ("warm operators, features not cached, --fast", {"fast": True}, False, True),
+                      ("warm operators, features not cached", {}, False, True)]
+        results = {}
+        with contextlib.ExitStack() as stack:
+            cache_dir = None
+            for label, options, fresh, drop_features in cases:
+                if fresh:
+                    cache_dir = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="corrview-bench-cache-")))
+                if drop_features:
+                    for entry in cache_dir.glob("v*/features/*.npz"):
+                        entry.unlink()
+                results[label] = run_case(source, target, features, cache_dir, threads, options=options)
+                print_result("5k", label, features, results[label])
             if adapt and features == "learned":
-                adapted = run_case(source, target, features, Path(cache_dir), threads, adapt=adapt)
+                adapted = run_case(source, target, features, cache_dir, threads, adapt=adapt)
                 print_result("5k", f"warm, --adapt {adapt}", features, adapted)
                 per_step = (adapted["wall_s"] - results["warm"]["wall_s"]) / adapt
                 print(f"  adaptation: {per_step:.3f} s per step ({adapt} steps, features stage {adapted['timings']['features']:.2f} s)")

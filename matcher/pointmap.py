@@ -390,16 +390,23 @@ def _search_candidates(query, database, groups, candidate_sets, best, best_score
     database_sq = np.einsum("ij,ij->i", database, database)
     order = np.argsort(groups, kind="stable")
     bounds = np.searchsorted(groups[order], np.arange(len(candidate_sets) + 1))
-    for group, candidates in enumerate(candidate_sets):
-        rows = order[bounds[group] : bounds[group + 1]]
-        if len(rows) == 0:
-            continue
-        scores = database_sq[candidates][None, :] - 2.0 * (query[rows] @ database[candidates].T)
+    # the loop only finds each group's winners (in the order of ``order``); comparing them with ``best`` is vectorised
+    found = np.zeros(len(order), dtype=np.int64)
+    found_score = np.full(len(order), np.inf)
+    for group in np.flatnonzero(bounds[1:] > bounds[:-1]):
+        start, stop = bounds[group], bounds[group + 1]
+        candidates = candidate_sets[group]
+        scores = query[order[start:stop]] @ database[candidates].T
+        scores *= -2.0
+        scores += database_sq[candidates]
         pick = scores.argmin(axis=1)
-        score = scores[np.arange(len(rows)), pick]
-        better = score < best_score[rows]
-        best[rows[better]] = candidates[pick[better]]
-        best_score[rows[better]] = score[better]
+        found[start:stop] = candidates[pick]
+        found_score[start:stop] = scores[np.arange(stop - start), pick]
+    skipped = bounds[0]  # rows of group -1 come first in ``order``
+    rows, found, found_score = order[skipped:], found[skipped:], found_score[skipped:]
+    better = found_score < best_score[rows]
+    best[rows[better]] = found[better]
+    best_score[rows[better]] = found_score[better]
 
 
 def _local_pointmap(C_AB, ops_from, ops_to, cells_to, current, features, feature_weight):
