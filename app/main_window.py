@@ -225,9 +225,9 @@ class MainWindow(QtWidgets.QMainWindow):
         self.fuse_box.setToolTip("With the WKS cross-check: also fuse the kept map vertex by vertex with the other "
                                  "candidates and keep the fused map when it ends more consistent (about 0.5 s more)")
         self.fast_box = QtWidgets.QCheckBox("Fast match")
-        self.fast_box.setToolTip("About 2.5x faster: one refinement candidate, no WKS cross-check or fusion, one "
-                                 "all-vertex iteration. As accurate on shapes like the network's training shapes "
-                                 "(humans, quadrupeds), without the safeguards for others")
+        self.fast_box.setToolTip("About 3x faster: one refinement candidate, no WKS cross-check or fusion, one "
+                                 "all-vertex iteration. A map that is not self-consistent (often on shapes unlike "
+                                 "the network's training shapes) is made again with the full settings")
         self.wks_check_box.toggled.connect(self._update_option_boxes)
         self.fast_box.toggled.connect(self._update_option_boxes)
         form.addRow("Features", self.features_box)

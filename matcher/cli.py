@@ -140,10 +140,10 @@ def add_matcher_options(parser: argparse.ArgumentParser) -> None:
     """The options of the matcher itself (shared by ``match``, ``batch`` and ``evaluate``); read them back with
     :func:`matcher_options`."""
     parser.add_argument("--fast", action="store_true",
-                        help="fast preset, ~2.5x faster: one refinement candidate, no WKS check (so no fusion), one "
-                             "all-vertex iteration; as accurate on shapes like the training shapes (humans, "
-                             "quadrupeds), without the safeguards for others (README, Speed and Accuracy); "
-                             "--feature-weight given beside it wins")
+                        help="fast preset, ~3x faster: one refinement candidate, no WKS check (so no fusion), one "
+                             "all-vertex iteration; a learned map that is not self-consistent (round-trip "
+                             "inconsistency above 0.05) is made again with the default settings (README, Speed and "
+                             "Accuracy); --feature-weight given beside it wins")
     parser.add_argument("--no-refine", dest="refine", action="store_const", const=False, default=None,
                         help="skip the ZoomOut refinement")
     parser.add_argument("--features", choices=("learned", "descriptors"), default=None,

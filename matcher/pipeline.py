@@ -28,7 +28,8 @@ from matcher.mesh import Mesh, load_mesh
 from matcher.operators import DEFAULT_K, DEFAULT_K_CONN, SpectralOperators, compute_operators, operators_cached
 from matcher.progress import MatchCancelled, ProgressCallback, StopCallback, check_cancelled
 
-__all__ = ["MatchOptions", "Correspondence", "MatchCancelled", "match", "operators_for", "WKS_KEPT_NOTE", "FLIP_NOTE"]
+__all__ = ["MatchOptions", "Correspondence", "MatchCancelled", "match", "operators_for", "WKS_KEPT_NOTE", "FLIP_NOTE",
+           "FAST_FALLBACK_NOTE"]
 
 
 # Settings of the descriptor (WKS) path, tuned on 24 FAUST_r training pairs (tr_reg_005/017/029/033/046/058/062/074;
@@ -84,12 +85,18 @@ DESCRIPTOR_COMMUTATIVITY = 1000.0
 LARGE_MESH_VERTICES = 20_000
 # the fast preset (MatchOptions.fast; CLI --fast, the viewer's "Fast match"): one ZoomOut candidate (learned features
 # weighted FAST_FEATURE_WEIGHT in its queries), no WKS check (so no fusion) and FAST_ALL_VERTEX_ITERATIONS all-vertex
-# iteration, ~2.5x faster than the default on a warm 5k pair (README, Speed). Tuning sets (40 pairs each,
-# FAUST_r_train / SMAL_r_train / FAUST_r_train_remeshed): 2.026 / 3.639 / 2.80 against the default's 1.997 / 3.596 /
-# 2.82; with feature weight 0 instead 2.215 / 4.658 / 3.02. It gives up the safeguards for shapes unlike the training
-# shapes (README, Accuracy).
+# iteration, ~3x faster than the default on a warm 5k pair (README, Speed). Tuning sets (40 pairs each,
+# FAUST_r_train / SMAL_r_train / FAUST_r_train_remeshed): 2.026 / 3.643 / 2.828 (with the fallback below; 7 SMAL_r
+# pairs fall back) against the default's 1.997 / 3.596 / 2.821; feature weight 0 instead of 2 gave 2.215 / 4.658 /
+# 3.023 (README, Accuracy).
 FAST_FEATURE_WEIGHT = 2.0
 FAST_ALL_VERTEX_ITERATIONS = 1
+# a fast learned map whose round-trip inconsistency is above this is made again with the default settings (a note
+# starting with FAST_FALLBACK_NOTE says so): weight 2 breaks maps of shapes unlike the training shapes (98 of the 380
+# SCAPE_a pairs, inconsistency 0.04-0.45, median 0.37). 0.05 is about twice the largest of the 80 FAUST_r tuning
+# pairs (FAUST_r_train 0.023, FAUST_r_train_remeshed 0.028) and passes 33 of the 40 SMAL_r_train pairs (median 0.038)
+FAST_FALLBACK_ABOVE = 0.05
+FAST_FALLBACK_NOTE = "fast preset: matched again with the default settings"
 WKS_KEPT_NOTE = "kept the WKS-descriptor map"  # how the note starts when the WKS check replaces the learned map
 FLIP_NOTE = "the map may be broken or (partly) mirror-flipped"  # how the note starts when the orientation agreement is below 0
 
@@ -161,7 +168,8 @@ class MatchOptions:
         TOSCA_r 3.07 -> 2.97, FAUST_a 2.29 -> 2.25, SMAL_r 3.61 -> 3.61 (README, Accuracy).
     fast: the fast preset (see FAST_FEATURE_WEIGHT): no WKS check (and so no fusion); ``feature_weight`` and
         ``all_vertex_iterations`` left at None become FAST_FEATURE_WEIGHT (2) and FAST_ALL_VERTEX_ITERATIONS (1).
-        ~2.5x faster; about as accurate on shapes like the training shapes, without the safeguards for others.
+        ~3x faster; a learned map whose round-trip inconsistency is above FAST_FALLBACK_ABOVE is made again
+        without the preset (a note says so), so pairs unlike the training shapes get the default's safeguards.
     all_vertex_iterations: how many of ZoomOut's all-vertex iterations finish the maps
         (:func:`matcher.pointmap.refine_on_all_vertices`, ~0.1 s each per 5k pair); None: ALL_VERTEX_ITERATIONS (3),
         or 1 when a mesh has more than LARGE_MESH_VERTICES vertices.
@@ -315,7 +323,7 @@ def match(
 
 
 def _match(source, target, progress, should_stop, options) -> Correspondence:
-    opts = _with_preset(MatchOptions.from_kwargs(**options))
+    opts = MatchOptions.from_kwargs(**options)
     report = progress or (lambda stage, fraction: None)
     timings: dict[str, float] = {}
     notes: list[str] = []
@@ -342,20 +350,19 @@ def _match(source, target, progress, should_stop, options) -> Correspondence:
     )
     timings["features"] = time.perf_counter() - started
 
-    check = feature_source == "learned" and opts.wks_check
-    if check and max(source_mesh.n_vertices, target_mesh.n_vertices) > LARGE_MESH_VERTICES:
-        notes.append(
-            f"WKS check skipped: meshes over {LARGE_MESH_VERTICES} vertices keep the learned map "
-            "(round-trip inconsistency in the result)"
-        )
-        check = False
     pair = _Pair.of(source_mesh, ops_source, target_mesh, ops_target)
-    maps = _maps_from_features(
-        features_source, features_target, settings, opts, pair, stage, report, timings, should_stop,
-        span=(0.6, 0.85 if check else 0.98), finish=not check,
-    )
-    if check:
-        maps, feature_source = _wks_check(maps, opts, pair, stage, report, timings, notes, should_stop)
+
+    def maps_with(chosen_opts):
+        return _maps_of_pair(features_source, features_target, feature_source, settings, chosen_opts, pair, stage,
+                             report, timings, notes, should_stop)
+
+    maps, feature_source = maps_with(_with_preset(opts))
+    if opts.fast and feature_source == "learned" and maps.inconsistency > FAST_FALLBACK_ABOVE:
+        # (progress goes back to where the maps began, under a stage name that says why)
+        stage(FAST_FALLBACK_NOTE, 0.6)
+        notes.append(f"{FAST_FALLBACK_NOTE}: the fast map's round-trip inconsistency {maps.inconsistency:.3f} is "
+                     f"above {FAST_FALLBACK_ABOVE}")
+        maps, feature_source = maps_with(dataclasses.replace(opts, fast=False))
 
     orientation = map_quality.orientation_agreement(maps.p2p_TS, ops_source, ops_target)
     if orientation < 0:
@@ -380,6 +387,27 @@ def _match(source, target, progress, should_stop, options) -> Correspondence:
         warnings=notes,
         feature_source=feature_source,
     )
+
+
+def _maps_of_pair(features_source, features_target, feature_source, settings, opts, pair, stage, report, timings,
+                  notes, should_stop):
+    """The maps of the pair from its features (n_S, d), (n_T, d) with the options ``opts`` (presets applied): the
+    candidates of ``settings``, then the WKS check when it applies (a note when it is skipped). Returns
+    ``(maps, the feature source of the maps kept)``."""
+    check = feature_source == "learned" and opts.wks_check
+    if check and max(pair.ops_source.n_vertices, pair.ops_target.n_vertices) > LARGE_MESH_VERTICES:
+        notes.append(
+            f"WKS check skipped: meshes over {LARGE_MESH_VERTICES} vertices keep the learned map "
+            "(round-trip inconsistency in the result)"
+        )
+        check = False
+    maps = _maps_from_features(
+        features_source, features_target, settings, opts, pair, stage, report, timings, should_stop,
+        span=(0.6, 0.85 if check else 0.98), finish=not check,
+    )
+    if check:
+        maps, feature_source = _wks_check(maps, opts, pair, stage, report, timings, notes, should_stop)
+    return maps, feature_source
 
 
 def _with_preset(opts: MatchOptions) -> MatchOptions:

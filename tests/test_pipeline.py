@@ -355,10 +355,11 @@ def test_learned_maps_keep_the_more_consistent_feature_weight(meshes, monkeypatc
 def test_fast_preset_is_one_candidate_without_the_wks_check(meshes, monkeypatch):
     """``fast``: the learned maps of feature weight FAST_FEATURE_WEIGHT alone, without the WKS check, finished by
     FAST_ALL_VERTEX_ITERATIONS all-vertex iteration: the same maps as those options given one by one; a feature
-    weight or iteration count named beside it wins."""
+    weight or iteration count named beside it wins. (No fallback here: FAST_FALLBACK_ABOVE is infinite.)"""
     from matcher import pipeline, pointmap
 
     monkeypatch.setattr(learned, "load_bundled_model", lambda *args, **kwargs: _NoiseExtractor())
+    monkeypatch.setattr(pipeline, "FAST_FALLBACK_ABOVE", float("inf"))
     stages, iterations = [], []
     real_refine = pointmap.refine_on_all_vertices
     monkeypatch.setattr(pointmap, "refine_on_all_vertices",
@@ -378,6 +379,28 @@ def test_fast_preset_is_one_candidate_without_the_wks_check(meshes, monkeypatch)
     named = match(*meshes, fast=True, feature_weight=0.0, all_vertex_iterations=0)
     assert (named.options.feature_weight, named.options.all_vertex_iterations) == (0.0, 0)
     assert not any(iterations)
+
+
+@pytest.mark.parametrize("fallback_above", [-1.0, float("inf")])
+def test_fast_maps_above_the_fallback_inconsistency_are_made_again_with_the_default_settings(meshes, monkeypatch,
+                                                                                               fallback_above):
+    from matcher import pipeline
+
+    monkeypatch.setattr(learned, "load_bundled_model", lambda *args, **kwargs: _NoiseExtractor())
+    monkeypatch.setattr(pipeline, "FAST_FALLBACK_ABOVE", fallback_above)
+    stages = []
+    fast = match(*meshes, fast=True, progress=lambda stage, fraction: stages.append(stage))
+    fell_back = [note for note in fast.warnings if note.startswith(pipeline.FAST_FALLBACK_NOTE)]
+    reference = match(*meshes) if fallback_above < 0 else match(*meshes, wks_check=False, feature_weight=2.0,
+                                                                all_vertex_iterations=1)
+    np.testing.assert_array_equal(fast.source_to_target, reference.source_to_target)
+    np.testing.assert_array_equal(fast.target_to_source, reference.target_to_source)
+    assert fast.inconsistency == reference.inconsistency
+    assert bool(fell_back) == (fallback_above < 0) == (pipeline.FAST_FALLBACK_NOTE in stages)
+    assert fast.options.fast == (fallback_above > 0)
+    # descriptor maps never fall back (their inconsistency is no sign of a broken preset)
+    descriptors = match(*meshes, features="descriptors", fast=True)
+    assert not any(note.startswith(pipeline.FAST_FALLBACK_NOTE) for note in descriptors.warnings)
 
 
 def test_all_vertex_iterations_option(meshes):
