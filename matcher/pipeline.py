@@ -5,7 +5,9 @@ or WKS descriptors) -> functional maps C and complex functional maps Q in both d
 (orientation-aware C+Q recovery, or C only) -> optional ZoomOut refinement -> maps in the user's numbering.
 With learned features several candidate maps are made (two feature weights in ZoomOut, and the WKS check's WKS
 maps); the most consistent one is kept, and also fused vertex by vertex with the others before ZoomOut's
-all-vertex iterations (``fuse``): the fused maps replace it when they end more consistent.
+all-vertex iterations (``fuse``): the fused maps replace it when they end more consistent. The fast preset
+(``fast``) makes one candidate without the WKS check, and falls back to all of the above when its map is not
+self-consistent.
 """
 from __future__ import annotations
 
