@@ -12,7 +12,9 @@ process that computes the target's operators of a large mesh (``matcher.pipeline
        N steps and the cost per step is printed (its wall time minus the plain warm run's, divided by N).
        Learned features also get warm runs without fusion (``fuse=False``) and without the WKS check
        (``wks_check=False``, so no fusion either), to show what each costs, the fast preset (``fast=True``) cold
-       and warm, and warm runs with the feature cache entries removed (operators cached only).
+       and warm, and warm runs with the feature cache entries removed (operators cached only). The warm default
+       and fast runs then repeat the match WARM_REPEATS times in the same process and print the median: what a
+       second Match in the running viewer, or the next pair of ``batch``, costs without the first call's costs.
   50k  a procedural creature pair of 50000 -> 48000 vertices (matcher.synthetic.make_creature_pair, written to
        .off files first; generating it is not timed), cold. Targets: <= 30 s and <= 4 GB.
 Times are those of ``match()`` (file loading included, Python and library imports excluded). Learned features
@@ -40,10 +42,12 @@ LEARNED_TARGETS_S = {("5k", "cold"): 2.0, ("5k", "warm"): 0.5}
 MEMORY_TARGET_BYTES = {"50k": 4 * GIB}
 STAGES = ("load", "operators", "features", "functional maps", "point map", "refinement", "WKS check")
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+WARM_REPEATS = 5  # the warm default and --fast cases also repeat the match in their process (the viewer's case)
 
 
 def _child(spec: dict) -> None:
-    """Child process: one ``match`` call on ``spec['source']`` -> ``spec['target']``; prints one result line."""
+    """Child process: ``match`` on ``spec['source']`` -> ``spec['target']``, 1 + ``spec['repeat']`` times (default 0
+    repeats); prints one result line, for the first call, with ``repeat_wall_s``: the repeated calls' wall times."""
     import resource
     import warnings
 
@@ -60,12 +64,19 @@ def _child(spec: dict) -> None:
         result = match(spec["source"], spec["target"], features=spec["features"], adapt_steps=spec.get("adapt", 0),
                        **spec.get("options", {}))
         wall = time.perf_counter() - started
+        repeat_walls = []
+        for _ in range(int(spec.get("repeat", 0))):
+            started = time.perf_counter()
+            match(spec["source"], spec["target"], features=spec["features"], adapt_steps=spec.get("adapt", 0),
+                  **spec.get("options", {}))
+            repeat_walls.append(time.perf_counter() - started)
     unit = 1 if sys.platform == "darwin" else 1024  # Linux reports KiB, macOS bytes
     peak_bytes = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * unit
     # the largest finished child: the process that computes the target's operators of a large mesh (pipeline)
     worker_peak_bytes = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * unit
     report = {
         "wall_s": wall,
+        "repeat_wall_s": repeat_walls,
         "timings": result.timings,
         "feature_source": result.feature_source,
         "warnings": [str(w.message) for w in caught] + [w for w in result.warnings if "learned" in w],
@@ -77,14 +88,14 @@ def _child(spec: dict) -> None:
 
 
 def run_case(source: Path, target: Path, features: str, cache_dir: Path, threads: int | None, adapt: int = 0,
-             options: dict | None = None) -> dict:
-    """Run one match (``adapt`` adaptation steps, other ``match`` keyword ``options``) in a child process with
-    ``CORRVIEW_CACHE=cache_dir``; its result dict."""
+             options: dict | None = None, repeat: int = 0) -> dict:
+    """Run one match (``adapt`` adaptation steps, other ``match`` keyword ``options``; then ``repeat`` more in the
+    same process) in a child process with ``CORRVIEW_CACHE=cache_dir``; its result dict."""
     env = dict(os.environ, CORRVIEW_CACHE=str(cache_dir), PYTHONPATH=str(ROOT))
     if threads:
         env.update({name: str(threads) for name in THREAD_VARIABLES})
     spec = {"source": str(source), "target": str(target), "features": features, "threads": threads, "adapt": adapt,
-            "options": options or {}}
+            "options": options or {}, "repeat": repeat}
     process = subprocess.run([sys.executable, __file__, "--child", json.dumps(spec)], env=env,
                              capture_output=True, text=True)
     lines = [line for line in process.stdout.splitlines() if line.startswith(RESULT_PREFIX)]
@@ -114,6 +125,12 @@ def print_result(size: str, cache_state: str, features: str, result: dict) -> No
     print(f"  stages (s): {stage_text}")
     target_text = f"   target <= {target_s:g} s  {_verdict(result['wall_s'], target_s)}" if target_s else ""
     print(f"  match wall time: {result['wall_s']:.2f} s{target_text}")
+    if result.get("repeat_wall_s"):
+        repeats = sorted(result["repeat_wall_s"])
+        median = repeats[len(repeats) // 2]
+        repeat_text = f"   target <= {target_s:g} s  {_verdict(median, target_s)}" if target_s else ""
+        print(f"  the same match repeated in this process ({len(repeats)} times): median {median:.2f} s "
+              f"(min {repeats[0]:.2f}, max {repeats[-1]:.2f}){repeat_text}")
     # at worst both peaks at once: the target is checked against their sum
     worker_bytes = result.get("worker_peak_bytes", 0)
     total_bytes = result["peak_bytes"] + worker_bytes
@@ -130,6 +147,7 @@ def bench_5k(feature_kinds: list[str], threads: int | None, adapt: int = 0) -> N
     for features in feature_kinds:
         # (label, match options, fresh cache first, learned-feature cache entries removed first)
         cases = [("cold", {}, True, False), ("warm", {}, False, False)]
+        repeats = {"warm": WARM_REPEATS, "warm, --fast": WARM_REPEATS}
         if features == "learned":
             cases += [("warm, no fusion", {"fuse": False}, False, False),
                       ("warm, no WKS check", {"wks_check": False}, False, False),
@@ -146,7 +164,8 @@ def bench_5k(feature_kinds: list[str], threads: int | None, adapt: int = 0) -> N
                 if drop_features:
                     for entry in cache_dir.glob("v*/features/*.npz"):
                         entry.unlink()
-                results[label] = run_case(source, target, features, cache_dir, threads, options=options)
+                results[label] = run_case(source, target, features, cache_dir, threads, options=options,
+                                          repeat=repeats.get(label, 0))
                 print_result("5k", label, features, results[label])
             if adapt and features == "learned":
                 adapted = run_case(source, target, features, cache_dir, threads, adapt=adapt)
