@@ -398,6 +398,7 @@ def test_fast_maps_above_the_fallback_inconsistency_are_made_again_with_the_defa
     assert fast.inconsistency == reference.inconsistency
     assert bool(fell_back) == (fallback_above < 0) == (pipeline.FAST_FALLBACK_NOTE in stages)
     assert fast.options.fast == (fallback_above > 0)
+    assert (", fast preset (" in fast.describe()) == (fallback_above > 0)
     # descriptor maps never fall back (their inconsistency is no sign of a broken preset)
     descriptors = match(*meshes, features="descriptors", fast=True)
     assert not any(note.startswith(pipeline.FAST_FALLBACK_NOTE) for note in descriptors.warnings)
