@@ -286,9 +286,13 @@ def _mass_orthonormal(block: np.ndarray, mass: np.ndarray) -> tuple[np.ndarray, 
 
 
 def unique_edges(faces: np.ndarray) -> np.ndarray:
-    """Undirected edges (e, 2) with ``edges[:, 0] < edges[:, 1]``."""
-    directed = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    return np.unique(np.sort(directed, axis=1), axis=0)
+    """Undirected edges (e, 2) int64 of triangles ``faces`` (m, 3), each once with ``edges[:, 0] < edges[:, 1]``,
+    in lexicographic order (sorted as one integer key per edge, which is faster than a row-wise unique)."""
+    faces = np.asarray(faces, dtype=np.int64)
+    edges = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    base = int(faces.max()) + 1 if faces.size else 1
+    keys = np.unique(edges[:, 0] * base + edges[:, 1])
+    return np.stack([keys // base, keys % base], axis=1)
 
 
 def vertex_frames(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:

@@ -21,6 +21,8 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
+from matcher.operators import unique_edges
+
 # Cube corner c has offset (c & 1, (c >> 1) & 1, (c >> 2) & 1) from the cube origin.
 _CORNER_OFFSETS = np.array([[c & 1, (c >> 1) & 1, (c >> 2) & 1] for c in range(8)], dtype=np.int64)
 # Cube edge e joins corners _EDGE_CORNERS[e] (first corner has the lower coordinate) along axis _EDGE_AXES[e].
@@ -129,10 +131,10 @@ def _marching_cubes(values: np.ndarray, origin: np.ndarray, spacing: float) -> t
     edge_axis = _EDGE_AXES[local_edges]
     point_flat = np.ravel_multi_index(tuple(np.moveaxis(edge_origin, -1, 0)), values.shape)
     edge_ids = edge_axis * values.size + point_flat
-    unique_edges, faces = np.unique(edge_ids.ravel(), return_inverse=True)
+    grid_edges, faces = np.unique(edge_ids.ravel(), return_inverse=True)
     faces = faces.reshape(-1, 3).astype(np.int64)
-    axis = unique_edges // values.size
-    start = np.stack(np.unravel_index(unique_edges % values.size, values.shape), axis=1)
+    axis = grid_edges // values.size
+    start = np.stack(np.unravel_index(grid_edges % values.size, values.shape), axis=1)
     end = start.copy()
     end[np.arange(axis.size), axis] += 1
     v0 = values[tuple(start.T)]
@@ -326,14 +328,6 @@ def _project_to_surface(points: np.ndarray, iterations: int = 2) -> tuple[np.nda
     return points, _unit(gradient)
 
 
-def _unique_edges(faces: np.ndarray) -> np.ndarray:
-    """Undirected edges (E, 2) of a triangle mesh, each once with the smaller index first."""
-    edges = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
-    base = int(faces.max()) + 1 if faces.size else 1
-    keys = np.unique(edges[:, 0] * base + edges[:, 1])
-    return np.stack([keys // base, keys % base], axis=1)
-
-
 class _Remesher:
     """Adaptive isotropic remeshing of a closed manifold triangle mesh onto the creature's surface.
 
@@ -434,7 +428,7 @@ class _Remesher:
         """All edges (E, 2) sorted by length over target length, and those ratios (E,)."""
         vertices = np.array(self.positions, dtype=float)
         sizes = np.array(self.sizes)
-        edges = _unique_edges(np.array([f for f in self.faces if f is not None], dtype=np.int64))
+        edges = unique_edges(np.array([f for f in self.faces if f is not None], dtype=np.int64))
         ratios = np.linalg.norm(vertices[edges[:, 0]] - vertices[edges[:, 1]], axis=1) / sizes[edges].mean(axis=1)
         order = np.argsort(-ratios if descending else ratios, kind="stable")
         return edges[order], ratios[order]
@@ -582,7 +576,7 @@ class _Remesher:
         the surface."""
         used = np.flatnonzero(self._used())
         vertices, faces, normals = self.arrays()
-        edges = _unique_edges(faces)
+        edges = unique_edges(faces)
         n = len(vertices)
         adjacency = sp.coo_matrix(
             (np.ones(2 * len(edges)), (edges.ravel(), edges[:, ::-1].ravel())), shape=(n, n)
