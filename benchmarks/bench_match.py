@@ -58,18 +58,16 @@ def _child(spec: dict) -> None:
         torch.set_num_threads(int(spec["threads"]))
     from matcher import match
 
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
+    def timed_match():
         started = time.perf_counter()
         result = match(spec["source"], spec["target"], features=spec["features"], adapt_steps=spec.get("adapt", 0),
                        **spec.get("options", {}))
-        wall = time.perf_counter() - started
-        repeat_walls = []
-        for _ in range(int(spec.get("repeat", 0))):
-            started = time.perf_counter()
-            match(spec["source"], spec["target"], features=spec["features"], adapt_steps=spec.get("adapt", 0),
-                  **spec.get("options", {}))
-            repeat_walls.append(time.perf_counter() - started)
+        return result, time.perf_counter() - started
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        result, wall = timed_match()
+        repeat_walls = [timed_match()[1] for _ in range(int(spec.get("repeat", 0)))]
     unit = 1 if sys.platform == "darwin" else 1024  # Linux reports KiB, macOS bytes
     peak_bytes = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * unit
     # the largest finished child: the process that computes the target's operators of a large mesh (pipeline)

@@ -419,7 +419,7 @@ def _with_preset(opts: MatchOptions) -> MatchOptions:
     if not opts.fast:
         return opts
     return dataclasses.replace(
-        opts, wks_check=False, fuse=False,
+        opts, wks_check=False,
         feature_weight=FAST_FEATURE_WEIGHT if opts.feature_weight is None else opts.feature_weight,
         all_vertex_iterations=(FAST_ALL_VERTEX_ITERATIONS if opts.all_vertex_iterations is None
                                else opts.all_vertex_iterations),
