@@ -92,9 +92,14 @@ class SpectralOperators:
 
     def gradient_coefficients(self, features: np.ndarray, k_conn: int | None = None) -> np.ndarray:
         """Complex spectral coefficients (kc, d) of the gradient fields of features (n, d) in the
-        connection-Laplacian eigenbasis: ``conn_evecs^H M (grad_x F + i grad_y F)``. Input of Q."""
-        basis = self.conn_evecs[:, : (k_conn or self.conn_evecs.shape[1])]
-        return basis.conj().T @ (self.mass[:, None] * self.gradient_fields(features))
+        connection-Laplacian eigenbasis: ``conn_evecs^H M (grad_x F + i grad_y F)``. Input of Q.
+
+        Evaluated as ``(grad_x^T W + i grad_y^T W)^T F`` with ``W = M conj(conn_evecs)`` (n, kc): the sparse
+        products then run on kc columns instead of d."""
+        weighted = self.mass[:, None] * self.conn_evecs[:, : (k_conn or self.conn_evecs.shape[1])].conj()  # (n, kc)
+        projection = (self.grad_x.T @ weighted + 1j * (self.grad_y.T @ weighted)).T  # (kc, n)
+        features = np.asarray(features)
+        return projection.real @ features + 1j * (projection.imag @ features)
 
 
 def compute_operators(

@@ -38,27 +38,35 @@ def knn(query: np.ndarray, database: np.ndarray, *, chunk_size: int | None = Non
     database_t = torch.from_numpy(database.astype(np.float32))
     db_sq = (database_t**2).sum(dim=1)
     # float32 distances ||q||^2 + ||d||^2 - 2 q.d are off by far less than 1e-4 of (||q||^2 + max ||d||^2)
-    tolerance = 1e-4 * ((query_t**2).sum(dim=1) + db_sq.max())
+    tolerance = (1e-4 * ((query_t**2).sum(dim=1) + db_sq.max())).numpy()
     if chunk_size is None:
         chunk_size = max(1, int(2**26 // max(database_t.shape[0], 1)))  # ~256 MB of float32 distances
     n_candidates = min(_RERANKED_CANDIDATES, database_t.shape[0])
-    result = torch.empty(query_t.shape[0], dtype=torch.int64)
+    result = np.empty(query_t.shape[0], dtype=np.int64)
     with torch.no_grad():
         for start in range(0, query_t.shape[0], chunk_size):
             stop = start + chunk_size
             # ||q||^2 is constant per row and does not change the ranking
             scores = torch.addmm(db_sq[None, :], query_t[start:stop], database_t.T, alpha=-2.0)  # ||d||^2 - 2 q.d
-            best = scores.topk(min(2, n_candidates), dim=1, largest=False)
-            result[start:stop] = best.indices[:, 0]
+            scores_np = scores.numpy()
+            # the best and second-best scores by two row minima (a third of torch.topk's time at these sizes): the
+            # best entry of each row is set to +inf for the second pass and restored after it
+            rows = np.arange(scores_np.shape[0])
+            best = scores_np.argmin(axis=1)
+            result[start:stop] = best
             if n_candidates < 2:
                 continue
-            close = torch.nonzero(best.values[:, 1] - best.values[:, 0] <= tolerance[start:stop]).flatten()
+            best_value = scores_np[rows, best]
+            scores_np[rows, best] = np.inf
+            second_value = scores_np.min(axis=1)
+            scores_np[rows, best] = best_value
+            close = np.flatnonzero(second_value - best_value <= tolerance[start:stop])
             if len(close):
                 candidates = scores[close].topk(n_candidates, dim=1, largest=False).indices.numpy()  # (c, n)
-                rows = start + close.numpy()
-                exact = ((database[candidates] - query[rows, None, :]) ** 2).sum(axis=2)
-                result[rows] = torch.from_numpy(candidates[np.arange(len(rows)), exact.argmin(axis=1)])
-    return result.numpy()
+                close_rows = start + close
+                exact = ((database[candidates] - query[close_rows, None, :]) ** 2).sum(axis=2)
+                result[close_rows] = candidates[np.arange(len(close_rows)), exact.argmin(axis=1)]
+    return result
 
 
 def pointmap_from_fmap(
@@ -110,10 +118,9 @@ def _frame_invariant_field_products(fields: np.ndarray) -> np.ndarray:
     unit norm first, removing the local scale factor of the map.
     """
     fields = fields / np.maximum(np.linalg.norm(fields, axis=1, keepdims=True), 1e-12)
-    products = np.conj(fields)[:, :, None] * fields[:, None, :]  # (n, q, q)
-    upper = np.triu_indices(fields.shape[1])
-    strict = np.triu_indices(fields.shape[1], 1)
-    return np.concatenate([products[:, upper[0], upper[1]].real, products[:, strict[0], strict[1]].imag], axis=1)
+    first, second = np.triu_indices(fields.shape[1])  # the products a <= b; the others are their conjugates
+    products = np.conj(fields[:, first]) * fields[:, second]  # (n, q (q + 1) / 2)
+    return np.concatenate([products.real, products[:, first != second].imag], axis=1)
 
 
 def field_embeddings(
