@@ -121,7 +121,8 @@ def _triple_products(ops: SpectralOperators, functions: np.ndarray) -> np.ndarra
     the integral of the 2-form ``f_h df_a ^ df_b`` over the surface."""
     gradients = ops.gradient_fields(functions)  # (n, d) complex tangent vectors
     wedge = (np.conj(gradients)[:, :, None] * gradients[:, None, :]).imag  # (n, d, d): n . (grad f_a x grad f_b)
-    return np.einsum("nh,nab->hab", ops.mass[:, None] * functions, wedge)
+    d = functions.shape[1]
+    return ((ops.mass[:, None] * functions).T @ wedge.reshape(len(functions), d * d)).reshape(d, d, d)
 
 
 def orientation_agreement(

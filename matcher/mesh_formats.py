@@ -154,7 +154,7 @@ def _is_integer(token: str) -> bool:
 def _content_lines(text: str) -> tuple[list[str], list[int] | range]:
     """Non-blank lines with '#' comments removed, and their 1-based line numbers in the file."""
     lines = text.splitlines()
-    if "#" not in text and not any(not line or line.isspace() for line in lines):
+    if "#" not in text and "" not in lines and not any(map(str.isspace, lines)):
         return lines, range(1, len(lines) + 1)
     if "#" in text:
         lines = [line.split("#", 1)[0] for line in lines]

@@ -371,10 +371,14 @@ class SampleCells:
         self.cell_of_vertex = tree.query(vertices)[1]
         n_cells = min(LOCAL_SEARCH_CELLS, len(self.samples))
         neighbours = tree.query(vertices[self.samples], k=n_cells)[1].reshape(len(self.samples), n_cells)
+        # the members of cell c are order[starts[c]:starts[c + 1]]; a cell's candidates are the members of its
+        # neighbour cells, in the neighbours' order: one run of ``order`` per (cell, neighbour), gathered at once
         order = np.argsort(self.cell_of_vertex, kind="stable")
         starts = np.searchsorted(self.cell_of_vertex[order], np.arange(len(self.samples) + 1))
-        members = [order[starts[c] : starts[c + 1]] for c in range(len(self.samples))]
-        self.candidates = [np.concatenate([members[c] for c in row]) for row in neighbours]
+        run_begin, run_length = starts[neighbours].ravel(), (starts[neighbours + 1] - starts[neighbours]).ravel()
+        run_offset = np.cumsum(run_length) - run_length  # where each run starts in the gathered array
+        gathered = order[np.repeat(run_begin - run_offset, run_length) + np.arange(run_length.sum())]
+        self.candidates = np.split(gathered, np.cumsum(run_length.reshape(neighbours.shape).sum(axis=1))[:-1])
 
 
 def _pullback_rows(C_AB, ops_from, ops_to, features, feature_weight):
