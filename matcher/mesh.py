@@ -17,6 +17,7 @@ whose text is one line, ``'<file name>: <problem>'``. Warning lines carry no fil
 """
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
@@ -25,6 +26,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+from matcher import cache, mesh_formats
 from matcher.mesh_formats import SUPPORTED_SUFFIXES, Polygons, UnreadableMeshFile, equal_rows, polygons_from_arrays, read_polygons
 
 __all__ = ["MeshError", "Mesh", "MeshReport", "load_mesh", "mesh_from_arrays", "inspect_mesh", "SUPPORTED_SUFFIXES"]
@@ -163,14 +165,27 @@ def load_mesh(path, *, min_vertices: int = DEFAULT_MIN_VERTICES) -> Mesh:
     """Read, validate, repair and normalise a mesh file (.off .obj .ply .stl, any case).
 
     Raises ``MeshError('<file name>: <problem>')`` for a mesh that cannot be used.
+
+    A file that loaded before comes from the disk cache (namespace ``meshes``, see :mod:`matcher.cache`), keyed by
+    the file's bytes, its format, ``min_vertices`` and the source code of this module and of the readers, so an
+    edited file or changed loading code never hits a stale entry. That skips the parse and the checks (~20 ms for
+    a 5k mesh). Refused files are not cached: they are checked again on every load.
     """
     path = Path(path)
+    key = _cache_key(path, min_vertices)
+    if key is not None:
+        cached = _from_cache(key, path)
+        if cached is not None:
+            return cached
     try:
         polygons = read_polygons(path)
     except UnreadableMeshFile as err:
         raise MeshError(f"{path.name}: {err}") from None
     findings = _analyse(polygons, min_vertices)
-    return _mesh_or_error(findings, polygons, name=path.stem, label=path.name, path=path)
+    mesh = _mesh_or_error(findings, polygons, name=path.stem, label=path.name, path=path)
+    if key is not None:
+        _store_in_cache(key, mesh)
+    return mesh
 
 
 def mesh_from_arrays(vertices, faces, *, name: str = "mesh", min_vertices: int = DEFAULT_MIN_VERTICES) -> Mesh:
@@ -197,6 +212,55 @@ def inspect_mesh(path, *, min_vertices: int = DEFAULT_MIN_VERTICES) -> MeshRepor
     findings = _analyse(polygons, min_vertices)
     counts = {name.name: getattr(findings, name.name) for name in fields(MeshReport) if name.name != "path"}
     return MeshReport(path=path, **counts)
+
+
+# The loading code is part of every mesh cache key: a change to the readers, checks or repairs makes new keys.
+_LOADER_DIGEST = hashlib.sha256(Path(__file__).read_bytes() + Path(mesh_formats.__file__).read_bytes()).hexdigest()
+_CACHED_FIELDS = ("vertices", "faces", "input_vertices", "input_faces", "input_ids", "to_internal", "center", "scale",
+                  "warnings", "non_manifold")
+
+
+def _cache_key(path: Path, min_vertices: int) -> str | None:
+    """The mesh cache key of the file ``path``, or None when caching is off or the file cannot be read (the reader
+    then says why)."""
+    if cache.cache_root() is None:
+        return None
+    try:
+        data = path.read_bytes()
+    except OSError:
+        return None
+    return cache.content_key(np.frombuffer(data, dtype=np.uint8), suffix=path.suffix.lower(),
+                             min_vertices=min_vertices, loader=_LOADER_DIGEST)
+
+
+def _store_in_cache(key: str, mesh: Mesh) -> None:
+    arrays = {name: getattr(mesh, name) for name in _CACHED_FIELDS}
+    arrays["warnings"] = np.array(mesh.warnings, dtype=str)
+    cache.store("meshes", key, arrays)
+
+
+def _from_cache(key: str, path: Path) -> Mesh | None:
+    """The mesh stored under ``key``, named after ``path``; None on a miss or an entry that is not a consistent
+    mesh."""
+    stored = cache.load("meshes", key)
+    if stored is None or any(name not in stored for name in _CACHED_FIELDS):
+        return None
+    vertices, faces = stored["vertices"], stored["faces"]
+    n, n_input = len(vertices), len(stored["input_vertices"])
+    consistent = (
+        vertices.ndim == 2 and vertices.shape[1] == 3 and faces.ndim == 2 and faces.shape[1] == 3 and len(faces) > 0
+        and faces.dtype == np.int64 and faces.min() >= 0 and faces.max() < n and stored["input_ids"].shape == (n,)
+        and stored["to_internal"].shape == (n_input,) and stored["center"].shape == (3,)
+        and stored["scale"].shape == ()
+    )
+    if not consistent:
+        return None
+    return Mesh(
+        vertices=vertices, faces=faces, name=path.stem, path=path, input_vertices=stored["input_vertices"],
+        input_faces=stored["input_faces"], input_ids=stored["input_ids"], to_internal=stored["to_internal"],
+        center=stored["center"], scale=float(stored["scale"]), warnings=[str(line) for line in stored["warnings"]],
+        non_manifold=bool(stored["non_manifold"]),
+    )
 
 
 def _mesh_or_error(findings: _Findings, polygons: Polygons, *, name: str, label: str, path: Path | None) -> Mesh:

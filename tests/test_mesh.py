@@ -9,10 +9,19 @@ import numpy as np
 import pytest
 import trimesh
 
+from matcher import mesh as mesh_module
 from matcher.mesh import MeshError, MeshReport, inspect_mesh, load_mesh, mesh_from_arrays
 from tests.meshfiles import write_off
 
 DATA = Path(os.environ.get("CORRVIEW_DATA", Path(__file__).resolve().parents[1].parent / "shared" / "data"))
+
+
+@pytest.fixture(autouse=True)
+def private_cache(tmp_path, monkeypatch) -> Path:
+    """Each test loads through its own empty cache folder (load_mesh caches the meshes it accepts)."""
+    folder = tmp_path / "cache"
+    monkeypatch.setenv("CORRVIEW_CACHE", str(folder))
+    return folder
 
 
 # ------------------------------------------------------------------------------------------------
@@ -697,3 +706,90 @@ def test_real_benchmark_meshes_load_unchanged(relative):
     assert mesh.warnings == [] and not mesh.non_manifold
     np.testing.assert_array_equal(mesh.input_ids, np.arange(mesh.n_vertices))
     assert areas(mesh.vertices, mesh.faces).sum() == pytest.approx(1.0)
+
+
+# ------------------------------------------------------------------------------------------------
+# The mesh cache
+# ------------------------------------------------------------------------------------------------
+
+
+def _count_analyses(monkeypatch) -> list[int]:
+    """Make every full analysis (parse + checks) of a file append to the returned list."""
+    calls: list[int] = []
+    real = mesh_module._analyse
+
+    def counted(*args, **kwargs):
+        calls.append(1)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(mesh_module, "_analyse", counted)
+    return calls
+
+
+def _assert_same_mesh(first, second):
+    for name in ("vertices", "faces", "input_vertices", "input_faces", "input_ids", "to_internal", "center"):
+        a, b = getattr(first, name), getattr(second, name)
+        assert a.dtype == b.dtype and a.shape == b.shape, name
+        np.testing.assert_array_equal(a, b, err_msg=name)
+    assert first.scale == second.scale and first.warnings == second.warnings
+    assert first.non_manifold == second.non_manifold
+
+
+def test_second_load_comes_from_the_cache_and_equals_the_first(tmp_path, monkeypatch, sphere):
+    vertices, faces = sphere
+    faces = np.vstack([faces, faces[:3]])  # duplicate faces: a load with repair warnings
+    path = write_off(tmp_path / "ball.off", vertices, faces)
+    calls = _count_analyses(monkeypatch)
+    first = load_mesh(path)
+    assert first.warnings and len(calls) == 1
+    copy = tmp_path / "copy.off"
+    copy.write_bytes(path.read_bytes())
+    second = load_mesh(copy)
+    assert len(calls) == 1  # same bytes under another name: no second analysis
+    _assert_same_mesh(first, second)
+    assert second.name == "copy" and second.path == copy
+
+
+def test_edited_file_is_analysed_again(tmp_path, monkeypatch, sphere):
+    vertices, faces = sphere
+    path = write_off(tmp_path / "ball.off", vertices, faces)
+    calls = _count_analyses(monkeypatch)
+    before = load_mesh(path)
+    write_off(path, vertices * 2.0, faces)
+    after = load_mesh(path)
+    assert len(calls) == 2
+    np.testing.assert_allclose(after.input_vertices, 2.0 * before.input_vertices)
+
+
+def test_refused_file_is_checked_on_every_load(tmp_path, monkeypatch, private_cache):
+    path = write_off(tmp_path / "moebius.off", *moebius())
+    calls = _count_analyses(monkeypatch)
+    for _ in range(2):
+        with pytest.raises(MeshError, match="non-orientable"):
+            load_mesh(path)
+    assert len(calls) == 2
+    assert not list(private_cache.glob("**/meshes/*.npz"))
+
+
+def test_corrupt_or_inconsistent_cache_entry_is_a_miss(tmp_path, monkeypatch, private_cache, sphere):
+    path = write_off(tmp_path / "ball.off", *sphere)
+    reference = load_mesh(path)
+    (entry,) = private_cache.glob("**/meshes/*.npz")
+    calls = _count_analyses(monkeypatch)
+    entry.write_bytes(b"not a zip file")
+    _assert_same_mesh(reference, load_mesh(path))
+    stored = dict(np.load(entry))
+    stored["faces"] = stored["faces"] + len(reference.vertices)  # faces pointing past the vertices
+    with open(entry, "wb") as stream:
+        np.savez(stream, **stored)
+    _assert_same_mesh(reference, load_mesh(path))
+    assert len(calls) == 2
+
+
+def test_no_mesh_cache_when_caching_is_off(tmp_path, monkeypatch, sphere):
+    monkeypatch.setenv("CORRVIEW_CACHE", "off")
+    path = write_off(tmp_path / "ball.off", *sphere)
+    calls = _count_analyses(monkeypatch)
+    load_mesh(path)
+    load_mesh(path)
+    assert len(calls) == 2
