@@ -1,4 +1,4 @@
-"""On-disk cache of per-mesh arrays (spectral operators, geodesic rows).
+"""On-disk cache of per-mesh arrays (loaded meshes, spectral operators, learned features, geodesic rows).
 
 Entries live in ``<user cache dir>/corrview/v<CACHE_VERSION>/<namespace>/<key>.npz``; the root can be moved
 with the environment variable ``CORRVIEW_CACHE`` (``CORRVIEW_CACHE=off`` disables caching). Keys are SHA-256
