@@ -99,8 +99,14 @@ def _join_features(query, database, features_query, features_database, weight):
     (n_q, d) / (n_d, d) (scaled to unit mean norm) joined: ``[query / s, w F_q]`` against ``[database / s, w F_d]``,
     s the mean row norm of the database, so that w weighs the features against the spectral embedding."""
     scale = max(float(np.linalg.norm(database, axis=1).mean()), 1e-30)
-    return (np.concatenate([query / scale, weight * features_query], axis=1),
-            np.concatenate([database / scale, weight * features_database], axis=1))
+
+    def joined(spectral, features):  # written in place: no temporaries of the scaled halves
+        rows = np.empty((len(spectral), spectral.shape[1] + features.shape[1]))
+        np.divide(spectral, scale, out=rows[:, : spectral.shape[1]])
+        np.multiply(features, weight, out=rows[:, spectral.shape[1]:])
+        return rows
+
+    return joined(query, features_query), joined(database, features_database)
 
 
 def fmap_from_pointmap(p2p_TS: np.ndarray, ops_source: SpectralOperators, ops_target: SpectralOperators, k_source: int, k_target: int) -> np.ndarray:
