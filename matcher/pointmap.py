@@ -7,6 +7,7 @@ Directions (see docs/architecture.md): ``p2p_TS`` (n_T,) gives for every target 
 """
 from __future__ import annotations
 
+import threading
 from typing import Callable
 
 import numpy as np
@@ -19,13 +20,28 @@ from matcher.progress import StopCallback, check_cancelled
 
 _RERANKED_CANDIDATES = 4
 ZOOMOUT_SAMPLES = 1000  # samples per mesh of ZoomOut's sampled stage and of the all-vertex local searches
+# knn works through the queries in chunks of about this many float32 scores (16 MB), written into one work buffer
+# per thread that is kept between calls: a fresh score matrix of a few MB page-faults on every call (~1000 faults
+# per 1000 x 1000 query), a kept one only on its first use
+_CHUNK_SCORES = 2**22
+_scratch = threading.local()
+
+
+def _score_matrix(rows: int, columns: int) -> torch.Tensor:
+    """A float32 (rows, columns) view of this thread's kept work buffer (grown when too small), for the caller to
+    overwrite."""
+    entries = rows * columns
+    buffer = getattr(_scratch, "scores", None)
+    if buffer is None or buffer.numel() < entries:
+        buffer = _scratch.scores = torch.empty(entries, dtype=torch.float32)
+    return buffer[:entries].view(rows, columns)
 
 
 def knn(query: np.ndarray, database: np.ndarray, *, chunk_size: int | None = None) -> np.ndarray:
     """Index (n_query,) of the nearest row of ``database`` (n_db, d) for each row of ``query`` (n_query, d).
 
     Real or complex inputs (complex rows are compared by their Hermitian distance). Brute force by chunked
-    float32 matrix products with torch (memory stays below ~256 MB whatever the sizes). Queries whose best two
+    float32 matrix products with torch (the scores of a chunk take ~16 MB whatever the sizes). Queries whose best two
     float32 distances are closer than float32 rounding can tell apart have their best few candidates re-ranked
     with float64 distances, so near-ties are resolved exactly.
     """
@@ -40,14 +56,16 @@ def knn(query: np.ndarray, database: np.ndarray, *, chunk_size: int | None = Non
     # float32 distances ||q||^2 + ||d||^2 - 2 q.d are off by far less than 1e-4 of (||q||^2 + max ||d||^2)
     tolerance = (1e-4 * ((query_t**2).sum(dim=1) + db_sq.max())).numpy()
     if chunk_size is None:
-        chunk_size = max(1, int(2**26 // max(database_t.shape[0], 1)))  # ~256 MB of float32 distances
+        chunk_size = max(1, _CHUNK_SCORES // max(database_t.shape[0], 1))
     n_candidates = min(_RERANKED_CANDIDATES, database_t.shape[0])
     result = np.empty(query_t.shape[0], dtype=np.int64)
     with torch.no_grad():
         for start in range(0, query_t.shape[0], chunk_size):
             stop = start + chunk_size
             # ||q||^2 is constant per row and does not change the ranking
-            scores = torch.addmm(db_sq[None, :], query_t[start:stop], database_t.T, alpha=-2.0)  # ||d||^2 - 2 q.d
+            chunk = query_t[start:stop]
+            scores = torch.addmm(db_sq[None, :], chunk, database_t.T, alpha=-2.0,  # ||d||^2 - 2 q.d
+                                 out=_score_matrix(chunk.shape[0], database_t.shape[0]))
             scores_np = scores.numpy()
             # the best and second-best scores by two row minima (a third of torch.topk's time at these sizes): the
             # best entry of each row is set to +inf for the second pass and restored after it

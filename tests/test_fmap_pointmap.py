@@ -397,6 +397,24 @@ def test_knn_equals_brute_force(complex_data, chunk_size):
     np.testing.assert_allclose(distances[np.arange(203), found], ordered[:, 0], rtol=1e-5)
 
 
+def test_knn_in_threads_and_after_larger_queries():
+    """knn's kept work buffer (one per thread, grown when needed) never mixes scores: queries of different sizes
+    in turn and in two threads at once all find the brute-force neighbours."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    rng = np.random.default_rng(5)
+    problems = [(rng.standard_normal((rows, 4)), rng.standard_normal((columns, 4)))
+                for rows, columns in [(400, 300), (50, 20), (900, 700), (30, 10)] * 3]
+
+    def solve(problem):
+        return pointmap.knn(*problem)
+
+    for found, (query, database) in zip(list(map(solve, problems)) + list(ThreadPoolExecutor(2).map(solve, problems)),
+                                        problems * 2):
+        distances = _brute_force(query, database)
+        np.testing.assert_allclose(distances[np.arange(len(query)), found], distances.min(axis=1), rtol=1e-5)
+
+
 def test_knn_finds_exact_duplicates_among_close_rows():
     """Rows like spectral embeddings (norm ~8) with close pairs (distance 1e-3, as two vertices at the tip
     of a thin part have): querying the database itself must return every row's own index."""
