@@ -214,8 +214,16 @@ def inspect_mesh(path, *, min_vertices: int = DEFAULT_MIN_VERTICES) -> MeshRepor
     return MeshReport(path=path, **counts)
 
 
-# The loading code is part of every mesh cache key: a change to the readers, checks or repairs makes new keys.
-_LOADER_DIGEST = hashlib.sha256(Path(__file__).read_bytes() + Path(mesh_formats.__file__).read_bytes()).hexdigest()
+def _loader_digest() -> str | None:
+    """SHA-256 of this module's and the readers' source (part of every mesh cache key, so a change to the readers,
+    checks or repairs makes new keys); None where the source cannot be read (then meshes are not cached)."""
+    try:
+        return hashlib.sha256(Path(__file__).read_bytes() + Path(mesh_formats.__file__).read_bytes()).hexdigest()
+    except OSError:
+        return None
+
+
+_LOADER_DIGEST = _loader_digest()
 _CACHED_FIELDS = ("vertices", "faces", "input_vertices", "input_faces", "input_ids", "to_internal", "center", "scale",
                   "warnings", "non_manifold")
 
@@ -223,7 +231,7 @@ _CACHED_FIELDS = ("vertices", "faces", "input_vertices", "input_faces", "input_i
 def _cache_key(path: Path, min_vertices: int) -> str | None:
     """The mesh cache key of the file ``path``, or None when caching is off or the file cannot be read (the reader
     then says why)."""
-    if cache.cache_root() is None:
+    if _LOADER_DIGEST is None or cache.cache_root() is None:
         return None
     try:
         data = path.read_bytes()
@@ -245,20 +253,27 @@ def _from_cache(key: str, path: Path) -> Mesh | None:
     stored = cache.load("meshes", key)
     if stored is None or any(name not in stored for name in _CACHED_FIELDS):
         return None
-    vertices, faces = stored["vertices"], stored["faces"]
+    vertices, faces, input_faces = stored["vertices"], stored["faces"], stored["input_faces"]
+    input_ids, to_internal = stored["input_ids"], stored["to_internal"]
     n, n_input = len(vertices), len(stored["input_vertices"])
+
+    def indices_below(array, bound, shape_ok):
+        return shape_ok and array.dtype == np.int64 and array.size > 0 and array.min() >= 0 and array.max() < bound
+
     consistent = (
-        vertices.ndim == 2 and vertices.shape[1] == 3 and faces.ndim == 2 and faces.shape[1] == 3 and len(faces) > 0
-        and faces.dtype == np.int64 and faces.min() >= 0 and faces.max() < n and stored["input_ids"].shape == (n,)
-        and stored["to_internal"].shape == (n_input,) and stored["center"].shape == (3,)
-        and stored["scale"].shape == ()
+        vertices.ndim == 2 and vertices.shape[1] == 3 and stored["input_vertices"].shape == (n_input, 3)
+        and indices_below(faces, n, faces.ndim == 2 and faces.shape[1] == 3)
+        and indices_below(input_faces, n_input, input_faces.ndim == 2 and input_faces.shape[1] == 3)
+        and indices_below(input_ids, n_input, input_ids.shape == (n,))
+        and indices_below(to_internal, n, to_internal.shape == (n_input,))
+        and stored["center"].shape == (3,) and stored["scale"].shape == ()
     )
     if not consistent:
         return None
     return Mesh(
         vertices=vertices, faces=faces, name=path.stem, path=path, input_vertices=stored["input_vertices"],
-        input_faces=stored["input_faces"], input_ids=stored["input_ids"], to_internal=stored["to_internal"],
-        center=stored["center"], scale=float(stored["scale"]), warnings=[str(line) for line in stored["warnings"]],
+        input_faces=input_faces, input_ids=input_ids, to_internal=to_internal, center=stored["center"],
+        scale=float(stored["scale"]), warnings=[str(line) for line in stored["warnings"]],
         non_manifold=bool(stored["non_manifold"]),
     )
 
