@@ -1,7 +1,7 @@
 """Matcher speed and memory: per-stage wall times of ``matcher.match`` and the peak memory of each run.
 
     .venv/bin/python benchmarks/bench_match.py [--only 5k|50k] [--features descriptors|learned|both] [--threads N]
-                                               [--adapt N]
+                                               [--adapt N] [--processes N]
 
 Cases (each one runs in its own child process, so that its peak resident memory, ``ru_maxrss``, is its own; the
 process that computes the target's operators of a large mesh (``matcher.pipeline``) is reported beside it):
@@ -20,6 +20,8 @@ process that computes the target's operators of a large mesh (``matcher.pipeline
 Times are those of ``match()`` (file loading included, Python and library imports excluded). Learned features
 fall back to WKS descriptors with a warning when the bundled weights are missing; the output says so.
 ``--threads N`` sets the BLAS / OpenMP / torch thread counts of the children (default: library defaults).
+``--processes N`` runs every 5k case in N fresh processes (each cold one with its own fresh cache) and prints the
+medians, with each process's wall time: on a noisy machine one fresh process says little.
 """
 from __future__ import annotations
 
@@ -27,6 +29,7 @@ import argparse
 import contextlib
 import json
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -109,35 +112,47 @@ def _verdict(value: float, limit: float | None) -> str:
     return "ok" if value <= limit else "OVER"
 
 
-def print_result(size: str, cache_state: str, features: str, result: dict) -> None:
-    targets = LEARNED_TARGETS_S if features == "learned" and "learned features unavailable" not in " ".join(result["warnings"]) else TARGETS_S
+def print_result(size: str, cache_state: str, features: str, runs: list[dict]) -> None:
+    """One case's summary from its ``runs`` (one result dict per fresh process): the median wall time and stage times
+    over the processes (with every process's wall time when there are several), the repeated matches' median over
+    all processes, and the largest peak memory. Verdicts compare medians with the targets."""
+    first = runs[0]
+    warnings_seen = [message for run in runs for message in run["warnings"]]
+    targets = LEARNED_TARGETS_S if features == "learned" and "learned features unavailable" not in " ".join(warnings_seen) else TARGETS_S
     state = cache_state.split(",")[0]
     target_s = targets.get((size, state), TARGETS_S.get((size, state)))
     memory_limit = MEMORY_TARGET_BYTES.get(size)
-    used = result["feature_source"]
+    used = first["feature_source"]
     label = features if used == features else f"{features} (map kept: {used})"
-    print(f"\n[{size} {cache_state}] features: {label}; vertices {result['n_vertices'][0]} -> {result['n_vertices'][1]}")
-    for message in dict.fromkeys(result["warnings"]):
+    print(f"\n[{size} {cache_state}] features: {label}; vertices {first['n_vertices'][0]} -> {first['n_vertices'][1]}")
+    for message in dict.fromkeys(warnings_seen):
         print(f"  warning: {message}")
-    stage_text = "  ".join(f"{stage} {result['timings'][stage]:.2f}" for stage in STAGES if stage in result["timings"])
-    print(f"  stages (s): {stage_text}")
-    target_text = f"   target <= {target_s:g} s  {_verdict(result['wall_s'], target_s)}" if target_s else ""
-    print(f"  match wall time: {result['wall_s']:.2f} s{target_text}")
-    if result.get("repeat_wall_s"):
-        repeats = sorted(result["repeat_wall_s"])
-        median = repeats[len(repeats) // 2]
+    stage_text = "  ".join(f"{stage} {statistics.median(run['timings'][stage] for run in runs):.2f}"
+                           for stage in STAGES if stage in first["timings"])
+    print(f"  stages (s{', medians' if len(runs) > 1 else ''}): {stage_text}")
+    wall = statistics.median(run["wall_s"] for run in runs)
+    target_text = f"   target <= {target_s:g} s  {_verdict(wall, target_s)}" if target_s else ""
+    spread = ""
+    if len(runs) > 1:
+        walls = ", ".join(f"{run_wall:.2f}" for run_wall in sorted(run["wall_s"] for run in runs))
+        spread = f" (median of {len(runs)} processes: {walls})"
+    print(f"  match wall time: {wall:.2f} s{spread}{target_text}")
+    repeats = sorted(w for run in runs for w in run.get("repeat_wall_s", []))
+    if repeats:
+        median = statistics.median(repeats)
         repeat_text = f"   target <= {target_s:g} s  {_verdict(median, target_s)}" if target_s else ""
-        print(f"  the same match repeated in this process ({len(repeats)} times): median {median:.2f} s "
+        print(f"  the same match repeated in the process ({len(repeats)} times in all): median {median:.2f} s "
               f"(min {repeats[0]:.2f}, max {repeats[-1]:.2f}){repeat_text}")
     # at worst both peaks at once: the target is checked against their sum
-    worker_bytes = result.get("worker_peak_bytes", 0)
-    total_bytes = result["peak_bytes"] + worker_bytes
+    peak_bytes = max(run["peak_bytes"] for run in runs)
+    worker_bytes = max(run.get("worker_peak_bytes", 0) for run in runs)
+    total_bytes = peak_bytes + worker_bytes
     memory_text = f"   target <= {memory_limit / GIB:g} GB  {_verdict(total_bytes, memory_limit)}" if memory_limit else ""
     worker_text = f" + {worker_bytes / GIB:.2f} GiB in its operator worker process" if worker_bytes else ""
-    print(f"  peak resident memory (child process): {result['peak_bytes'] / GIB:.2f} GiB{worker_text}{memory_text}")
+    print(f"  peak resident memory (child process): {peak_bytes / GIB:.2f} GiB{worker_text}{memory_text}")
 
 
-def bench_5k(feature_kinds: list[str], threads: int | None, adapt: int = 0) -> None:
+def bench_5k(feature_kinds: list[str], threads: int | None, adapt: int = 0, processes: int = 1) -> None:
     source, target = SAMPLES / "creature_a.off", SAMPLES / "creature_b.off"
     if not (source.is_file() and target.is_file()):
         print(f"5k: sample pair missing ({source}); regenerate it with scripts/make_samples.py")
@@ -157,18 +172,23 @@ def bench_5k(feature_kinds: list[str], threads: int | None, adapt: int = 0) -> N
         with contextlib.ExitStack() as stack:
             cache_dir = None
             for label, options, fresh, drop_features in cases:
-                if fresh:
-                    cache_dir = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="corrview-bench-cache-")))
-                if drop_features:
-                    for entry in cache_dir.glob("v*/features/*.npz"):
-                        entry.unlink()
-                results[label] = run_case(source, target, features, cache_dir, threads, options=options,
-                                          repeat=repeats.get(label, 0))
-                print_result("5k", label, features, results[label])
+                runs = []
+                for _ in range(processes):
+                    if fresh:
+                        fresh_cache = tempfile.TemporaryDirectory(prefix="corrview-bench-cache-")
+                        cache_dir = Path(stack.enter_context(fresh_cache))
+                    if drop_features:
+                        for entry in cache_dir.glob("v*/features/*.npz"):
+                            entry.unlink()
+                    runs.append(run_case(source, target, features, cache_dir, threads, options=options,
+                                         repeat=repeats.get(label, 0)))
+                results[label] = runs
+                print_result("5k", label, features, runs)
             if adapt and features == "learned":
                 adapted = run_case(source, target, features, cache_dir, threads, adapt=adapt)
-                print_result("5k", f"warm, --adapt {adapt}", features, adapted)
-                per_step = (adapted["wall_s"] - results["warm"]["wall_s"]) / adapt
+                print_result("5k", f"warm, --adapt {adapt}", features, [adapted])
+                warm_wall = statistics.median(run["wall_s"] for run in results["warm"])
+                per_step = (adapted["wall_s"] - warm_wall) / adapt
                 print(f"  adaptation: {per_step:.3f} s per step ({adapt} steps, features stage {adapted['timings']['features']:.2f} s)")
 
 
@@ -196,7 +216,7 @@ def bench_50k(feature_kinds: list[str], threads: int | None) -> None:
         print(f"\n(50k pair generated and written in {time.perf_counter() - started:.1f} s, not timed below)")
         for features in feature_kinds:
             with tempfile.TemporaryDirectory(prefix="corrview-bench-cache-", dir=folder) as cache_dir:
-                print_result("50k", "cold", features, run_case(source, target, features, Path(cache_dir), threads))
+                print_result("50k", "cold", features, [run_case(source, target, features, Path(cache_dir), threads)])
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -205,6 +225,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--features", choices=("descriptors", "learned", "both"), default="both")
     parser.add_argument("--threads", type=int, default=None, help="thread count for BLAS / OpenMP / torch in the children")
     parser.add_argument("--adapt", type=int, default=0, metavar="N", help="also time N test-time adaptation steps (learned, 5k)")
+    parser.add_argument("--processes", type=int, default=1, metavar="N",
+                        help="run each 5k case in N fresh processes and report medians (the first match of a process "
+                             "varies a lot on a noisy machine)")
     parser.add_argument("--child", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.child:
@@ -213,7 +236,9 @@ def main(argv: list[str] | None = None) -> int:
     feature_kinds = ["descriptors", "learned"] if args.features == "both" else [args.features]
     print(f"bench_match: python {sys.version.split()[0]}, {os.cpu_count()} CPUs, threads: {args.threads or 'default'}")
     if args.only in (None, "5k"):
-        bench_5k(feature_kinds, args.threads, args.adapt)
+        if args.processes < 1:
+            parser.error("--processes must be at least 1")
+        bench_5k(feature_kinds, args.threads, args.adapt, args.processes)
     if args.only in (None, "50k"):
         bench_50k(feature_kinds, args.threads)
     return 0
