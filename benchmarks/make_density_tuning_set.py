@@ -8,8 +8,11 @@ that the training augmentation (``augment_remesh``, seeds ``[config seed, shape 
 use. Ground truth: template point k goes to the new mesh's vertex nearest (in space) to the original's
 ``.vts`` vertex (the new vertices lie on the original surface).
 
-    python benchmarks/make_density_tuning_set.py --data ../shared/data --out runs/tuning
+    python benchmarks/make_density_tuning_set.py --data ../shared/data --out runs/tuning [--style full]
     python main.py evaluate --dataset FAUST_r_train_remeshed --data runs/tuning --pairs 40
+
+``--style full`` remeshes the whole surface evenly before coarsening one region (``matcher.remesh.FAUST_A_LIKE``:
+FAUST_a's fine part is evenly sampled too); write it to another data root, it has the same dataset name.
 
 The output derives from the benchmark data: keep it outside the repository (never commit it).
 """
@@ -29,6 +32,7 @@ from matcher.correspondence_io import read_vts  # noqa: E402
 from matcher.evaluation import get_dataset  # noqa: E402
 from matcher.mesh import load_mesh  # noqa: E402
 from matcher.remesh import density_varied_remesh  # noqa: E402
+from matcher.training import REMESH_STYLES  # noqa: E402
 
 SHAPES = [f"tr_reg_{index:03d}" for index in range(0, 80, 4)]
 SEED = 20261218   # not of the form [config seed, shape index, copy] used by the training augmentation
@@ -38,6 +42,9 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, default=Path("../shared/data"), help="benchmark data folder")
     parser.add_argument("--out", type=Path, required=True, help="data root to write (outside the repository)")
+    parser.add_argument("--style", choices=sorted(REMESH_STYLES), default="partial",
+                        help="partial: the shape's own vertices outside the coarse region (the session-12 set); "
+                             "full: the whole surface remeshed evenly first, like FAUST_a (matcher.remesh.FAUST_A_LIKE)")
     args = parser.parse_args(argv)
     originals = get_dataset("FAUST_r_train")
     spec = get_dataset("FAUST_r_train_remeshed")
@@ -48,7 +55,8 @@ def main(argv=None) -> int:
     for index, name in enumerate(SHAPES):
         mesh = load_mesh(originals.shape_path(args.data, name))
         vertices, faces = mesh.input_vertices, mesh.input_faces
-        new_vertices, new_faces = density_varied_remesh(vertices, faces, np.random.default_rng([SEED, index]))
+        new_vertices, new_faces = density_varied_remesh(vertices, faces, np.random.default_rng([SEED, index]),
+                                                        **REMESH_STYLES[args.style])
         vts = read_vts(originals.vts_path(args.data, name), n_vertices=len(vertices))
         _, nearest = cKDTree(new_vertices).query(vertices[vts])
         trimesh.Trimesh(new_vertices, new_faces, process=False).export(shape_dir / f"{name}.off")

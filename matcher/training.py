@@ -37,11 +37,14 @@ from matcher.fmap_torch import LossSettings, unsupervised_losses
 from matcher.learned import (DEFAULT_WEIGHTS, WeightsUnavailable, build_model, input_features, load_bundled_model,
                              save_weights)
 from matcher.network import OperatorTensors
-from matcher.remesh import RemeshUnavailable, density_varied_remesh
+from matcher.remesh import FAUST_A_LIKE, RemeshUnavailable, density_varied_remesh
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "default.json"
 MAX_EXPORT_BYTES = 20 * 1024 * 1024
 FAUST_TRAIN_IDS = range(0, 80)
+# augment_remesh_style -> settings of matcher.remesh.density_varied_remesh: "partial" keeps the shape's own vertices
+# outside the coarse region (session 12), "full" remeshes the whole surface evenly first (like FAUST_a's meshes)
+REMESH_STYLES = {"partial": {}, "full": FAUST_A_LIKE}
 
 
 # ------------------------------------------------------------------------------------------ config
@@ -112,6 +115,9 @@ def validate_config(config: dict) -> None:
     LossSettings.from_config(config)   # checks the loss names
     if int(config["augment_remesh"]) < 0:
         raise ValueError("config augment_remesh (remeshed copies per training shape) must be >= 0")
+    if config["augment_remesh_style"] not in REMESH_STYLES:
+        raise ValueError(f"config augment_remesh_style must be one of {', '.join(map(repr, REMESH_STYLES))}, "
+                         f"not {config['augment_remesh_style']!r}")
 
 
 # ------------------------------------------------------------------------------------------ data
@@ -156,14 +162,16 @@ class TrainingShape:
 
 def remeshed_copies(mesh, config: dict, shape_index: int) -> list[TrainingShape]:
     """``config['augment_remesh']`` remeshings of the :class:`matcher.mesh.Mesh` ``mesh``, each coarser in one
-    random region (:func:`matcher.remesh.density_varied_remesh`), named ``<name>~remesh<i>``. Deterministic in
+    random region (:func:`matcher.remesh.density_varied_remesh` with the settings of
+    ``config['augment_remesh_style']``, see REMESH_STYLES), named ``<name>~remesh<i>``. Deterministic in
     ``(seed, shape_index, i)``; their operators go through the disk cache like the originals'."""
     from matcher.mesh import mesh_from_arrays
 
     shapes = []
     for copy in range(int(config["augment_remesh"])):
         rng = np.random.default_rng([int(config["seed"]), shape_index, copy])
-        vertices, faces = density_varied_remesh(mesh.vertices, mesh.faces, rng)
+        vertices, faces = density_varied_remesh(mesh.vertices, mesh.faces, rng,
+                                                **REMESH_STYLES[config["augment_remesh_style"]])
         shapes.append(shape_from_mesh(mesh_from_arrays(vertices, faces, name=f"{mesh.name}~remesh{copy}"), config))
     return shapes
 

@@ -250,6 +250,11 @@ def test_remeshed_copies_join_the_training_shapes(tiny_data, tmp_path):
     assert remeshed_copies(mesh, load_config(overrides=SMALL), shape_index=0) == []
     with pytest.raises(ValueError, match="augment_remesh"):
         load_config(overrides=["augment_remesh=-1"])
+    full = remeshed_copies(mesh, load_config(overrides=SMALL + ["augment_remesh=1", "augment_remesh_style=full"]),
+                           shape_index=0)
+    assert len(full) == 1 and len(full[0].vertices) != len(copies[0].vertices)   # the whole surface remeshed first
+    with pytest.raises(ValueError, match="augment_remesh_style must be one of 'partial', 'full'"):
+        load_config(overrides=["augment_remesh_style=even"])
 
 
 def test_train_command_reports_missing_gpytoolbox_in_one_line(tiny_data, tmp_path, capsys, monkeypatch):
