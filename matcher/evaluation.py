@@ -160,6 +160,33 @@ def pair_error(
     return float(per_point.mean()), per_point
 
 
+def vertex_map_floor(A_vts: np.ndarray, B_vts: np.ndarray, geodesics_B: SourceDistances, area_B: float) -> float:
+    """The protocol error of the best possible vertex-to-vertex map A->B: the lowest mean error any map can reach.
+
+    Template points that share a vertex of A (``A_vts`` (k,), 0-based) must all go to the one vertex of B the map
+    gives that vertex, so they cannot all reach their own targets ``B_vts`` (k,). The best choice for a vertex of A
+    is the vertex of B with the smallest summed geodesic distance (``geodesics_B``: from every vertex of
+    ``B_vts`` to all of B) to the targets of its template points. Divided by sqrt(area_B) like :func:`pair_error`.
+    On FAUST_a (6890 template points on ~5.8k vertices) this is ~0.57 x100, on FAUST_r ~0.36 (README Accuracy).
+    """
+    A_vts = np.asarray(A_vts, dtype=np.int64)
+    B_vts = np.asarray(B_vts, dtype=np.int64)
+    if A_vts.ndim != 1 or A_vts.shape != B_vts.shape or len(A_vts) == 0:
+        raise ValueError(f"vertex_map_floor: ground truth of A and B must list the same template points, got "
+                         f"{A_vts.shape} and {B_vts.shape}")
+    rows = np.minimum(np.searchsorted(geodesics_B.sources, B_vts), max(len(geodesics_B.sources) - 1, 0))
+    if len(geodesics_B.sources) == 0 or np.any(geodesics_B.sources[rows] != B_vts):
+        raise ValueError("vertex_map_floor: a target vertex has no precomputed geodesic distances")
+    order = np.argsort(A_vts, kind="stable")
+    boundaries = np.flatnonzero(np.diff(A_vts[order])) + 1
+    total = 0.0
+    for group in np.split(order, boundaries):   # the template points on one vertex of A
+        if len(group) == 1:
+            continue                            # a lone point can be sent exactly to its target
+        total += float(np.asarray(geodesics_B.distances[rows[group]], dtype=np.float64).sum(axis=0).min())
+    return total / len(A_vts) / np.sqrt(area_B)
+
+
 @dataclass(frozen=True)
 class PairResult:
     """Scores of one pair; errors are protocol values (not x100)."""
@@ -174,6 +201,7 @@ class PairResult:
     inconsistency: float = float("nan")
     orientation: float = float("nan")
     fused: bool = False
+    floor: float = float("nan")   # vertex_map_floor of the pair: the lowest error a vertex map can have
 
 
 @dataclass
@@ -197,6 +225,11 @@ class EvaluationResult:
     @property
     def median_error(self) -> float:
         return float(np.median([pair.error for pair in self.pairs]))
+
+    @property
+    def mean_floor(self) -> float:
+        """Mean over pairs of :func:`vertex_map_floor`: the mean error of the best possible vertex maps."""
+        return float(np.mean([pair.floor for pair in self.pairs]))
 
     @property
     def flipped_pairs(self) -> int | None:
@@ -225,7 +258,8 @@ class EvaluationResult:
         tuning = " (training shapes: a tuning set, not a benchmark result)" if get_dataset(self.dataset).tuning else ""
         return (
             f"{self.dataset}{tuning}: {len(self.pairs)} pairs | mean error x100 {100 * self.mean_error:.2f} | "
-            f"median x100 {100 * self.median_error:.2f} | flipped pairs {flipped} | "
+            f"median x100 {100 * self.median_error:.2f} | vertex-map floor x100 {100 * self.mean_floor:.2f} | "
+            f"flipped pairs {flipped} | "
             f"{self.seconds_per_pair:.2f} s per pair (matching only) | maps from "
             + ", ".join(f"{name} features {count}" for name, count in self.pairs_by_features.items())
         )
@@ -236,6 +270,7 @@ class EvaluationResult:
             "pairs": len(self.pairs),
             "mean_error_x100": 100 * self.mean_error,
             "median_error_x100": 100 * self.median_error,
+            "vertex_map_floor_x100": 100 * self.mean_floor,
             "flipped_pairs": self.flipped_pairs,
             "seconds_per_pair": self.seconds_per_pair,
             "geodesics": self.geodesic_method,
@@ -256,7 +291,7 @@ class EvaluationResult:
             writer = csv.writer(stream)
             writer.writerow(
                 ["source", "target", "error_x100", "sym_error_x100", "flipped", "seconds", "features", "inconsistency",
-                 "orientation", "fused"]
+                 "orientation", "fused", "floor_x100"]
             )
             for pair in self.pairs:
                 writer.writerow(
@@ -271,6 +306,7 @@ class EvaluationResult:
                         f"{pair.inconsistency:.4f}",
                         f"{pair.orientation:.4f}",
                         int(pair.fused),
+                        f"{100 * pair.floor:.4f}",
                     ]
                 )
         (out_dir / "summary.json").write_text(json.dumps(self.summary_dict(), indent=2) + "\n")
@@ -372,7 +408,8 @@ def evaluate(
         results.append(
             PairResult(source_name, target_name, error, symmetric_error, flipped, seconds,
                        correspondence.feature_source, correspondence.inconsistency, correspondence.orientation,
-                       correspondence.options.fuse)
+                       correspondence.options.fuse,
+                       vertex_map_floor(source.vts, target.vts, target.geodesics, target.area))
         )
         if progress:
             symmetric = ""

@@ -12,7 +12,7 @@ import pytest
 import trimesh
 
 from matcher import evaluation, geodesics
-from matcher.evaluation import DATASETS, evaluate, get_dataset, pair_error
+from matcher.evaluation import DATASETS, evaluate, get_dataset, pair_error, vertex_map_floor
 from matcher.geodesics import SourceDistances, geodesic_distances, ground_truth_distances, surface_area
 from matcher.pipeline import FLIP_NOTE
 from tests.meshfiles import write_off
@@ -71,6 +71,38 @@ def test_pair_error_rejects_inconsistent_input():
         pair_error(np.arange(5), np.arange(5), np.arange(5), SourceDistances(np.array([0]), np.zeros((1, 5))), 1.0)
     with pytest.raises(ValueError, match="integer"):
         pair_error(np.zeros(5), np.arange(5), np.arange(5), distances, 1.0)
+
+
+def test_vertex_map_floor_is_the_best_any_vertex_map_can_do():
+    # template points 0 and 1 share vertex 0 of A but go to vertices 0 and 2 of B: one of them is off by at least
+    # the distance to the other's target (2 in all, wherever vertex 0 goes); point 2 is alone and can be exact
+    A_vts, B_vts = np.array([0, 0, 1]), np.array([0, 2, 4])
+    floor = vertex_map_floor(A_vts, B_vts, line_distances(5), area_B=4.0)
+    assert floor == pytest.approx(2 / 3 / 2)
+    rng = np.random.default_rng(0)
+    maps = [rng.integers(0, 5, size=2) for _ in range(200)] + [np.array([1, 4]), np.array([0, 4])]
+    errors = [pair_error(m, A_vts, B_vts, line_distances(5), area_B=4.0)[0] for m in maps]
+    assert min(errors) == pytest.approx(floor) and all(error >= floor - 1e-12 for error in errors)
+    assert vertex_map_floor(np.arange(5), np.arange(5)[::-1], line_distances(5), 1.0) == 0.0  # distinct vertices
+    with pytest.raises(ValueError, match="no precomputed"):
+        vertex_map_floor(A_vts, B_vts, SourceDistances(np.array([0]), np.zeros((1, 5))), 1.0)
+    with pytest.raises(ValueError, match="same template points"):
+        vertex_map_floor(A_vts, B_vts[:2], line_distances(5), 1.0)
+
+
+def test_vertex_map_floor_of_faust_a_is_higher_than_faust_r():
+    """FAUST_a's 6890 template points share its ~5.8k vertices more than FAUST_r's 5000 share its 5000 (README)."""
+    floors = {}
+    for name in ("FAUST_a", "FAUST_r"):
+        spec = DATASETS[name]
+        if not spec.folder(DATA_ROOT).is_dir():
+            pytest.skip(f"{spec.folder(DATA_ROOT)} not present")
+        shapes = {}
+        source = evaluation._shape(spec, DATA_ROOT, "tr_reg_080", shapes)
+        target = evaluation._shape(spec, DATA_ROOT, "tr_reg_081", shapes)
+        evaluation._prepare_target(target, "tr_reg_081", progress=False)
+        floors[name] = 100 * vertex_map_floor(source.vts, target.vts, target.geodesics, target.area)
+    assert 0.40 < floors["FAUST_a"] < 0.55 and 0.25 < floors["FAUST_r"] < 0.40    # measured 0.464 and 0.327
 
 
 def unit_sphere(subdivisions=4):
@@ -235,12 +267,14 @@ def test_evaluate_scores_pairs_and_writes_outputs(tiny_tosca, tmp_path, monkeypa
     rows = list(csv.DictReader((out / "per_pair.csv").open()))
     assert [row["flipped"] for row in rows] == ["0", "1"]
     assert set(rows[0]) == {"source", "target", "error_x100", "sym_error_x100", "flipped", "seconds", "features",
-                            "inconsistency", "orientation", "fused"}
+                            "inconsistency", "orientation", "fused", "floor_x100"}
+    assert [row["floor_x100"] for row in rows] == ["0.0000", "0.0000"]   # one template point per vertex
     assert [(row["features"], row["inconsistency"], row["orientation"], row["fused"]) for row in rows] == [
         ("descriptors", "0.0000", "1.0000", "1"), ("learned", "0.2500", "-0.9000", "0")]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["pairs"] == 2 and summary["flipped_pairs"] == 1
     assert summary["mean_error_x100"] == pytest.approx(100 * result.mean_error)
+    assert summary["vertex_map_floor_x100"] == 0.0
     assert summary["match_options"] == {"features": "descriptors"}
     assert (out / "pck.png").stat().st_size > 1000
     printed = capsys.readouterr()
