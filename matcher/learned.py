@@ -41,7 +41,7 @@ if TYPE_CHECKING:
 DEFAULT_WEIGHTS = Path(__file__).resolve().parents[1] / "resources" / "weights" / "diffusionnet_default.pt"
 INPUT_KINDS = ("wks", "hks", "xyz")
 DEFAULT_ADAPT_LR = 1e-4
-FEATURES_CACHE_VERSION = 1
+FEATURES_CACHE_VERSION = 2  # 2: WKS / HKS input from the first k_diffusion eigenpairs only (operators with more)
 
 
 class WeightsUnavailable(ValueError):
@@ -76,13 +76,17 @@ def input_channels(config: dict) -> int:
 def input_features(config: dict, vertices: np.ndarray | None, ops: "SpectralOperators") -> np.ndarray:
     """Network input ``(n, C_in)`` float32 for a mesh: WKS / HKS of its spectrum or its coordinates.
 
-    ``vertices`` ``(n, 3)`` internal coordinates (only read for ``input == 'xyz'``).
+    ``vertices`` ``(n, 3)`` internal coordinates (only read for ``input == 'xyz'``). WKS / HKS use the first
+    ``config['k_diffusion']`` eigenpairs of ``ops`` only, the spectrum the network was trained on: their energy / time
+    range follows the largest eigenvalue used, so operators with more eigenpairs (``match --k 200``) would otherwise
+    shift every input channel.
     """
     kind = config["input"]
+    k = min(int(config["k_diffusion"]), ops.evals.shape[0])
     if kind == "wks":
-        values = descriptors.wks(ops.evals, ops.evecs, ops.mass, n_energies=int(config["input_dim"]))
+        values = descriptors.wks(ops.evals[:k], ops.evecs[:, :k], ops.mass, n_energies=int(config["input_dim"]))
     elif kind == "hks":
-        values = descriptors.hks(ops.evals, ops.evecs, ops.mass, n_times=int(config["input_dim"]))
+        values = descriptors.hks(ops.evals[:k], ops.evecs[:, :k], ops.mass, n_times=int(config["input_dim"]))
     elif kind == "xyz":
         if vertices is None or np.shape(vertices) != (ops.n_vertices, 3):
             raise ValueError(f"XYZ-input features need the ({ops.n_vertices}, 3) vertex array of the mesh")

@@ -154,3 +154,22 @@ def test_operator_tensors_from_mesh_operators():
     assert net(tensors, torch.tensor(sphere.vertices, dtype=torch.float32)).shape == (n, 2)
     with pytest.raises(ValueError):
         OperatorTensors.from_operators(ops, k_diffusion=0)
+
+
+def test_network_input_uses_the_eigenpairs_it_was_trained_with():
+    """Operators with more eigenpairs than k_diffusion (match --k 160) give the same WKS input as the default 128."""
+    import trimesh
+
+    from matcher.learned import input_features
+    from matcher.operators import compute_operators
+
+    sphere = trimesh.creation.icosphere(subdivisions=3)
+    vertices, faces = np.asarray(sphere.vertices) * [1.0, 0.8, 0.6], np.asarray(sphere.faces)   # an ellipsoid
+    config = {"input": "wks", "input_dim": 32, "k_diffusion": 60}
+    default = compute_operators(vertices, faces, k=60, use_cache=False)
+    more = compute_operators(vertices, faces, k=100, use_cache=False)
+    assert more.evals.shape[0] == 100
+    np.testing.assert_allclose(input_features(config, None, more), input_features(config, None, default), atol=1e-5)
+    from matcher import descriptors
+    all_pairs = descriptors.wks(more.evals, more.evecs, more.mass, n_energies=32)   # what the input was before
+    assert np.abs(all_pairs - input_features(config, None, default)).max() > 1e-2
