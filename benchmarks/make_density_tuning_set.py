@@ -31,8 +31,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from matcher.correspondence_io import read_vts  # noqa: E402
 from matcher.evaluation import get_dataset  # noqa: E402
 from matcher.mesh import load_mesh  # noqa: E402
-from matcher.remesh import density_varied_remesh  # noqa: E402
-from matcher.training import REMESH_STYLES  # noqa: E402
+from matcher.remesh import REMESH_STYLES, density_varied_remesh  # noqa: E402
 
 SHAPES = [f"tr_reg_{index:03d}" for index in range(0, 80, 4)]
 SEED = 20261218   # not of the form [config seed, shape index, copy] used by the training augmentation

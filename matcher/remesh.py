@@ -36,6 +36,11 @@ FAUST_A_LIKE = {"coarse_fraction": (0.35, 0.6), "coarse_edge_factor": (1.9, 2.4)
 nearly even ~0.0104 (FAUST_r: a median edge of ~0.0135, unevenly sampled, triangle areas spread ~25x between
 their 5th and 95th percentiles). These give ~0.011 and ~0.029 on ~48 % of the area from FAUST_r shapes."""
 
+REMESH_STYLES = {"partial": {}, "full": FAUST_A_LIKE}
+"""Named settings of :func:`density_varied_remesh` (the training config's ``augment_remesh_style``, the tuning-set
+script's ``--style``): "partial" keeps the shape's own vertices outside the coarse region (session 12), "full"
+remeshes the whole surface evenly first, like FAUST_a's meshes."""
+
 
 class RemeshUnavailable(RuntimeError):
     """gpytoolbox, which the remeshing needs, is not installed."""

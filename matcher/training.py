@@ -37,14 +37,11 @@ from matcher.fmap_torch import LossSettings, unsupervised_losses
 from matcher.learned import (DEFAULT_WEIGHTS, WeightsUnavailable, build_model, input_features, load_bundled_model,
                              save_weights)
 from matcher.network import OperatorTensors
-from matcher.remesh import FAUST_A_LIKE, RemeshUnavailable, density_varied_remesh
+from matcher.remesh import REMESH_STYLES, RemeshUnavailable, density_varied_remesh
 
 DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "default.json"
 MAX_EXPORT_BYTES = 20 * 1024 * 1024
 FAUST_TRAIN_IDS = range(0, 80)
-# augment_remesh_style -> settings of matcher.remesh.density_varied_remesh: "partial" keeps the shape's own vertices
-# outside the coarse region (session 12), "full" remeshes the whole surface evenly first (like FAUST_a's meshes)
-REMESH_STYLES = {"partial": {}, "full": FAUST_A_LIKE}
 
 
 # ------------------------------------------------------------------------------------------ config
@@ -162,9 +159,9 @@ class TrainingShape:
 
 def remeshed_copies(mesh, config: dict, shape_index: int) -> list[TrainingShape]:
     """``config['augment_remesh']`` remeshings of the :class:`matcher.mesh.Mesh` ``mesh``, each coarser in one
-    random region (:func:`matcher.remesh.density_varied_remesh` with the settings of
-    ``config['augment_remesh_style']``, see REMESH_STYLES), named ``<name>~remesh<i>``. Deterministic in
-    ``(seed, shape_index, i)``; their operators go through the disk cache like the originals'."""
+    random region (:func:`matcher.remesh.density_varied_remesh` with the settings
+    ``matcher.remesh.REMESH_STYLES[config['augment_remesh_style']]``), named ``<name>~remesh<i>``. Deterministic
+    in ``(seed, shape_index, i)``; their operators go through the disk cache like the originals'."""
     from matcher.mesh import mesh_from_arrays
 
     shapes = []
