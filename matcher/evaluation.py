@@ -174,9 +174,7 @@ def vertex_map_floor(A_vts: np.ndarray, B_vts: np.ndarray, geodesics_B: SourceDi
     if A_vts.ndim != 1 or A_vts.shape != B_vts.shape or len(A_vts) == 0:
         raise ValueError(f"vertex_map_floor: ground truth of A and B must list the same template points, got "
                          f"{A_vts.shape} and {B_vts.shape}")
-    rows = np.minimum(np.searchsorted(geodesics_B.sources, B_vts), max(len(geodesics_B.sources) - 1, 0))
-    if len(geodesics_B.sources) == 0 or np.any(geodesics_B.sources[rows] != B_vts):
-        raise ValueError("vertex_map_floor: a target vertex has no precomputed geodesic distances")
+    rows = geodesics_B.rows_of(B_vts)
     order = np.argsort(A_vts, kind="stable")
     boundaries = np.flatnonzero(np.diff(A_vts[order])) + 1
     total = 0.0

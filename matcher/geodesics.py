@@ -66,15 +66,21 @@ class SourceDistances:
     sources: np.ndarray
     distances: np.ndarray
 
+    def rows_of(self, vertices: np.ndarray) -> np.ndarray:
+        """Row indices (p,) into ``distances`` of ``vertices`` (p,); ValueError when one is not among `sources`."""
+        vertices = np.asarray(vertices, dtype=np.int64)
+        rows = np.minimum(np.searchsorted(self.sources, vertices), max(len(self.sources) - 1, 0))
+        if vertices.size and (len(self.sources) == 0 or np.any(self.sources[rows] != vertices)):
+            raise ValueError("a source vertex has no precomputed geodesic distances")
+        return rows
+
     def between(self, from_vertices: np.ndarray, to_vertices: np.ndarray) -> np.ndarray:
         """Distances (p,) float64 from ``from_vertices[i]`` (must be among `sources`) to ``to_vertices[i]``."""
         from_vertices = np.asarray(from_vertices, dtype=np.int64)
         to_vertices = np.asarray(to_vertices, dtype=np.int64)
         if from_vertices.shape != to_vertices.shape:
             raise ValueError(f"between(): {from_vertices.shape} source ids but {to_vertices.shape} target ids")
-        rows = np.minimum(np.searchsorted(self.sources, from_vertices), max(len(self.sources) - 1, 0))
-        if from_vertices.size and (len(self.sources) == 0 or np.any(self.sources[rows] != from_vertices)):
-            raise ValueError("between(): a source vertex has no precomputed geodesic distances")
+        rows = self.rows_of(from_vertices)
         n_vertices = self.distances.shape[1]
         if to_vertices.size and (to_vertices.min() < 0 or to_vertices.max() >= n_vertices):
             raise ValueError(f"between(): target vertex ids must lie in [0, {n_vertices})")
