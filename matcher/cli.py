@@ -169,6 +169,10 @@ def add_matcher_options(parser: argparse.ArgumentParser) -> None:
                         help="with the WKS check, keep the most consistent candidate map as it is (default: also fuse "
                              "it vertex by vertex with the other candidates where their round trips are clearly "
                              "shorter, and keep the fused map when it ends more consistent; README, Accuracy)")
+    parser.add_argument("--hard-maps", dest="soft_maps", action="store_const", const=False, default=None,
+                        help="fit ZoomOut's functional maps to nearest-neighbour point maps only (default: the learned "
+                             "candidate with features in its queries fits them to Sinkhorn-balanced soft maps; README, "
+                             "Accuracy)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -253,6 +257,7 @@ def matcher_options(args: argparse.Namespace) -> dict:
         "weights": args.weights,
         "wks_check": args.wks_check,
         "fuse": args.fuse,
+        "soft_maps": args.soft_maps,
         "feature_weight": args.feature_weight,
         "fast": args.fast or None,
     }

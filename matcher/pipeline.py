@@ -83,6 +83,16 @@ FUSION_MARGIN = 0.5
 # 22.23 with 300, 8.19 / 22.11 with 1000, 7.80 / 23.24 with 3000 (median 2.56 -> 2.68), 8.24 on FAUST_r with 10000
 LEARNED_COMMUTATIVITY = 30.0
 DESCRIPTOR_COMMUTATIVITY = 1000.0
+# session 16: the learned candidate whose ZoomOut queries carry the features fits C, in the sampled stage, to a soft
+# map (Sinkhorn-balanced, matcher.pointmap.sinkhorn_soft_map) instead of nearest neighbours, which pile many samples
+# onto a few and pull C towards them. Started from the ground truth's own C of size 20, hard ZoomOut ends at 1.80 on 6
+# FAUST_r test pairs, no better than from the learned C (1.77): the refinement, not the features, held the error.
+# Tuning sets (40 pairs each, default options): FAUST_r_train / SMAL_r_train 1.997 / 3.596 -> 1.852 / 3.489,
+# FAUST_r_train_remeshed 2.821 -> 2.66, the full-style remeshed set 3.19 -> 3.08. Soft maps in the feature-free
+# candidate too made it more self-consistent without making it better, so the selection picked it on SMAL_r pairs
+# where it is worse (SMAL_r_train 3.90); the WKS path with soft maps gave one consistent flipped map on FAUST_r_train
+# (error 51.7, kept by the WKS check). Both keep nearest neighbours.
+LEARNED_SOFT_MAPS = True
 # meshes above this size get one all-vertex iteration and no WKS check (a WKS match costs ~2 s at 50k vertices)
 LARGE_MESH_VERTICES = 20_000
 # the fast preset (MatchOptions.fast; CLI --fast, the viewer's "Fast match"): one ZoomOut candidate (learned features
@@ -110,8 +120,9 @@ class _FeatureSettings:
     orientation part), the candidate weights of the features in ZoomOut's nearest-neighbour queries (each refines
     the maps; the lowest round-trip inconsistency wins), how many principal directions of the features ZoomOut's
     queries keep (None: all), whether a map that looks flipped is made again with stronger orientation terms, and
-    the weight of the commutativity prior on C in ZoomOut's all-vertex iterations (see the DESCRIPTOR_* and
-    LEARNED_* constants)."""
+    the weight of the commutativity prior on C in ZoomOut's all-vertex iterations, and whether the candidates with
+    features in their queries fit C to soft maps in ZoomOut's sampled stage (see the DESCRIPTOR_* and LEARNED_*
+    constants)."""
 
     k_init: int
     mu_c: float
@@ -125,6 +136,7 @@ class _FeatureSettings:
     orientation_retry: bool = False
     zoomout_feature_dims: int | None = None
     commutativity_weight: float = 0.0
+    soft_maps: bool = False
 
 
 @dataclass(frozen=True)
@@ -175,6 +187,10 @@ class MatchOptions:
     all_vertex_iterations: how many of ZoomOut's all-vertex iterations finish the maps
         (:func:`matcher.pointmap.refine_on_all_vertices`, ~0.1 s each per 5k pair); None: ALL_VERTEX_ITERATIONS (3),
         or 1 when a mesh has more than LARGE_MESH_VERTICES vertices.
+    soft_maps: ZoomOut's sampled stage fits C to soft maps (:func:`matcher.pointmap.sinkhorn_soft_map`) instead of
+        nearest neighbours, in the learned candidate whose queries carry the features (LEARNED_SOFT_MAPS); off: the
+        hard maps of session 15 and before. Tuning sets (40 FAUST_r_train / 40 SMAL_r_train pairs) 1.997 / 3.596 ->
+        1.852 / 3.489 (README, Accuracy); ~0.1 s more per 5k match.
     weights: path of a DiffusionNet weights file (``train ... --export --export-path P`` writes one, with its
         ``.json`` config and ``.sha256`` beside it) to use instead of the bundled weights. Unlike the bundled
         weights, an explicitly named file that cannot be loaded is an error (``WeightsUnavailable``), not a
@@ -198,6 +214,7 @@ class MatchOptions:
     fast: bool = False
     all_vertex_iterations: int | None = None
     weights: str | None = None
+    soft_maps: bool = True
 
     def __post_init__(self):
         if self.features not in ("learned", "descriptors"):
@@ -566,7 +583,7 @@ def _maps_for_settings(
             k_end=opts.refine_k, should_stop=should_stop,
             progress=lambda f: report(stage_prefix + "refinement", a + (b - a) * f),
             full_iterations=full_iterations, features=features, feature_weight=feature_weight,
-            commutativity_weight=settings.commutativity_weight, **fields,
+            commutativity_weight=settings.commutativity_weight, soft_maps=opts.soft_maps and settings.soft_maps and feature_weight > 0, **fields,
         )
 
     # candidates are compared before ZoomOut's all-vertex iterations, which then run once, for the one kept
@@ -716,6 +733,7 @@ def _features(source_mesh, ops_source, target_mesh, ops_target, opts, notes, sho
                 feature_weights=LEARNED_FEATURE_WEIGHTS,
                 zoomout_feature_dims=LEARNED_ZOOMOUT_FEATURE_DIMS,
                 commutativity_weight=LEARNED_COMMUTATIVITY,
+                soft_maps=LEARNED_SOFT_MAPS,
             )
             return np.asarray(features_source, np.float64), np.asarray(features_target, np.float64), "learned", settings
     elif opts.adapt_steps > 0:

@@ -12,6 +12,7 @@ from typing import Callable
 
 import numpy as np
 import scipy.linalg
+import scipy.sparse
 import torch
 
 from matcher import fmap
@@ -24,6 +25,11 @@ ZOOMOUT_SAMPLES = 1000  # samples per mesh of ZoomOut's sampled stage and of the
 # per thread that is kept between calls: a fresh score matrix of a few MB page-faults on every call (~1000 faults
 # per 1000 x 1000 query), a kept one only on its first use
 _CHUNK_SCORES = 2**22
+# soft maps of ZoomOut's sampled stage (sinkhorn_soft_map): the kernel width relative to the mean squared distance
+# to the nearest neighbour, the rounds of row and column scaling, and the candidates kept per row
+SINKHORN_EPSILON = 0.1
+SINKHORN_ITERATIONS = 5
+SINKHORN_CANDIDATES = 32
 _scratch = threading.local()
 
 
@@ -85,6 +91,87 @@ def knn(query: np.ndarray, database: np.ndarray, *, chunk_size: int | None = Non
                 exact = ((database[candidates] - query[close_rows, None, :]) ** 2).sum(axis=2)
                 result[close_rows] = candidates[np.arange(len(close_rows)), exact.argmin(axis=1)]
     return result
+
+
+def nearest_candidates(query: np.ndarray, database: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray]:
+    """The ``count`` nearest rows of ``database`` (n_d, d) for each row of ``query`` (n_q, d) (real rows):
+    indices (n_q, count) int64 and their squared Euclidean distances (n_q, count) float64, nearest first, by
+    chunked float32 products like :func:`knn` (distances good to ~1e-6 of the rows' squared norms)."""
+    count = min(count, database.shape[0])
+    query_t = torch.from_numpy(np.ascontiguousarray(query, dtype=np.float32))
+    database_t = torch.from_numpy(np.ascontiguousarray(database, dtype=np.float32))
+    db_sq = (database_t**2).sum(dim=1)
+    query_sq = (query_t**2).sum(dim=1)
+    chunk_size = max(1, _CHUNK_SCORES // max(database_t.shape[0], 1))
+    indices = np.empty((query_t.shape[0], count), dtype=np.int64)
+    distances = np.empty((query_t.shape[0], count), dtype=np.float64)
+    with torch.no_grad():
+        for start in range(0, query_t.shape[0], chunk_size):
+            stop = start + chunk_size
+            scores = torch.addmm(db_sq[None, :], query_t[start:stop], database_t.T, alpha=-2.0,  # ||d||^2 - 2 q.d
+                                 out=_score_matrix(min(stop, query_t.shape[0]) - start, database_t.shape[0]))
+            best = scores.topk(count, dim=1, largest=False)
+            indices[start:stop] = best.indices.numpy()
+            distances[start:stop] = (best.values + query_sq[start:stop, None]).clamp_(min=0.0).numpy()
+    return indices, distances
+
+
+def sinkhorn_soft_map(
+    query: np.ndarray,
+    database: np.ndarray,
+    *,
+    epsilon: float = SINKHORN_EPSILON,
+    iterations: int = SINKHORN_ITERATIONS,
+    candidates: int = SINKHORN_CANDIDATES,
+) -> scipy.sparse.csr_matrix:
+    """A soft point map from the rows of ``query`` (n_q, d) to the rows of ``database`` (n_d, d): a sparse
+    row-stochastic matrix P (n_q, n_d), P[i, j] the weight of database row j in the image of query row i.
+
+    Entropic optimal transport with uniform marginals (the idea of Pai et al. 2021, "Fast Sinkhorn Filters"): the
+    kernel ``exp(-|q_i - d_j|^2 / (epsilon * s))``, s the mean squared distance of a query row to its nearest
+    database row, kept on each row's ``candidates`` nearest database rows, is scaled alternately to rows of mass
+    1 / n_q and columns of mass 1 / n_d for ``iterations`` rounds (log domain), then each row is normalised to sum 1.
+    Unlike a nearest-neighbour map, which piles many queries onto a few database rows, the column scaling spreads
+    the images over the database, so functional maps fitted to them are not pulled towards those rows. Rows of a
+    query that exactly hits the database (s = 0) get their nearest neighbour alone."""
+    indices, distances = nearest_candidates(query, database, candidates)
+    n_query, n_database = query.shape[0], database.shape[0]
+    scale = float(distances[:, 0].mean())
+    if not scale > 0:
+        return scipy.sparse.csr_matrix((np.ones(n_query), (np.arange(n_query), indices[:, 0])),
+                                       shape=(n_query, n_database))
+    log_kernel = -(distances - distances[:, :1]) / (epsilon * scale)  # (n_q, m); a row's shift is absorbed by f
+    flat = indices.ravel()
+    by_column = np.argsort(flat.astype(np.int16) if n_database <= 2**15 else flat, kind="stable")  # int16: radix sort
+    columns_sorted = flat[by_column]
+    starts = np.flatnonzero(np.r_[True, np.diff(columns_sorted) > 0])
+    present = columns_sorted[starts]
+    log_row_mass, log_column_mass = -np.log(n_query), -np.log(n_database)
+    f = np.zeros(n_query)
+    g = np.zeros(n_database)
+    for _ in range(iterations):
+        f = log_row_mass - _logsumexp_rows(log_kernel + g[indices])
+        scores = (log_kernel + f[:, None]).ravel()[by_column]
+        peak = np.maximum.reduceat(scores, starts)
+        sums = np.add.reduceat(np.exp(scores - np.repeat(peak, np.diff(np.r_[starts, len(scores)]))), starts)
+        g[present] = log_column_mass - (peak + np.log(sums))
+    weights = log_kernel + g[indices]
+    weights = np.exp(weights - weights.max(axis=1, keepdims=True))
+    weights /= weights.sum(axis=1, keepdims=True)
+    return scipy.sparse.csr_matrix((weights.ravel(), indices.ravel(), np.arange(0, weights.size + 1, weights.shape[1])),
+                                   shape=(n_query, n_database))
+
+
+def _rows_normalised(matrix: scipy.sparse.csr_matrix) -> scipy.sparse.csr_matrix:
+    """``matrix`` (n, m) with every non-empty row scaled to sum 1."""
+    sums = np.asarray(matrix.sum(axis=1)).ravel()
+    return scipy.sparse.diags(1.0 / np.where(sums > 0, sums, 1.0)) @ matrix
+
+
+def _logsumexp_rows(values: np.ndarray) -> np.ndarray:
+    """log(sum(exp(values), axis=1)) of (n, m) values, computed stably: (n,)."""
+    peak = values.max(axis=1)
+    return peak + np.log(np.exp(values - peak[:, None]).sum(axis=1))
 
 
 def pointmap_from_fmap(
@@ -237,6 +324,7 @@ def zoomout(
     features: tuple[np.ndarray, np.ndarray] | None = None,
     feature_weight: float = 0.0,
     commutativity_weight: float = 0.0,
+    soft_maps: bool = False,
     should_stop: StopCallback | None = None,
     progress: Callable[[float], None] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -268,6 +356,13 @@ def zoomout(
     training pairs: learned features 2.57 -> 2.39 / 4.84 -> 4.24, WKS 16.35 -> 12.27 / 36.0 -> 33.78. The pipeline
     uses weight 2 for WKS; for learned features, which misled it on shapes unlike their training shapes, it runs
     weights 0 and 2 and keeps the more consistent maps (README).
+    ``soft_maps``: at every size C is fitted to a soft map instead of nearest neighbours: one Sinkhorn-balanced
+    soft map of the target samples onto the source samples (:func:`sinkhorn_soft_map`, of the same queries), each
+    target sample's image the weighted mean of its source rows, and its transpose (rows normalised) for the other
+    direction. The images are no longer restricted to the samples, and the balancing keeps many samples from piling
+    onto a few, which otherwise drags C (and the final map) away from the true one: started from the ground truth's
+    C of size 20, hard ZoomOut ended at 1.80 on 6 FAUST_r test pairs, soft 1.52 (the ground truth's own C of size
+    128 recovers 0.97). The final maps of the sampled stage stay nearest neighbours.
     """
     k_start = C_ST.shape[0]
     k_end = int(min(k_end, ops_source.k, ops_target.k))
@@ -284,9 +379,10 @@ def zoomout(
         sample_features_TS = (unit_target[samples_target], unit_source[samples_source])
         sample_features_ST = (unit_source[samples_source], unit_target[samples_target])
 
-    def nearest(C_AB, basis_from, basis_to, fields, weight, rows_from, rows_to, sample_features):
-        """For each row of mesh 'from' (the target side of C_AB (k_from, k_to)), the nearest row of mesh 'to';
-        ``sample_features`` (query rows of 'from', database rows of 'to') join with ``feature_weight``."""
+    def rows(C_AB, basis_from, basis_to, fields, weight, rows_from, rows_to, sample_features):
+        """The nearest-neighbour problem of the samples of mesh 'from' (the target side of C_AB (k_from, k_to))
+        among those of mesh 'to': (query (n_from, e), database (n_to, e)); ``sample_features`` (query rows of
+        'from', database rows of 'to') join with ``feature_weight``."""
         query, database = _spectral_embeddings(C_AB, basis_to, basis_from)
         if fields is not None and weight > 0:
             query = np.concatenate([query, weight * fields[0][rows_from]], axis=1)
@@ -294,32 +390,39 @@ def zoomout(
         if sample_features is not None:
             query = np.concatenate([query, feature_weight * sample_features[0]], axis=1)
             database = np.concatenate([database, feature_weight * sample_features[1]], axis=1)
-        return knn(query, database)
+        return query, database
 
-    # sampled point maps, as positions into the other mesh's samples
-    position_source = nearest(C_ST, basis_target, basis_source, fields_TS, q_weight, samples_target, samples_source,
-                              sample_features_TS)
-    position_target = nearest(C_TS, basis_source, basis_target, fields_ST, q_weight, samples_source, samples_target,
-                              sample_features_ST)
+    def sampled_images(C_ST_now, C_TS_now, weight):
+        """Where the samples land in the other mesh's sampled basis: ``Phi_S[map_TS(sT)]`` (n_sT, K) and
+        ``Phi_T[map_ST(sS)]`` (n_sS, K), by nearest neighbours of the pullback of C_ST_now (T -> S) and of C_TS_now
+        (S -> T), or with ``soft_maps`` as the weighted means of the rows of one soft map T -> S
+        (:func:`sinkhorn_soft_map`) and of its transpose (rows normalised)."""
+        problem_TS = rows(C_ST_now, basis_target, basis_source, fields_TS, weight, samples_target, samples_source,
+                          sample_features_TS)
+        if soft_maps:
+            soft_TS = sinkhorn_soft_map(*problem_TS)  # (n_sT, n_sS), rows sum to 1
+            return soft_TS @ basis_source, _rows_normalised(soft_TS.T.tocsr()) @ basis_target
+        problem_ST = rows(C_TS_now, basis_source, basis_target, fields_ST, weight, samples_source, samples_target,
+                          sample_features_ST)
+        return basis_source[knn(*problem_TS)], basis_target[knn(*problem_ST)]
+
+    images_source, images_target = sampled_images(C_ST, C_TS, q_weight)
     for index, k in enumerate(sizes):
         check_cancelled(should_stop, "refinement")
         # C_ST fitted to the target->source samples,  Phi_T[sT] C = Phi_S[map(sT)],  and to the other direction
-        from_ts = fit_target.solve(k, basis_source[position_source, :k])
-        from_st = fit_source.solve(k, basis_target[position_target, :k])
+        from_ts = fit_target.solve(k, images_source[:, :k])
+        from_st = fit_source.solve(k, images_target[:, :k])
         C_ST = 0.5 * (from_ts + from_st.T)
         if index + 1 < len(sizes):
             weight = q_weight * (1.0 - (index + 1) / (len(sizes) - 1))
-            position_source = nearest(C_ST, basis_target, basis_source, fields_TS, weight, samples_target,
-                                      samples_source, sample_features_TS)
-            position_target = nearest(C_ST.T, basis_source, basis_target, fields_ST, weight, samples_source,
-                                      samples_target, sample_features_ST)
+            images_source, images_target = sampled_images(C_ST, C_ST.T, weight)
         if progress is not None:
             progress((index + 1) / len(sizes))
     # point maps of the final C on the samples, then extended to every vertex by a local search
-    position_source = nearest(C_ST, basis_target, basis_source, None, 0.0, samples_target, samples_source,
-                              sample_features_TS)
-    position_target = nearest(C_ST.T, basis_source, basis_target, None, 0.0, samples_source, samples_target,
-                              sample_features_ST)
+    position_source = knn(*rows(C_ST, basis_target, basis_source, None, 0.0, samples_target, samples_source,
+                                sample_features_TS))
+    position_target = knn(*rows(C_ST.T, basis_source, basis_target, None, 0.0, samples_source, samples_target,
+                                sample_features_ST))
     p2p_TS = extend_sampled_map(C_ST, ops_target, ops_source, cells_target, cells_source, position_source,
                                 features=_swapped(features), feature_weight=feature_weight)
     p2p_ST = extend_sampled_map(C_ST.T, ops_source, ops_target, cells_source, cells_target, position_target,

@@ -96,6 +96,7 @@ def test_matcher_options_from_the_command_line():
                                      "--k-init", "12", "--feature-weight", "0.5", "--no-fuse"]))
     assert options == {"wks_check": False, "refine": False, "k": 20, "k_init": 12, "feature_weight": 0.5, "fuse": False}
     assert matcher_options(parse(["match", "a.off", "b.off", "-o", "m.txt", "--fast"])) == {"fast": True}
+    assert matcher_options(parse(["match", "a.off", "b.off", "-o", "m.txt", "--hard-maps"])) == {"soft_maps": False}
     for bad in ("-1", "nan", "inf", "heavy"):
         with pytest.raises(SystemExit):
             parse(["match", "a.off", "b.off", "-o", "m.txt", "--feature-weight", bad])

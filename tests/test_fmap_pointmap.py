@@ -640,6 +640,77 @@ def test_zoomout_follows_the_features_in_every_stage(creature, posed_creature, c
         assert min(plain) > 0.3 and max(guided) < 0.02, full_iterations  # unit-area creature
 
 
+def test_nearest_candidates_equal_brute_force():
+    rng = np.random.default_rng(7)
+    query, database = rng.standard_normal((300, 9)), rng.standard_normal((500, 9))
+    indices, distances = pointmap.nearest_candidates(query, database, 6)
+    exact = ((query[:, None, :] - database[None, :, :]) ** 2).sum(axis=2)
+    np.testing.assert_array_equal(indices, np.argsort(exact, axis=1)[:, :6])
+    np.testing.assert_allclose(distances, np.sort(exact, axis=1)[:, :6], rtol=1e-5, atol=1e-5)
+    assert pointmap.nearest_candidates(query, database[:4], 6)[0].shape == (300, 4)  # never more than the database
+
+
+def test_sinkhorn_soft_map_is_row_stochastic_and_spreads_over_the_database():
+    rng = np.random.default_rng(8)
+    database = rng.standard_normal((200, 5))
+    # 300 queries near only 40 of the database rows: nearest neighbours pile onto those 40
+    query = database[rng.integers(0, 40, 300)] + 0.3 * rng.standard_normal((300, 5))
+    column_mass = {}
+    for iterations in (0, 30):
+        soft = pointmap.sinkhorn_soft_map(query, database, iterations=iterations, epsilon=0.5)
+        assert soft.shape == (300, 200) and soft.nnz == 300 * pointmap.SINKHORN_CANDIDATES
+        assert soft.min() >= 0
+        np.testing.assert_allclose(np.asarray(soft.sum(axis=1)).ravel(), 1.0, atol=1e-12)
+        column_mass[iterations] = np.asarray(soft.sum(axis=0)).ravel()
+    # balanced columns (each near the uniform 300 / 200): nearly every database row takes half of that or more,
+    # against a minority under the plain softmax, whose heaviest rows take several times as much
+    uniform = 300 / 200
+    print({iterations: ((mass > 0.5 * uniform).mean(), mass.max() / uniform) for iterations, mass in column_mass.items()})
+    assert (column_mass[30] > 0.5 * uniform).mean() > 0.95 > 0.6 > (column_mass[0] > 0.5 * uniform).mean()
+    assert column_mass[30].max() < 1.5 * uniform < 3 * uniform < column_mass[0].max()
+
+
+def test_sinkhorn_soft_map_of_exact_hits_is_the_nearest_neighbour_map():
+    database = np.random.default_rng(9).standard_normal((50, 4))
+    order = np.random.default_rng(10).permutation(50)
+    soft = pointmap.sinkhorn_soft_map(database[order], database)
+    np.testing.assert_array_equal(soft.toarray(), np.eye(50)[order])
+
+
+def test_soft_zoomout_keeps_the_identity(creature):
+    vertices, _, ops = creature
+    identity = np.arange(ops.n_vertices)
+    start = initial_maps(identity, identity, ops, ops, 20)
+    p2p_TS, p2p_ST, C = pointmap.zoomout(*start, ops, ops, cells_source=cells_of(vertices),
+                                         cells_target=cells_of(vertices), k_end=60, soft_maps=True)
+    np.testing.assert_array_equal(p2p_TS, identity)
+    np.testing.assert_array_equal(p2p_ST, identity)
+    np.testing.assert_allclose(C, np.eye(60), atol=1e-4)
+
+
+@pytest.mark.parametrize("k_start, noise", [(10, 0.0), (20, 0.3)])
+def test_soft_maps_make_the_sampled_stage_more_precise(creature, posed_creature, creature_geodesics, k_start, noise):
+    """From the true map's small C (or a map with 30 % of its matches anywhere), ZoomOut's sampled stage ends nearer
+    the truth when C is fitted to soft maps than to nearest neighbours (the pile-up of hard maps drags C)."""
+    vertices, _, ops_source = creature
+    n = ops_source.n_vertices
+    rng = np.random.default_rng(4)
+    truth_TS = posed_creature.p2p_TS
+    noisy_TS, noisy_ST = truth_TS.copy(), np.argsort(truth_TS)
+    for noisy in (noisy_TS, noisy_ST):
+        replaced = rng.random(n) < noise
+        noisy[replaced] = rng.integers(0, n, replaced.sum())
+    start = initial_maps(noisy_TS, noisy_ST, ops_source, posed_creature.ops, k_start)
+    errors = {}
+    for soft in (False, True):
+        p2p_TS, _, _ = pointmap.zoomout(*start, ops_source, posed_creature.ops, cells_source=cells_of(vertices),
+                                        cells_target=cells_of(posed_creature.vertices), k_end=60, full_iterations=0,
+                                        soft_maps=soft)
+        errors[soft] = creature_geodesics[p2p_TS, truth_TS].mean()
+    print(f"sampled stage from C of size {k_start}: hard {errors[False]:.4f}, soft {errors[True]:.4f}")
+    assert errors[True] < 0.9 * errors[False]
+
+
 def test_orientation_aware_zoomout_keeps_the_identity(creature):
     vertices, _, ops = creature
     identity = np.arange(ops.n_vertices)
