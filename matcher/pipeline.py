@@ -3,8 +3,8 @@
 Stages: load/validate meshes -> spectral operators (disk-cached) -> per-vertex features (learned DiffusionNet,
 or WKS descriptors) -> functional maps C and complex functional maps Q in both directions -> point maps
 (orientation-aware C+Q recovery, or C only) -> optional ZoomOut refinement -> maps in the user's numbering.
-With learned features several candidate maps are made (two feature weights in ZoomOut, and the WKS check's WKS
-maps); the most consistent one is kept, and also fused vertex by vertex with the others before ZoomOut's
+With learned features several candidate maps are made (two feature weights in ZoomOut, the one with features
+fitting C to soft maps (``soft_maps``), and the WKS check's WKS maps); the most consistent one is kept, and also fused vertex by vertex with the others before ZoomOut's
 all-vertex iterations (``fuse``): the fused maps replace it when they end more consistent. The fast preset
 (``fast``) makes one candidate without the WKS check, and falls back to all of the above when its map is not
 self-consistent.
