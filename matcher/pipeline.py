@@ -103,6 +103,11 @@ LARGE_MESH_VERTICES = 20_000
 # 3.023 (README, Accuracy).
 FAST_FEATURE_WEIGHT = 2.0
 FAST_ALL_VERTEX_ITERATIONS = 1
+# ZoomOut's size step (MatchOptions.zoomout_step): 10 by default; the fast preset steps by 20, half the sizes and so
+# half the soft maps (session 16, which made them ~0.08 s of a warm 5k fast match): tuning sets FAUST_r_train /
+# SMAL_r_train with --fast 1.856 / 3.496 at step 10 (with hard maps, session 13, steps of 15 / 20 cost 0.03-0.04)
+ZOOMOUT_STEP = 10
+FAST_ZOOMOUT_STEP = 20
 # a fast learned map whose round-trip inconsistency is above this is made again with the default settings (a note
 # starting with FAST_FALLBACK_NOTE says so): weight 2 breaks maps of shapes unlike the training shapes (98 of the 380
 # SCAPE_a pairs, inconsistency 0.04-0.45, median 0.37). 0.05 is about twice the largest of the 80 FAUST_r tuning
@@ -187,6 +192,8 @@ class MatchOptions:
     all_vertex_iterations: how many of ZoomOut's all-vertex iterations finish the maps
         (:func:`matcher.pointmap.refine_on_all_vertices`, ~0.1 s each per 5k pair); None: ALL_VERTEX_ITERATIONS (3),
         or 1 when a mesh has more than LARGE_MESH_VERTICES vertices.
+    zoomout_step: how many eigenfunctions ZoomOut adds per size; None: ZOOMOUT_STEP (10), or FAST_ZOOMOUT_STEP (20)
+        in the fast preset.
     soft_maps: ZoomOut's sampled stage fits C to soft maps (:func:`matcher.pointmap.sinkhorn_soft_map`) instead of
         nearest neighbours, in the learned candidate whose queries carry the features (LEARNED_SOFT_MAPS); off: the
         hard maps of session 15 and before. Tuning sets (40 FAUST_r_train / 40 SMAL_r_train pairs) 1.997 / 3.596 ->
@@ -215,6 +222,7 @@ class MatchOptions:
     all_vertex_iterations: int | None = None
     weights: str | None = None
     soft_maps: bool = True
+    zoomout_step: int | None = None
 
     def __post_init__(self):
         if self.features not in ("learned", "descriptors"):
@@ -225,6 +233,8 @@ class MatchOptions:
             raise ValueError(f"adapt_steps must be >= 0, not {self.adapt_steps}")
         if not (2 <= self.k and 2 <= self.k_conn and all(size is None or 2 <= size for size in (self.k_init, self.refine_k))):
             raise ValueError("need k, k_init, k_conn and refine_k >= 2")
+        if self.zoomout_step is not None and self.zoomout_step < 1:
+            raise ValueError(f"zoomout_step must be >= 1, not {self.zoomout_step}")
         if self.all_vertex_iterations is not None and self.all_vertex_iterations < 0:
             raise ValueError(f"all_vertex_iterations must be >= 0, not {self.all_vertex_iterations}")
         if self.feature_weight is not None and not self.feature_weight >= 0:
@@ -440,6 +450,7 @@ def _with_preset(opts: MatchOptions) -> MatchOptions:
         feature_weight=FAST_FEATURE_WEIGHT if opts.feature_weight is None else opts.feature_weight,
         all_vertex_iterations=(FAST_ALL_VERTEX_ITERATIONS if opts.all_vertex_iterations is None
                                else opts.all_vertex_iterations),
+        zoomout_step=FAST_ZOOMOUT_STEP if opts.zoomout_step is None else opts.zoomout_step,
     )
 
 
@@ -580,7 +591,7 @@ def _maps_for_settings(
     def refine(a, b, fields, feature_weight, full_iterations):
         return pointmap.zoomout(
             C_ST, C_TS, ops_source, ops_target, cells_source=pair.cells_source, cells_target=pair.cells_target,
-            k_end=opts.refine_k, should_stop=should_stop,
+            k_end=opts.refine_k, step=opts.zoomout_step or ZOOMOUT_STEP, should_stop=should_stop,
             progress=lambda f: report(stage_prefix + "refinement", a + (b - a) * f),
             full_iterations=full_iterations, features=features, feature_weight=feature_weight,
             commutativity_weight=settings.commutativity_weight, soft_maps=opts.soft_maps and settings.soft_maps and feature_weight > 0, **fields,
