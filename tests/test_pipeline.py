@@ -184,7 +184,7 @@ def test_unknown_option_is_a_type_error_naming_it(meshes):
 
 
 @pytest.mark.parametrize("bad", [dict(features="magic"), dict(recovery="q"), dict(adapt_steps=-1), dict(k_init=1),
-                                 dict(feature_weight=-0.5), dict(feature_weight=float("nan"))])
+                                 dict(feature_weight=-0.5), dict(feature_weight=float("nan")), dict(zoomout_step=0)])
 def test_bad_option_values_are_value_errors(meshes, bad):
     with pytest.raises(ValueError):
         match(*meshes, **bad)
@@ -353,9 +353,9 @@ def test_learned_maps_keep_the_more_consistent_feature_weight(meshes, monkeypatc
 
 
 def test_fast_preset_is_one_candidate_without_the_wks_check(meshes, monkeypatch):
-    """``fast``: the learned maps of feature weight FAST_FEATURE_WEIGHT alone, without the WKS check, finished by
-    FAST_ALL_VERTEX_ITERATIONS all-vertex iteration: the same maps as those options given one by one; a feature
-    weight or iteration count named beside it wins. (No fallback here: FAST_FALLBACK_ABOVE is infinite.)"""
+    """``fast``: the learned maps of feature weight FAST_FEATURE_WEIGHT alone, without the WKS check, ZoomOut in
+    steps of FAST_ZOOMOUT_STEP, finished by FAST_ALL_VERTEX_ITERATIONS all-vertex iteration: the same maps as those
+    options given one by one; a feature weight or iteration count named beside it wins. (No fallback here: FAST_FALLBACK_ABOVE is infinite.)"""
     from matcher import pipeline, pointmap
 
     monkeypatch.setattr(learned, "load_bundled_model", lambda *args, **kwargs: _NoiseExtractor())
@@ -371,8 +371,10 @@ def test_fast_preset_is_one_candidate_without_the_wks_check(meshes, monkeypatch)
     assert (fast.options.fast, fast.options.wks_check, fast.options.fuse) == (True, False, False)
     assert fast.options.feature_weight == pipeline.FAST_FEATURE_WEIGHT
     assert fast.options.all_vertex_iterations == pipeline.FAST_ALL_VERTEX_ITERATIONS
+    assert fast.options.zoomout_step == pipeline.FAST_ZOOMOUT_STEP != pipeline.ZOOMOUT_STEP
     spelled_out = match(*meshes, wks_check=False, feature_weight=pipeline.FAST_FEATURE_WEIGHT,
-                        all_vertex_iterations=pipeline.FAST_ALL_VERTEX_ITERATIONS)
+                        all_vertex_iterations=pipeline.FAST_ALL_VERTEX_ITERATIONS,
+                        zoomout_step=pipeline.FAST_ZOOMOUT_STEP)
     np.testing.assert_array_equal(fast.source_to_target, spelled_out.source_to_target)
     np.testing.assert_array_equal(fast.target_to_source, spelled_out.target_to_source)
     iterations.clear()
@@ -392,7 +394,8 @@ def test_fast_maps_above_the_fallback_inconsistency_are_made_again_with_the_defa
     fast = match(*meshes, fast=True, progress=lambda stage, fraction: stages.append(stage))
     fell_back = [note for note in fast.warnings if note.startswith(pipeline.FAST_FALLBACK_NOTE)]
     reference = match(*meshes) if fallback_above < 0 else match(*meshes, wks_check=False, feature_weight=2.0,
-                                                                all_vertex_iterations=1)
+                                                                all_vertex_iterations=1,
+                                                                zoomout_step=pipeline.FAST_ZOOMOUT_STEP)
     np.testing.assert_array_equal(fast.source_to_target, reference.source_to_target)
     np.testing.assert_array_equal(fast.target_to_source, reference.target_to_source)
     assert fast.inconsistency == reference.inconsistency
