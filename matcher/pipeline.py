@@ -4,8 +4,9 @@ Stages: load/validate meshes -> spectral operators (disk-cached) -> per-vertex f
 or WKS descriptors) -> functional maps C and complex functional maps Q in both directions -> point maps
 (orientation-aware C+Q recovery, or C only) -> optional ZoomOut refinement -> maps in the user's numbering.
 With learned features several candidate maps are made (two feature weights in ZoomOut, the one with features
-fitting C to soft maps (``soft_maps``), and the WKS check's WKS maps); the most consistent one is kept, and also fused vertex by vertex with the others before ZoomOut's
-all-vertex iterations (``fuse``): the fused maps replace it when they end more consistent. The fast preset
+fitting C to soft maps (``soft_maps``), and the WKS check's WKS maps); the most consistent one is kept, and also
+fused vertex by vertex with the others before ZoomOut's all-vertex iterations (``fuse``): the fused maps replace it
+when they end more consistent. The fast preset
 (``fast``) makes one candidate without the WKS check, and falls back to all of the above when its map is not
 self-consistent.
 """
@@ -594,7 +595,8 @@ def _maps_for_settings(
             k_end=opts.refine_k, step=opts.zoomout_step or ZOOMOUT_STEP, should_stop=should_stop,
             progress=lambda f: report(stage_prefix + "refinement", a + (b - a) * f),
             full_iterations=full_iterations, features=features, feature_weight=feature_weight,
-            commutativity_weight=settings.commutativity_weight, soft_maps=opts.soft_maps and settings.soft_maps and feature_weight > 0, **fields,
+            commutativity_weight=settings.commutativity_weight,
+            soft_maps=opts.soft_maps and settings.soft_maps and feature_weight > 0, **fields,
         )
 
     # candidates are compared before ZoomOut's all-vertex iterations, which then run once, for the one kept

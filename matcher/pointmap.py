@@ -43,6 +43,20 @@ def _score_matrix(rows: int, columns: int) -> torch.Tensor:
     return buffer[:entries].view(rows, columns)
 
 
+def _score_chunks(query_t: torch.Tensor, database_t: torch.Tensor, db_sq: torch.Tensor, chunk_size: int | None = None):
+    """Yield ``(start, stop, scores)`` over chunks of the float32 queries ``query_t`` (n_q, d): scores (stop - start,
+    n_d) = ``||d||^2 - 2 q.d`` against ``database_t`` (n_d, d) (``db_sq`` (n_d,) its squared row norms; ``||q||^2``
+    is constant per row and does not change a ranking). Chunks of about _CHUNK_SCORES scores unless ``chunk_size``
+    is given; the scores live in this thread's kept work buffer and are overwritten by the next chunk."""
+    if chunk_size is None:
+        chunk_size = max(1, _CHUNK_SCORES // max(database_t.shape[0], 1))
+    for start in range(0, query_t.shape[0], chunk_size):
+        chunk = query_t[start:start + chunk_size]
+        scores = torch.addmm(db_sq[None, :], chunk, database_t.T, alpha=-2.0,
+                             out=_score_matrix(chunk.shape[0], database_t.shape[0]))
+        yield start, start + chunk.shape[0], scores
+
+
 def knn(query: np.ndarray, database: np.ndarray, *, chunk_size: int | None = None) -> np.ndarray:
     """Index (n_query,) of the nearest row of ``database`` (n_db, d) for each row of ``query`` (n_query, d).
 
@@ -61,17 +75,10 @@ def knn(query: np.ndarray, database: np.ndarray, *, chunk_size: int | None = Non
     db_sq = (database_t**2).sum(dim=1)
     # float32 distances ||q||^2 + ||d||^2 - 2 q.d are off by far less than 1e-4 of (||q||^2 + max ||d||^2)
     tolerance = (1e-4 * ((query_t**2).sum(dim=1) + db_sq.max())).numpy()
-    if chunk_size is None:
-        chunk_size = max(1, _CHUNK_SCORES // max(database_t.shape[0], 1))
     n_candidates = min(_RERANKED_CANDIDATES, database_t.shape[0])
     result = np.empty(query_t.shape[0], dtype=np.int64)
     with torch.no_grad():
-        for start in range(0, query_t.shape[0], chunk_size):
-            stop = start + chunk_size
-            # ||q||^2 is constant per row and does not change the ranking
-            chunk = query_t[start:stop]
-            scores = torch.addmm(db_sq[None, :], chunk, database_t.T, alpha=-2.0,  # ||d||^2 - 2 q.d
-                                 out=_score_matrix(chunk.shape[0], database_t.shape[0]))
+        for start, stop, scores in _score_chunks(query_t, database_t, db_sq, chunk_size):
             scores_np = scores.numpy()
             # the best and second-best scores by two row minima (a third of torch.topk's time at these sizes): the
             # best entry of each row is set to +inf for the second pass and restored after it
@@ -100,16 +107,11 @@ def nearest_candidates(query: np.ndarray, database: np.ndarray, count: int) -> t
     count = min(count, database.shape[0])
     query_t = torch.from_numpy(np.ascontiguousarray(query, dtype=np.float32))
     database_t = torch.from_numpy(np.ascontiguousarray(database, dtype=np.float32))
-    db_sq = (database_t**2).sum(dim=1)
     query_sq = (query_t**2).sum(dim=1)
-    chunk_size = max(1, _CHUNK_SCORES // max(database_t.shape[0], 1))
     indices = np.empty((query_t.shape[0], count), dtype=np.int64)
     distances = np.empty((query_t.shape[0], count), dtype=np.float64)
     with torch.no_grad():
-        for start in range(0, query_t.shape[0], chunk_size):
-            stop = start + chunk_size
-            scores = torch.addmm(db_sq[None, :], query_t[start:stop], database_t.T, alpha=-2.0,  # ||d||^2 - 2 q.d
-                                 out=_score_matrix(min(stop, query_t.shape[0]) - start, database_t.shape[0]))
+        for start, stop, scores in _score_chunks(query_t, database_t, (database_t**2).sum(dim=1)):
             best = scores.topk(count, dim=1, largest=False)
             indices[start:stop] = best.indices.numpy()
             distances[start:stop] = (best.values + query_sq[start:stop, None]).clamp_(min=0.0).numpy()
