@@ -128,14 +128,14 @@ class TargetGeodesics:
 
     target: object
     target_ids: np.ndarray
-    distances: object          # matcher.geodesics.SourceDistances
+    distances: object          # matcher.geometry.geodesics.SourceDistances
     area: float
 
 
 def compute_target_geodesics(target, target_ids: np.ndarray) -> TargetGeodesics:
     """Heat-method distances on the target mesh from its ground-truth vertices (disk-cached by the matcher;
     the first computation on a 5k-vertex mesh takes seconds to a minute)."""
-    from matcher.geodesics import ground_truth_distances, surface_area
+    from matcher.geometry.geodesics import ground_truth_distances, surface_area
 
     vertices, faces = target.input_vertices, target.input_faces
     return TargetGeodesics(target, target_ids, ground_truth_distances(vertices, faces, target_ids),
@@ -146,7 +146,7 @@ class PairState:
     """The loaded source/target meshes, the point maps between them, ground truth, picks and view mode."""
 
     def __init__(self) -> None:
-        self.source = None                      # matcher.mesh.Mesh
+        self.source = None                      # matcher.geometry.mesh.Mesh
         self.target = None
         self.correspondence = None              # matcher.pipeline.Correspondence, when matched here
         self.source_to_target: np.ndarray | None = None
@@ -191,8 +191,8 @@ class PairState:
         self._changed(side.value)
 
     def load_mesh(self, side: Side, path: os.PathLike | str):
-        """Load a mesh file onto one side (raises matcher.mesh.MeshError on a bad file); returns it."""
-        from matcher.mesh import load_mesh
+        """Load a mesh file onto one side (raises matcher.geometry.mesh.MeshError on a bad file); returns it."""
+        from matcher.geometry.mesh import load_mesh
 
         mesh = load_mesh(path)
         self.set_mesh(side, mesh)
@@ -261,7 +261,7 @@ class PairState:
     def load_map(self, path: os.PathLike | str) -> None:
         """Read a correspondence file (.txt/.npy/.mat/.map) for the loaded pair; raises
         CorrespondenceFileError on a bad file or one that does not fit the meshes."""
-        from matcher.correspondence_io import read_correspondence
+        from matcher.io.correspondence_io import read_correspondence
 
         self._require_pair()
         loaded = read_correspondence(path, source_vertices=self.vertex_count(Side.SOURCE),
@@ -273,8 +273,8 @@ class PairState:
 
     def export_map(self, path: os.PathLike | str, fmt: str | None = None,
                    direction: str = "source_to_target") -> Path:
-        """Write the current map with matcher.correspondence_io (format from the suffix unless `fmt`)."""
-        from matcher.correspondence_io import write_correspondence
+        """Write the current map with matcher.io.correspondence_io (format from the suffix unless `fmt`)."""
+        from matcher.io.correspondence_io import write_correspondence
 
         if not self.has_map:
             raise ValueError("no correspondence to export: run Match or open a map first")
@@ -288,7 +288,7 @@ class PairState:
 
     def load_vts(self, side: Side, path: os.PathLike | str) -> None:
         """Read one side's ``.vts`` (raises CorrespondenceFileError when it does not fit that mesh)."""
-        from matcher.correspondence_io import read_vts
+        from matcher.io.correspondence_io import read_vts
 
         side = Side(side)
         if self.mesh(side) is None:
@@ -307,7 +307,7 @@ class PairState:
 
     def load_symmetric_ground_truth(self, path: os.PathLike | str) -> None:
         """Read the source's ``.sym.vts`` (mirrored template) for the mirror comparison."""
-        from matcher.correspondence_io import read_vts
+        from matcher.io.correspondence_io import read_vts
 
         if self.source is None:
             raise ValueError("open the source mesh before its mirrored ground truth")

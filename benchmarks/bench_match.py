@@ -15,7 +15,7 @@ process that computes the target's operators of a large mesh (``matcher.pipeline
        and warm, and warm runs with the feature cache entries removed (operators cached only). The warm default
        and fast runs then repeat the match WARM_REPEATS times in the same process and print the median: what a
        second Match in the running viewer, or the next pair of ``batch``, costs without the first call's costs.
-  50k  a procedural creature pair of 50000 -> 48000 vertices (matcher.synthetic.make_creature_pair, written to
+  50k  a procedural creature pair of 50000 -> 48000 vertices (matcher.benchmark.synthetic.make_creature_pair, written to
        .off files first; generating it is not timed), cold. Targets: <= 30 s and <= 4 GB.
 Times are those of ``match()`` (file loading included, Python and library imports excluded). Learned features
 fall back to WKS descriptors with a warning when the bundled weights are missing; the output says so.
@@ -203,7 +203,7 @@ def _write_off(path: Path, vertices, faces) -> None:
 
 def bench_50k(feature_kinds: list[str], threads: int | None) -> None:
     sys.path.insert(0, str(ROOT))
-    from matcher.synthetic import make_creature_pair
+    from matcher.benchmark.synthetic import make_creature_pair
 
     with tempfile.TemporaryDirectory(prefix="corrview-bench-50k-") as folder:
         folder = Path(folder)

@@ -1,7 +1,7 @@
 """CorrView matcher library: dense correspondence between two triangle meshes (no Qt in here).
 
 Main entry points: :func:`match` (two meshes in, a :class:`Correspondence` out), :func:`load_mesh`,
-and the correspondence file readers/writers in :mod:`matcher.correspondence_io`. See docs/architecture.md
+and the correspondence file readers/writers in :mod:`matcher.io.correspondence_io`. See docs/architecture.md
 for the module map, and the conventions on map directions and vertex numbering.
 
 The names below are imported on first use, so ``import matcher`` (and loading a mesh) does not pay for
@@ -12,9 +12,9 @@ import importlib
 __version__ = "0.1.0"
 
 _EXPORTS = {
-    "Mesh": "matcher.mesh",
-    "MeshError": "matcher.mesh",
-    "load_mesh": "matcher.mesh",
+    "Mesh": "matcher.geometry.mesh",
+    "MeshError": "matcher.geometry.mesh",
+    "load_mesh": "matcher.geometry.mesh",
     "match": "matcher.pipeline",
     "Correspondence": "matcher.pipeline",
     "MatchOptions": "matcher.pipeline",

@@ -1,7 +1,7 @@
 """Command-line sub-commands of the matcher: ``match``, ``batch`` and ``info``.
 
-``register(subparsers)`` adds them (and ``train`` / ``evaluate`` when ``matcher.training`` /
-``matcher.evaluation`` exist; those modules, which import torch and matplotlib, are imported only when
+``register(subparsers)`` adds them (and ``train`` / ``evaluate`` when ``matcher.learning.training`` /
+``matcher.benchmark.evaluation`` exist; those modules, which import torch and matplotlib, are imported only when
 their command is parsed) to an argparse sub-parser group; each handler returns the exit code:
 0 success, 1 some batch pairs failed, 2 bad input (one ``corrview: error: ...`` line on stderr),
 130 interrupted.  ``main(argv)`` runs a parser holding only these commands.
@@ -21,7 +21,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from matcher.correspondence_io import FORMATS, format_from_path, write_correspondence
+from matcher.io.correspondence_io import FORMATS, format_from_path, write_correspondence
 
 __all__ = ["register", "build_parser", "main"]
 
@@ -33,9 +33,9 @@ EXIT_OK, EXIT_PAIRS_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 
 
 _DEFERRED_COMMANDS = {
-    "train": ("matcher.training", "unsupervised training of the DiffusionNet feature extractor"),
+    "train": ("matcher.learning.training", "unsupervised training of the DiffusionNet feature extractor"),
     "evaluate": (
-        "matcher.evaluation",
+        "matcher.benchmark.evaluation",
         "score the matcher on a benchmark dataset (protocol of docs: mean geodesic error x100, flips)",
     ),
 }
@@ -371,7 +371,7 @@ def _output_names(pairs, out_dir: Path, fmt: str, pairs_path: Path) -> list[Path
 
 @_reports_errors
 def _run_batch(args: argparse.Namespace) -> int:
-    from matcher.mesh import load_mesh
+    from matcher.geometry.mesh import load_mesh
 
     pairs_path = Path(args.pairs)
     pairs = _read_pairs(pairs_path)
@@ -449,7 +449,7 @@ def _run_batch(args: argparse.Namespace) -> int:
 
 @_reports_errors
 def _run_info(args: argparse.Namespace) -> int:
-    from matcher.mesh import inspect_mesh
+    from matcher.geometry.mesh import inspect_mesh
 
     report = inspect_mesh(args.mesh)
     print(report.format())

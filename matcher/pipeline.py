@@ -26,10 +26,10 @@ from pathlib import Path
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from matcher import descriptors, fmap, map_quality, pointmap
-from matcher.mesh import Mesh, load_mesh
-from matcher.operators import DEFAULT_K, DEFAULT_K_CONN, SpectralOperators, compute_operators, operators_cached
+from matcher.geometry.mesh import Mesh, load_mesh
+from matcher.geometry.operators import DEFAULT_K, DEFAULT_K_CONN, SpectralOperators, compute_operators, operators_cached
 from matcher.progress import MatchCancelled, ProgressCallback, StopCallback, check_cancelled
+from matcher.spectral import descriptors, fmap, map_quality, pointmap
 
 __all__ = ["MatchOptions", "Correspondence", "MatchCancelled", "match", "operators_for", "WKS_KEPT_NOTE", "FLIP_NOTE",
            "FAST_FALLBACK_NOTE"]
@@ -85,7 +85,7 @@ FUSION_MARGIN = 0.5
 LEARNED_COMMUTATIVITY = 30.0
 DESCRIPTOR_COMMUTATIVITY = 1000.0
 # session 16: the learned candidate whose ZoomOut queries carry the features fits C, in the sampled stage, to a soft
-# map (Sinkhorn-balanced, matcher.pointmap.sinkhorn_soft_map) instead of nearest neighbours, which pile many samples
+# map (Sinkhorn-balanced, matcher.spectral.pointmap.sinkhorn_soft_map) instead of nearest neighbours, which pile many samples
 # onto a few and pull C towards them. Started from the ground truth's own C of size 20, hard ZoomOut ends at 1.80 on 6
 # FAUST_r test pairs, no better than from the learned C (1.77): the refinement, not the features, held the error.
 # Tuning sets (40 pairs each, default options): FAUST_r_train / SMAL_r_train 1.997 / 3.596 -> 1.852 / 3.489,
@@ -172,7 +172,7 @@ class MatchOptions:
         lower round-trip inconsistency (~0.5 s more per 5k pair), and the result's options say which.
     compare_c_only: also compute the C-only map (``Correspondence.c_only_source_to_target``).
     wks_check: with learned features, also match with WKS descriptors and keep the map with the lower
-        round-trip inconsistency (:mod:`matcher.map_quality`; a note says when the WKS map is kept and
+        round-trip inconsistency (:mod:`matcher.spectral.map_quality`; a note says when the WKS map is kept and
         ``Correspondence.feature_source`` names the features of the map kept). Learned features fail on
         some shapes unlike their training shapes (TOSCA_r's david10) where WKS does not; on 48 FAUST_r and
         SMAL_r training pairs the lower score picked the map with the lower error every time. Costs a WKS
@@ -180,7 +180,7 @@ class MatchOptions:
         LARGE_MESH_VERTICES (20k) vertices. Off: the learned map alone.
     fuse: with the WKS check and refinement, also fuse the kept maps vertex by vertex with the other candidates of
         the pair (other feature weight, the other feature source, the orientation retry) where their round trips are
-        clearly shorter (:func:`matcher.map_quality.fuse_by_round_trip`, ``FUSION_MARGIN``) before ZoomOut's
+        clearly shorter (:func:`matcher.spectral.map_quality.fuse_by_round_trip`, ``FUSION_MARGIN``) before ZoomOut's
         all-vertex iterations, finish both the fused and the unfused maps, and keep the fused ones only when their
         final round-trip inconsistency is lower (``options.fuse`` of the result says which was kept). Costs a second
         set of all-vertex iterations (0.35-0.65 s per 5k pair). Without the final comparison (session 9) fusion broke
@@ -191,11 +191,11 @@ class MatchOptions:
         ~3x faster; a learned map whose round-trip inconsistency is above FAST_FALLBACK_ABOVE is made again
         without the preset (a note says so), so pairs unlike the training shapes get the default's safeguards.
     all_vertex_iterations: how many of ZoomOut's all-vertex iterations finish the maps
-        (:func:`matcher.pointmap.refine_on_all_vertices`, ~0.1 s each per 5k pair); None: ALL_VERTEX_ITERATIONS (3),
+        (:func:`matcher.spectral.pointmap.refine_on_all_vertices`, ~0.1 s each per 5k pair); None: ALL_VERTEX_ITERATIONS (3),
         or 1 when a mesh has more than LARGE_MESH_VERTICES vertices.
     zoomout_step: how many eigenfunctions ZoomOut adds per size; None: ZOOMOUT_STEP (10), or FAST_ZOOMOUT_STEP (20)
         in the fast preset.
-    soft_maps: ZoomOut's sampled stage fits C to soft maps (:func:`matcher.pointmap.sinkhorn_soft_map`) instead of
+    soft_maps: ZoomOut's sampled stage fits C to soft maps (:func:`matcher.spectral.pointmap.sinkhorn_soft_map`) instead of
         nearest neighbours, in the learned candidate whose queries carry the features (LEARNED_SOFT_MAPS); off: the
         hard maps of session 15 and before. Tuning sets (40 FAUST_r_train / 40 SMAL_r_train pairs) 1.997 / 3.596 ->
         1.852 / 3.489 (README, Accuracy); ~0.1 s more per 5k match.
@@ -264,8 +264,8 @@ class Correspondence:
     timings: seconds per stage. options: the MatchOptions used, with k_init, q_weight, refine_k and feature_weight resolved to the
     values that were applied, and fuse True only where the fused maps were kept. warnings: everything worth telling
     the user. feature_source: 'learned' or 'descriptors', the features of the maps returned. inconsistency: their
-    round-trip inconsistency (:class:`matcher.map_quality.RoundTripScore`; 0 for a bijection, good maps score below ~0.1). orientation:
-    the orientation agreement of the returned target -> source map (:func:`matcher.map_quality.orientation_agreement`:
+    round-trip inconsistency (:class:`matcher.spectral.map_quality.RoundTripScore`; 0 for a bijection, good maps score below ~0.1). orientation:
+    the orientation agreement of the returned target -> source map (:func:`matcher.spectral.map_quality.orientation_agreement`:
     ~+1 orientation kept, ~-1 mirror-flipped; a note says when it is below 0).
     """
 
@@ -468,7 +468,7 @@ def to_user_numbering(p2p_internal: np.ndarray, from_mesh: Mesh, to_mesh: Mesh) 
 @dataclass
 class _Pair:
     """What every stage needs of the pair, made once per match: the operators, the round-trip scorer of candidate
-    maps (its samples and their embedding computed once) and the meshes' :class:`matcher.pointmap.SampleCells`
+    maps (its samples and their embedding computed once) and the meshes' :class:`matcher.spectral.pointmap.SampleCells`
     (ZoomOut's samples and the regions of its local searches)."""
 
     ops_source: SpectralOperators
@@ -490,7 +490,7 @@ class _Pair:
 class _Maps:
     """What one feature source gave: the point maps p2p_TS (n_T,) and p2p_ST (n_S,) (internal numbering), the
     final C_ST, Q_ST, the C-only p2p_ST when asked for, the options as applied, the maps' round-trip
-    inconsistency (:class:`matcher.map_quality.RoundTripScore`), and the features ZoomOut used (F_S (n_S, d'),
+    inconsistency (:class:`matcher.spectral.map_quality.RoundTripScore`), and the features ZoomOut used (F_S (n_S, d'),
     F_T (n_T, d'); reduced to ``zoomout_feature_dims`` principal directions where the feature source says so) and
     the commutativity weight of the feature source, for its all-vertex iterations. ``rivals``: the
     ``(p2p_ST, p2p_TS)`` of the other candidates made for the pair and not kept (other feature weights, the
@@ -662,7 +662,7 @@ def _wks_check(maps, opts, pair, stage, report, timings, notes, should_stop):
 
 def _fused_if_more_consistent(maps, plain, pair, should_stop) -> _Maps:
     """The safeguarded fusion of the WKS check: ``maps`` (not yet finished) fused vertex by vertex with their
-    ``rivals`` (:func:`matcher.map_quality.fuse_by_round_trip`, ``FUSION_MARGIN``) and finished; kept only when
+    ``rivals`` (:func:`matcher.spectral.map_quality.fuse_by_round_trip`, ``FUSION_MARGIN``) and finished; kept only when
     its final round-trip inconsistency is below that of ``plain`` (``maps`` finished unfused), else ``plain``
     (:func:`_more_consistent`).
     Fusion can pull a whole region onto a wrong candidate (SCAPE_a pairs, session 9); the final comparison caught
@@ -717,7 +717,7 @@ def _features(source_mesh, ops_source, target_mesh, ops_target, opts, notes, sho
     :class:`_FeatureSettings` that suit them (for learned features: the mu and ridge they were trained with)."""
     if opts.features == "learned":
         try:
-            from matcher import learned
+            from matcher.learning import learned
 
             extractor = learned.load_bundled_model(opts.weights or learned.DEFAULT_WEIGHTS)
         except Exception as error:  # missing torch weights, checksum mismatch, ...: tell, never silently

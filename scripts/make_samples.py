@@ -21,7 +21,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from matcher.synthetic import make_creature_pair, mirror_correspondence  # noqa: E402
+from matcher.benchmark.synthetic import make_creature_pair, mirror_correspondence  # noqa: E402
 
 DEFAULT_OUTPUT = ROOT / "resources" / "samples"
 

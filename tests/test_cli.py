@@ -14,7 +14,7 @@ import pytest
 import trimesh
 
 from matcher import cli
-from matcher.correspondence_io import read_correspondence
+from matcher.io.correspondence_io import read_correspondence
 
 REPO = Path(__file__).resolve().parents[1]
 FAST = ["--features", "descriptors", "--k", "30", "--quiet"]
@@ -189,7 +189,7 @@ def test_info_good_and_bad_mesh(meshes, capsys):
 def test_optional_commands_are_registered_when_available():
     commands = cli.build_parser()._subparsers._group_actions[0].choices
     assert {"match", "batch", "info"} <= set(commands)
-    for command, module in (("train", "matcher.training"), ("evaluate", "matcher.evaluation")):
+    for command, module in (("train", "matcher.learning.training"), ("evaluate", "matcher.benchmark.evaluation")):
         assert (command in commands) == (importlib.util.find_spec(module) is not None)
 
 
@@ -203,7 +203,7 @@ def test_building_the_parser_imports_no_heavy_modules():
 
 
 def test_deferred_commands_parse_with_their_modules_options(capsys):
-    from matcher import training
+    from matcher.learning import training
 
     args = cli.build_parser().parse_args(["train", "--out", "run", "--steps", "3"])
     assert args.func is training.train_command

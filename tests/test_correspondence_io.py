@@ -1,4 +1,4 @@
-"""Round trips and bad-file diagnostics of matcher.correspondence_io."""
+"""Round trips and bad-file diagnostics of matcher.io.correspondence_io."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import scipy.io
 
-from matcher.correspondence_io import (
+from matcher.io.correspondence_io import (
     FORMATS,
     CorrespondenceFileError,
     read_correspondence,
@@ -129,7 +129,7 @@ def test_target_to_source_direction(tmp_path, correspondence):
     assert loaded.direction == "target_to_source"
     np.testing.assert_array_equal(loaded.target_to_source, correspondence.target_to_source)
     with pytest.raises(CorrespondenceFileError, match="target->source map"):
-        loaded.source_to_target
+        _ = loaded.source_to_target
     with pytest.raises(ValueError, match="no header"):
         write_correspondence(tmp_path / "back.npy", correspondence, direction="target_to_source")
 

@@ -1,4 +1,4 @@
-"""Benchmark protocol (matcher.evaluation) and heat-method geodesics (matcher.geodesics)."""
+"""Benchmark protocol (matcher.benchmark.evaluation) and heat-method geodesics (matcher.geometry.geodesics)."""
 
 import argparse
 import csv
@@ -11,9 +11,10 @@ import numpy as np
 import pytest
 import trimesh
 
-from matcher import evaluation, geodesics
-from matcher.evaluation import DATASETS, evaluate, get_dataset, pair_error, vertex_map_floor
-from matcher.geodesics import SourceDistances, geodesic_distances, ground_truth_distances, surface_area
+from matcher.benchmark import evaluation
+from matcher.benchmark.evaluation import DATASETS, evaluate, get_dataset, pair_error, vertex_map_floor
+from matcher.geometry import geodesics
+from matcher.geometry.geodesics import SourceDistances, geodesic_distances, ground_truth_distances, surface_area
 from matcher.pipeline import FLIP_NOTE
 from tests.meshfiles import write_off
 
@@ -348,8 +349,8 @@ def test_density_tuning_set_is_written_from_training_shapes(tmp_path):
         pytest.skip("benchmark data not available")
     import importlib.util
 
-    from matcher.correspondence_io import read_vts
-    from matcher.mesh import load_mesh
+    from matcher.geometry.mesh import load_mesh
+    from matcher.io.correspondence_io import read_vts
 
     script = Path(__file__).resolve().parents[1] / "benchmarks" / "make_density_tuning_set.py"
     module_spec = importlib.util.spec_from_file_location("make_density_tuning_set", script)

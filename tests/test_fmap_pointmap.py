@@ -1,4 +1,4 @@
-"""Tests of matcher.fmap (C and Q solvers) and matcher.pointmap (knn, point-map recovery, ZoomOut).
+"""Tests of matcher.spectral.fmap (C and Q solvers) and matcher.spectral.pointmap (knn, point-map recovery, ZoomOut).
 
 Shapes: the procedural creature (left-right symmetric, 1500 vertices) with a posed, renumbered copy whose
 ground truth is known exactly, and an asymmetric "blob" (bumped ellipsoid, 642 vertices, distinct
@@ -16,12 +16,12 @@ import torch
 import trimesh
 from scipy.spatial.transform import Rotation
 
-from matcher import descriptors, fmap, fmap_torch, pointmap
-from matcher.geodesics import geodesic_distances
-from matcher.mesh import mesh_from_arrays
-from matcher.operators import SpectralOperators, compute_operators
+from matcher.benchmark.synthetic import make_creature_mesh, mirror_correspondence, pose_creature
+from matcher.geometry.geodesics import geodesic_distances
+from matcher.geometry.mesh import mesh_from_arrays
+from matcher.geometry.operators import SpectralOperators, compute_operators
 from matcher.progress import MatchCancelled
-from matcher.synthetic import make_creature_mesh, mirror_correspondence, pose_creature
+from matcher.spectral import descriptors, fmap, fmap_torch, pointmap
 
 MIRROR = np.array([-1.0, 1.0, 1.0])
 
@@ -623,7 +623,6 @@ def test_zoomout_follows_the_features_in_every_stage(creature, posed_creature, c
     vertices, _, ops_source = creature
     n = ops_source.n_vertices
     truth_TS = posed_creature.p2p_TS
-    truth_ST = np.argsort(truth_TS)
     rng = np.random.default_rng(5)
     features = (vertices, vertices[truth_TS])
     start = initial_maps(rng.integers(0, n, n), rng.integers(0, n, n), ops_source, posed_creature.ops, 10)
@@ -752,7 +751,7 @@ def test_zoomout_can_be_cancelled(creature):
 
 
 def test_leading_column_least_squares_match_lstsq_for_every_size():
-    from matcher.pointmap import _LeadingColumnsLeastSquares
+    from matcher.spectral.pointmap import _LeadingColumnsLeastSquares
 
     rng = np.random.default_rng(3)
     matrix = rng.normal(size=(200, 40))

@@ -1,14 +1,14 @@
-"""Tests of matcher.map_quality: the round-trip inconsistency of a pair of point maps and the orientation agreement
+"""Tests of matcher.spectral.map_quality: the round-trip inconsistency of a pair of point maps and the orientation agreement
 of a point map."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from matcher import map_quality
-from matcher.mesh import mesh_from_arrays
-from matcher.operators import compute_operators
-from matcher.synthetic import make_creature_pair
+from matcher.benchmark.synthetic import make_creature_pair
+from matcher.geometry.mesh import mesh_from_arrays
+from matcher.geometry.operators import compute_operators
+from matcher.spectral import map_quality
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""Tests of matcher.mesh: readers, validation (refuse / repair), index mappings, normalisation, reports."""
+"""Tests of matcher.geometry.mesh: readers, validation (refuse / repair), index mappings, normalisation, reports."""
 from __future__ import annotations
 
 import os
@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from matcher import mesh as mesh_module
-from matcher.mesh import MeshError, MeshReport, inspect_mesh, load_mesh, mesh_from_arrays
+from matcher.geometry import mesh as mesh_module
+from matcher.geometry.mesh import MeshError, MeshReport, inspect_mesh, load_mesh, mesh_from_arrays
 from tests.meshfiles import write_off
 
 DATA = Path(os.environ.get("CORRVIEW_DATA", Path(__file__).resolve().parents[1].parent / "shared" / "data"))

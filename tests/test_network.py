@@ -6,7 +6,7 @@ import pytest
 import scipy.sparse as sp
 import torch
 
-from matcher.network import (
+from matcher.learning.network import (
     DiffusionNet,
     DiffusionNetBlock,
     LearnedDiffusion,
@@ -137,7 +137,7 @@ def test_diffusionnet_output_does_not_depend_on_tangent_frames():
 
 def test_operator_tensors_from_mesh_operators():
     trimesh = pytest.importorskip("trimesh")
-    from matcher.operators import compute_operators
+    from matcher.geometry.operators import compute_operators
 
     sphere = trimesh.creation.icosphere(subdivisions=2)
     ops = compute_operators(sphere.vertices, sphere.faces, k=20, k_conn=10, use_cache=False)
@@ -160,8 +160,8 @@ def test_network_input_uses_the_eigenpairs_it_was_trained_with():
     """Operators with more eigenpairs than k_diffusion (match --k 160) give the same WKS input as the default 128."""
     import trimesh
 
-    from matcher.learned import input_features
-    from matcher.operators import compute_operators
+    from matcher.geometry.operators import compute_operators
+    from matcher.learning.learned import input_features
 
     sphere = trimesh.creation.icosphere(subdivisions=3)
     vertices, faces = np.asarray(sphere.vertices) * [1.0, 0.8, 0.6], np.asarray(sphere.faces)   # an ellipsoid
@@ -170,6 +170,6 @@ def test_network_input_uses_the_eigenpairs_it_was_trained_with():
     more = compute_operators(vertices, faces, k=100, use_cache=False)
     assert more.evals.shape[0] == 100
     np.testing.assert_allclose(input_features(config, None, more), input_features(config, None, default), atol=1e-5)
-    from matcher import descriptors
+    from matcher.spectral import descriptors
     all_pairs = descriptors.wks(more.evals, more.evecs, more.mass, n_energies=32)   # what the input was before
     assert np.abs(all_pairs - input_features(config, None, default)).max() > 1e-2

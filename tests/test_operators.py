@@ -1,4 +1,4 @@
-"""Tests of matcher.operators: Laplacian, mass, eigenpairs, frames, gradients, connection Laplacian, disk cache."""
+"""Tests of matcher.geometry.operators: Laplacian, mass, eigenpairs, frames, gradients, connection Laplacian, disk cache."""
 from __future__ import annotations
 
 import multiprocessing
@@ -10,8 +10,9 @@ import scipy.linalg
 import trimesh
 from scipy.spatial import Delaunay
 
-from matcher import cache, operators
-from matcher.operators import SpectralOperators, compute_operators, connection_laplacian, unique_edges
+from matcher.geometry import operators
+from matcher.geometry.operators import SpectralOperators, compute_operators, connection_laplacian, unique_edges
+from matcher.io import cache
 
 SPHERE_RADIUS = np.sqrt(1.0 / (4.0 * np.pi))  # the sphere of unit area
 
@@ -97,7 +98,7 @@ def test_sphere_laplacian_spectrum_matches_spherical_harmonics(sphere):
     """On a sphere of radius R the Laplace-Beltrami eigenvalues are l(l+1)/R^2 with multiplicity 2l+1."""
     ops = sphere[2]
     assert abs(ops.evals[0]) < 1e-8
-    expected = [(l * (l + 1) / SPHERE_RADIUS**2, 2 * l + 1) for l in range(1, 5)]
+    expected = [(n * (n + 1) / SPHERE_RADIUS**2, 2 * n + 1) for n in range(1, 5)]
     _check_clusters(ops.evals[1:], expected, rtol=0.02)
 
 
@@ -105,7 +106,7 @@ def test_sphere_connection_laplacian_spectrum(sphere):
     """The connection (Bochner) Laplacian on tangent fields of the round sphere has eigenvalues
     (l(l+1) - 1)/R^2, l >= 1; in complex notation (i = rotation by 90 degrees) the multiplicity is 2l+1."""
     ops = sphere[2]
-    expected = [((l * (l + 1) - 1) / SPHERE_RADIUS**2, 2 * l + 1) for l in range(1, 4)]  # 3 + 5 + 7 = 15
+    expected = [((n * (n + 1) - 1) / SPHERE_RADIUS**2, 2 * n + 1) for n in range(1, 4)]  # 3 + 5 + 7 = 15
     _check_clusters(ops.conn_evals, expected, rtol=0.02)
 
 

@@ -10,11 +10,11 @@ import dataclasses
 import numpy as np
 import pytest
 
-from matcher import learned
-from matcher.geodesics import geodesic_distances, surface_area
-from matcher.mesh import mesh_from_arrays
+from matcher.benchmark.synthetic import make_creature_pair
+from matcher.geometry.geodesics import geodesic_distances, surface_area
+from matcher.geometry.mesh import mesh_from_arrays
+from matcher.learning import learned
 from matcher.pipeline import Correspondence, MatchCancelled, MatchOptions, match
-from matcher.synthetic import make_creature_pair
 from tests.meshfiles import write_off
 
 VARIANTS = [("cq", True), ("c", True), ("cq", False), ("c", False)]
@@ -219,7 +219,8 @@ class _NoiseExtractor:
 
 def test_wks_check_replaces_an_inconsistent_learned_map(meshes, geodesic_error, monkeypatch):
     monkeypatch.setattr(learned, "load_bundled_model", lambda *args, **kwargs: _NoiseExtractor())
-    from matcher import pipeline, pointmap
+    from matcher import pipeline
+    from matcher.spectral import pointmap
 
     unchecked = match(*meshes, wks_check=False)
     checked = match(*meshes, fuse=False)
@@ -262,7 +263,8 @@ def test_fusion_is_kept_only_when_its_finished_maps_are_more_consistent(meshes, 
     """The WKS check's fusion is finished beside the unfused maps and kept only with the lower final round-trip
     inconsistency: a fusion that scrambles the maps (stand-in for one that pulls a region onto a wrong candidate)
     gives exactly the unfused result; one that changes nothing costs no second finish."""
-    from matcher import map_quality, pipeline
+    from matcher import pipeline
+    from matcher.spectral import map_quality
 
     plain = match(*meshes, fuse=False)
     rng = np.random.default_rng(0)
@@ -325,8 +327,8 @@ def test_large_meshes_get_the_targets_operators_from_a_second_process(meshes, mo
 
 
 def test_a_map_with_negative_orientation_agreement_gets_a_note(meshes, monkeypatch):
-    from matcher import map_quality
     from matcher.pipeline import FLIP_NOTE
+    from matcher.spectral import map_quality
 
     assert not any(note.startswith(FLIP_NOTE) for note in match(*meshes, **FAST).warnings)
     monkeypatch.setattr(map_quality, "orientation_agreement", lambda *args, **kwargs: -0.6)
@@ -356,7 +358,8 @@ def test_fast_preset_is_one_candidate_without_the_wks_check(meshes, monkeypatch)
     """``fast``: the learned maps of feature weight FAST_FEATURE_WEIGHT alone, without the WKS check, ZoomOut in
     steps of FAST_ZOOMOUT_STEP, finished by FAST_ALL_VERTEX_ITERATIONS all-vertex iteration: the same maps as those
     options given one by one; a feature weight or iteration count named beside it wins. (No fallback here: FAST_FALLBACK_ABOVE is infinite.)"""
-    from matcher import pipeline, pointmap
+    from matcher import pipeline
+    from matcher.spectral import pointmap
 
     monkeypatch.setattr(learned, "load_bundled_model", lambda *args, **kwargs: _NoiseExtractor())
     monkeypatch.setattr(pipeline, "FAST_FALLBACK_ABOVE", float("inf"))
@@ -444,10 +447,10 @@ def test_shipped_weights_match_the_bundled_sample_pair_better_than_wks():
     truth scores ~23)."""
     from pathlib import Path
 
-    from matcher.correspondence_io import read_vts
-    from matcher.evaluation import pair_error
-    from matcher.geodesics import ground_truth_distances
-    from matcher.mesh import load_mesh
+    from matcher.benchmark.evaluation import pair_error
+    from matcher.geometry.geodesics import ground_truth_distances
+    from matcher.geometry.mesh import load_mesh
+    from matcher.io.correspondence_io import read_vts
 
     samples = Path(__file__).resolve().parents[1] / "resources" / "samples"
     source, target = load_mesh(samples / "creature_a.off"), load_mesh(samples / "creature_b.off")

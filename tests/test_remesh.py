@@ -1,10 +1,10 @@
-"""Remeshing with a coarser region (matcher.remesh), the training augmentation's meshes."""
+"""Remeshing with a coarser region (matcher.geometry.remesh), the training augmentation's meshes."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from matcher.remesh import density_varied_remesh
+from matcher.geometry.remesh import density_varied_remesh
 
 trimesh = pytest.importorskip("trimesh")
 pytest.importorskip("gpytoolbox")

@@ -1,4 +1,4 @@
-"""Tests of the procedural creature (matcher.synthetic) and of the shipped samples made from it."""
+"""Tests of the procedural creature (matcher.benchmark.synthetic) and of the shipped samples made from it."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import pytest
 import trimesh
 from scipy.spatial import cKDTree
 
-from matcher.synthetic import (
+from matcher.benchmark.synthetic import (
     SyntheticPair,
     creature_field,
     make_creature_mesh,

@@ -1,4 +1,4 @@
-"""Differentiable map layers vs matcher.fmap, unsupervised losses, training runs, bundled weights."""
+"""Differentiable map layers vs matcher.spectral.fmap, unsupervised losses, training runs, bundled weights."""
 from __future__ import annotations
 
 import json
@@ -9,18 +9,9 @@ import numpy as np
 import pytest
 import torch
 
-from matcher import fmap
-from matcher.fmap_torch import (
-    LossSettings,
-    commutativity_mask,
-    complex_functional_map,
-    functional_map,
-    solve_regularised_map,
-    unsupervised_losses,
-)
-from matcher.learned import WeightsUnavailable, adapt, build_model, load_bundled_model, save_weights
-from matcher.mesh import mesh_from_arrays
-from matcher.training import (
+from matcher.geometry.mesh import mesh_from_arrays
+from matcher.learning.learned import WeightsUnavailable, adapt, build_model, load_bundled_model, save_weights
+from matcher.learning.training import (
     Trainer,
     export_weights,
     load_config,
@@ -28,6 +19,15 @@ from matcher.training import (
     shape_from_operators,
     train_command,
     training_files,
+)
+from matcher.spectral import fmap
+from matcher.spectral.fmap_torch import (
+    LossSettings,
+    commutativity_mask,
+    complex_functional_map,
+    functional_map,
+    solve_regularised_map,
+    unsupervised_losses,
 )
 from tests.meshfiles import write_off
 
@@ -59,7 +59,7 @@ def small_config():
 @pytest.fixture(scope="module")
 def pair_operators():
     """``(meshes, operators)`` of :func:`sphere_pair`, computed once for the module."""
-    from matcher.operators import compute_operators
+    from matcher.geometry.operators import compute_operators
 
     meshes = sphere_pair()
     return meshes, [compute_operators(mesh.vertices, mesh.faces, use_cache=False) for mesh in meshes]
@@ -226,7 +226,7 @@ def test_resume_reproduces_an_uninterrupted_run_and_export_roundtrip(tiny_data, 
     weights = export_weights(tmp_path / "full", tmp_path / "weights" / "model.pt")
     extractor = load_bundled_model(weights)
     assert extractor.config["trained_steps"] == 4
-    from matcher.operators import compute_operators
+    from matcher.geometry.operators import compute_operators
 
     mesh = sphere_pair()[1]
     features = extractor.features(mesh.vertices, compute_operators(mesh.vertices, mesh.faces))
@@ -235,10 +235,10 @@ def test_resume_reproduces_an_uninterrupted_run_and_export_roundtrip(tiny_data, 
 
 def test_remeshed_copies_join_the_training_shapes(tiny_data, tmp_path):
     pytest.importorskip("gpytoolbox")
-    from matcher.training import remeshed_copies
+    from matcher.learning.training import remeshed_copies
 
     config = load_config(overrides=SMALL + ["augment_remesh=2"])
-    from matcher.mesh import load_mesh
+    from matcher.geometry.mesh import load_mesh
 
     mesh = load_mesh(tiny_data / "SMAL_r" / "shapes_train" / "capsule.off")
     copies = remeshed_copies(mesh, config, shape_index=0)
@@ -261,7 +261,7 @@ def test_train_command_reports_missing_gpytoolbox_in_one_line(tiny_data, tmp_pat
     import argparse
     import sys
 
-    from matcher.training import register_cli
+    from matcher.learning.training import register_cli
 
     monkeypatch.setitem(sys.modules, "gpytoolbox", None)               # import gpytoolbox now fails
     parser = argparse.ArgumentParser()
@@ -291,7 +291,7 @@ def test_a_run_can_start_from_saved_weights(tiny_data, tmp_path, small_config):
 def test_train_command_reports_errors(tmp_path, capsys):
     import argparse
 
-    from matcher.training import register_cli
+    from matcher.learning.training import register_cli
 
     parser = argparse.ArgumentParser()
     register_cli(parser.add_subparsers())
@@ -335,11 +335,14 @@ def test_weights_roundtrip_and_checksum_mismatch(saved_model):
 
 def test_features_of_saved_weights_are_disk_cached_per_mesh_and_weights(saved_model, small_config, tmp_path,
                                                                        monkeypatch):
-    from matcher import cache, learned
-    from matcher.operators import compute_operators
+    from matcher.geometry.operators import compute_operators
+    from matcher.io import cache
+    from matcher.learning import learned
 
     monkeypatch.setenv("CORRVIEW_CACHE", str(tmp_path / "cache"))
-    entries = lambda: sorted((tmp_path / "cache" / f"v{cache.CACHE_VERSION}" / "features").glob("*.npz"))
+    def entries():
+        return sorted((tmp_path / "cache" / f"v{cache.CACHE_VERSION}" / "features").glob("*.npz"))
+
     mesh = sphere_pair()[0]
     ops = compute_operators(mesh.vertices, mesh.faces)
     assert ops.cache_key is not None

@@ -10,8 +10,8 @@ import trimesh
 from app import coloring
 from app.modes import pair_style
 from app.state import PairState, Side, ViewMode, file_kind, nearest_inverse_map
-from matcher.correspondence_io import CorrespondenceFileError
-from matcher.mesh import mesh_from_arrays
+from matcher.geometry.mesh import mesh_from_arrays
+from matcher.io.correspondence_io import CorrespondenceFileError
 
 
 def ellipsoid(subdivisions: int = 3):

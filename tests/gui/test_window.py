@@ -9,7 +9,7 @@ from PIL import Image
 
 from app import coloring
 from app.state import Side, ViewMode
-from matcher.correspondence_io import read_correspondence
+from matcher.io.correspondence_io import read_correspondence
 
 pytest.importorskip("pytestqt")
 from PySide6 import QtCore, QtGui  # noqa: E402

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import potpourri3d
 
-from matcher import cache
+from matcher.io import cache
 
 GEODESIC_METHOD = "heat method (potpourri3d MeshHeatMethodDistanceSolver, t_coef=1, robust intrinsic Laplacian)"
 
@@ -29,7 +29,7 @@ _solvers: OrderedDict[str, potpourri3d.MeshHeatMethodDistanceSolver] = OrderedDi
 
 
 def geodesic_cache_dir() -> Path | None:
-    """Folder of cached ground-truth distances, ``<cache root>/geodesics`` (see `matcher.cache.cache_root`),
+    """Folder of cached ground-truth distances, ``<cache root>/geodesics`` (see `matcher.io.cache.cache_root`),
     or None when caching is disabled (``CORRVIEW_CACHE=off``)."""
     root = cache.cache_root()
     return None if root is None else root / "geodesics"

@@ -27,8 +27,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from matcher.operators import unique_edges
-
+from matcher.geometry.operators import unique_edges
 
 FAUST_A_LIKE = {"coarse_fraction": (0.35, 0.6), "coarse_edge_factor": (1.9, 2.4), "fine_edge_factor": (0.7, 0.85)}
 """Settings of :func:`density_varied_remesh` whose meshings resemble FAUST_a's: measured on FAUST_a's test meshes

@@ -25,7 +25,7 @@ import torch
 from torch import nn
 
 if TYPE_CHECKING:  # imported only for type hints; operators.py imports no torch
-    from matcher.operators import SpectralOperators
+    from matcher.geometry.operators import SpectralOperators
 
 
 def sparse_to_torch(matrix: scipy.sparse.spmatrix, dtype: torch.dtype = torch.float32) -> torch.Tensor:
@@ -38,7 +38,7 @@ def sparse_to_torch(matrix: scipy.sparse.spmatrix, dtype: torch.dtype = torch.fl
 
 @dataclass
 class OperatorTensors:
-    """Torch copies of the :class:`matcher.operators.SpectralOperators` a network needs.
+    """Torch copies of the :class:`matcher.geometry.operators.SpectralOperators` a network needs.
 
     Attributes (``n`` vertices, ``k`` Laplace eigenpairs, ``kc`` connection eigenpairs):
         mass: ``(n,)`` lumped vertex areas.

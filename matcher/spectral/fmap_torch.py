@@ -1,7 +1,7 @@
 """Differentiable functional-map layers and the unsupervised losses of DUO-FMNet-style training.
 
 The one implementation of the map layers: training uses them on torch tensors (gradients flow back into the
-DiffusionNet features) and :mod:`matcher.fmap` wraps them for NumPy callers (the inference pipeline):
+DiffusionNet features) and :mod:`matcher.spectral.fmap` wraps them for NumPy callers (the inference pipeline):
 
 - ``C_ST`` (k_T, k_S): ``a_T ~ C_ST @ a_S`` for spectral coefficients of functions,
 - ``Q_ST`` (kc_T, kc_S), complex: ``b_T ~ Q_ST @ b_S`` for coefficients of tangent vector fields,
@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import torch
 
-from matcher.network import OperatorTensors
+from matcher.learning.network import OperatorTensors
 
 LOSS_NAMES = ("ort", "q_ort", "bij", "lap", "coupling")
 
@@ -98,7 +98,7 @@ def gradient_coefficients(ops: OperatorTensors, features: torch.Tensor, k_conn: 
 def functional_map(ops_source: OperatorTensors, ops_target: OperatorTensors, features_source: torch.Tensor,
                    features_target: torch.Tensor, *, k: int, mu: float = 1e-3,
                    regulariser: str = "resolvent", ridge: float = 0.0) -> torch.Tensor:
-    """``C_ST`` ``(k, k)`` from features ``(n_S, d)``, ``(n_T, d)``, as :func:`matcher.fmap.solve_functional_map`."""
+    """``C_ST`` ``(k, k)`` from features ``(n_S, d)``, ``(n_T, d)``, as :func:`matcher.spectral.fmap.solve_functional_map`."""
     mask = commutativity_mask(ops_source.evals[:k], ops_target.evals[:k], regulariser)
     return solve_regularised_map(spectral_coefficients(ops_source, features_source, k),
                                  spectral_coefficients(ops_target, features_target, k), mask, mu, ridge)
@@ -108,7 +108,7 @@ def complex_functional_map(ops_source: OperatorTensors, ops_target: OperatorTens
                            features_source: torch.Tensor, features_target: torch.Tensor, *, k_conn: int,
                            mu: float = 1e-3, regulariser: str = "resolvent", ridge: float = 0.0) -> torch.Tensor:
     """``Q_ST`` ``(k_conn, k_conn)`` complex from the gradient fields of the features, as
-    :func:`matcher.fmap.solve_complex_functional_map`."""
+    :func:`matcher.spectral.fmap.solve_complex_functional_map`."""
     mask = commutativity_mask(ops_source.conn_evals[:k_conn], ops_target.conn_evals[:k_conn], regulariser)
     return solve_regularised_map(gradient_coefficients(ops_source, features_source, k_conn),
                                  gradient_coefficients(ops_target, features_target, k_conn), mask, mu, ridge)

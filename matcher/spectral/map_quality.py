@@ -20,8 +20,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.distance import pdist
 
-from matcher.operators import SpectralOperators
-from matcher.pointmap import spread_samples
+from matcher.geometry.operators import SpectralOperators
+from matcher.spectral.pointmap import spread_samples
 
 EMBEDDING_SIZE = 60
 N_SAMPLES = 300

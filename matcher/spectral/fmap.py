@@ -7,7 +7,7 @@ fields in the connection-Laplacian eigenbases, ``b_T ~ Q_ST @ b_S``. Being compl
 orientation-preserving maps (a reflection acts as complex conjugation in the tangent planes).
 
 Both solve ``min_X ||X D_S - D_T||^2 + mu * sum_ij mask_ij |X_ij|^2`` with the resolvent (or plain Laplacian)
-commutativity mask. The formulas live once, in the differentiable layers of :mod:`matcher.fmap_torch`, which
+commutativity mask. The formulas live once, in the differentiable layers of :mod:`matcher.spectral.fmap_torch`, which
 training uses too; this module only converts arrays.
 
 :func:`solve_functional_map_with_operators` (descriptor path only) adds terms that couple the rows of C: C
@@ -20,7 +20,7 @@ import numpy as np
 import scipy.sparse.linalg as spla
 import torch
 
-from matcher import fmap_torch
+from matcher.spectral import fmap_torch
 
 
 def solve_functional_map(
@@ -120,7 +120,7 @@ def _as_tensor(array) -> torch.Tensor:
 
 
 def _mask(evals_source, evals_target, regulariser) -> torch.Tensor:
-    """The commutativity mask (k_T, k_S) of :mod:`matcher.fmap_torch` for NumPy eigenvalues (k_S,), (k_T,)."""
+    """The commutativity mask (k_T, k_S) of :mod:`matcher.spectral.fmap_torch` for NumPy eigenvalues (k_S,), (k_T,)."""
     return fmap_torch.commutativity_mask(
         _as_tensor(np.asarray(evals_source, np.float64)), _as_tensor(np.asarray(evals_target, np.float64)), regulariser
     )

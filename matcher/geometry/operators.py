@@ -1,6 +1,6 @@
 """Spectral operators of a triangle mesh: everything the matcher and DiffusionNet need, computed once per mesh.
 
-All arrays use the mesh's *internal* vertex numbering (see ``matcher.mesh.Mesh``) and assume the mesh was
+All arrays use the mesh's *internal* vertex numbering (see ``matcher.geometry.mesh.Mesh``) and assume the mesh was
 normalised to unit total area, so eigenvalues are comparable between meshes.
 
 - ``stiffness`` L (n, n): cotangent Laplacian in weak form, symmetric positive semi-definite
@@ -25,7 +25,7 @@ import scipy.linalg
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from matcher import cache
+from matcher.io import cache
 
 OPERATORS_VERSION = 2
 DEFAULT_K = 128

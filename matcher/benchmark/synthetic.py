@@ -21,7 +21,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from matcher.operators import unique_edges
+from matcher.geometry.operators import unique_edges
 
 # Cube corner c has offset (c & 1, (c >> 1) & 1, (c >> 2) & 1) from the cube origin.
 _CORNER_OFFSETS = np.array([[c & 1, (c >> 1) & 1, (c >> 2) & 1] for c in range(8)], dtype=np.int64)
@@ -212,7 +212,7 @@ def _creature_bones() -> tuple[_Bone, ...]:
     add("tail_middle", "tail_base", (0, 1.20, -1.08), [((0, 1.20, -1.08), 0.075, (0, 1.25, -1.36), 0.065)], 0.03)
     add("tail_tip", "tail_middle", (0, 1.25, -1.36), [((0, 1.25, -1.36), 0.065, (0, 1.22, -1.62), 0.055)], 0.03)
     for side, sign in (("right", 1.0), ("left", -1.0)):
-        def mirrored(*points):
+        def mirrored(*points, sign=sign):
             return [(sign * p[0], p[1], p[2]) for p in points]
 
         shoulder, elbow, wrist, toe = mirrored((0.22, 0.92, 0.45), (0.23, 0.52, 0.50), (0.23, 0.09, 0.47), (0.23, 0.07, 0.60))

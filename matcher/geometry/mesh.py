@@ -1,4 +1,4 @@
-"""Triangle meshes: loading (readers in :mod:`matcher.mesh_formats`), validation, repair and normalisation.
+"""Triangle meshes: loading (readers in :mod:`matcher.io.mesh_formats`), validation, repair and normalisation.
 
 Two numberings exist for every mesh:
 
@@ -26,8 +26,15 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from matcher import cache, mesh_formats
-from matcher.mesh_formats import SUPPORTED_SUFFIXES, Polygons, UnreadableMeshFile, equal_rows, polygons_from_arrays, read_polygons
+from matcher.io import cache, mesh_formats
+from matcher.io.mesh_formats import (
+    SUPPORTED_SUFFIXES,
+    Polygons,
+    UnreadableMeshFile,
+    equal_rows,
+    polygons_from_arrays,
+    read_polygons,
+)
 
 __all__ = ["MeshError", "Mesh", "MeshReport", "load_mesh", "mesh_from_arrays", "inspect_mesh", "SUPPORTED_SUFFIXES"]
 
@@ -166,7 +173,7 @@ def load_mesh(path, *, min_vertices: int = DEFAULT_MIN_VERTICES) -> Mesh:
 
     Raises ``MeshError('<file name>: <problem>')`` for a mesh that cannot be used.
 
-    A file that loaded before comes from the disk cache (namespace ``meshes``, see :mod:`matcher.cache`), keyed by
+    A file that loaded before comes from the disk cache (namespace ``meshes``, see :mod:`matcher.io.cache`), keyed by
     the file's bytes, its format, ``min_vertices`` and the source code of this module and of the readers, so an
     edited file or changed loading code never hits a stale entry. That skips the parse and the checks (~20 ms for
     a 5k mesh). Refused files are not cached: they are checked again on every load.

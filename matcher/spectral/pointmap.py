@@ -15,9 +15,9 @@ import scipy.linalg
 import scipy.sparse
 import torch
 
-from matcher import fmap
-from matcher.operators import SpectralOperators
+from matcher.geometry.operators import SpectralOperators
 from matcher.progress import StopCallback, check_cancelled
+from matcher.spectral import fmap
 
 _RERANKED_CANDIDATES = 4
 ZOOMOUT_SAMPLES = 1000  # samples per mesh of ZoomOut's sampled stage and of the all-vertex local searches
@@ -452,7 +452,7 @@ def refine_on_all_vertices(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """ZoomOut's all-vertex iterations at the size k of C_ST (k, k) (the last stage of :func:`zoomout`): C_ST from
     both full point maps p2p_TS (n_T,) and p2p_ST (n_S,) by the pullback projection, filtered by the commutativity
-    prior (:func:`matcher.fmap.commutativity_filtered` with ``commutativity_weight``; 0 = off), replaced by the
+    prior (:func:`matcher.spectral.fmap.commutativity_filtered` with ``commutativity_weight``; 0 = off), replaced by the
     nearest orthogonal matrix (:func:`nearest_orthogonal`), then new point maps from it by :func:`_local_pointmap`
     (``cells_*``: the meshes' :class:`SampleCells`). The orthogonal projection (the functional map of an
     area-preserving map is orthogonal) lowered the mean errors on 40 FAUST_r / 40 SMAL_r training pairs (tuning

@@ -1,5 +1,5 @@
 """Mesh file readers (OFF, OBJ, PLY, STL): file -> :class:`Polygons` (vertices and polygon faces in the user's
-numbering, exactly as stored, nothing repaired yet). Validation and repair live in :mod:`matcher.mesh`.
+numbering, exactly as stored, nothing repaired yet). Validation and repair live in :mod:`matcher.geometry.mesh`.
 
 Written here rather than taken from trimesh so that vertex order is always kept and polygons, bad indices and
 truncated files are reported instead of silently fixed.

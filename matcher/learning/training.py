@@ -2,13 +2,13 @@
 
 Each step draws a random pair (S, T) of training shapes of one dataset, computes DiffusionNet features
 on both, the functional maps C_ST, C_TS and complex maps Q_ST, Q_TS from them, and minimises the
-losses of :mod:`matcher.fmap_torch` (no ground truth is used).
+losses of :mod:`matcher.spectral.fmap_torch` (no ground truth is used).
 
 Training data (and nothing else, so the benchmarks stay unseen): ``SMAL_r/shapes_train/*.off`` and
 ``FAUST_r/tr_reg_000.off`` ... ``tr_reg_079.off`` under ``--data``. Operators come from
-:func:`matcher.operators.compute_operators` (disk-cached) and stay in memory as torch tensors.
+:func:`matcher.geometry.operators.compute_operators` (disk-cached) and stay in memory as torch tensors.
 ``augment_remesh`` N > 0 adds N remeshings of every training shape, each coarser in one random region
-(:mod:`matcher.remesh`, like FAUST_a's meshing), to the pool pairs are drawn from. ``init_weights``
+(:mod:`matcher.geometry.remesh`, like FAUST_a's meshing), to the pool pairs are drawn from. ``init_weights``
 (a weights file, as written by ``--export``) starts the run from that model instead of a random one.
 
 A run folder ``--out`` holds ``config.json``, ``checkpoint.pt`` (model, optimiser, scheduler, step;
@@ -33,13 +33,19 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from matcher.fmap_torch import LossSettings, unsupervised_losses
-from matcher.learned import (DEFAULT_WEIGHTS, WeightsUnavailable, build_model, input_features, load_bundled_model,
-                             save_weights)
-from matcher.network import OperatorTensors
-from matcher.remesh import REMESH_STYLES, RemeshUnavailable, density_varied_remesh
+from matcher.geometry.remesh import REMESH_STYLES, RemeshUnavailable, density_varied_remesh
+from matcher.learning.learned import (
+    DEFAULT_WEIGHTS,
+    WeightsUnavailable,
+    build_model,
+    input_features,
+    load_bundled_model,
+    save_weights,
+)
+from matcher.learning.network import OperatorTensors
+from matcher.spectral.fmap_torch import LossSettings, unsupervised_losses
 
-DEFAULT_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "default.json"
+DEFAULT_CONFIG = Path(__file__).resolve().parents[2] / "configs" / "default.json"
 MAX_EXPORT_BYTES = 20 * 1024 * 1024
 FAUST_TRAIN_IDS = range(0, 80)
 
@@ -158,11 +164,11 @@ class TrainingShape:
 
 
 def remeshed_copies(mesh, config: dict, shape_index: int) -> list[TrainingShape]:
-    """``config['augment_remesh']`` remeshings of the :class:`matcher.mesh.Mesh` ``mesh``, each coarser in one
-    random region (:func:`matcher.remesh.density_varied_remesh` with the settings
-    ``matcher.remesh.REMESH_STYLES[config['augment_remesh_style']]``), named ``<name>~remesh<i>``. Deterministic
+    """``config['augment_remesh']`` remeshings of the :class:`matcher.geometry.mesh.Mesh` ``mesh``, each coarser in one
+    random region (:func:`matcher.geometry.remesh.density_varied_remesh` with the settings
+    ``matcher.geometry.remesh.REMESH_STYLES[config['augment_remesh_style']]``), named ``<name>~remesh<i>``. Deterministic
     in ``(seed, shape_index, i)``; their operators go through the disk cache like the originals'."""
-    from matcher.mesh import mesh_from_arrays
+    from matcher.geometry.mesh import mesh_from_arrays
 
     shapes = []
     for copy in range(int(config["augment_remesh"])):
@@ -174,8 +180,8 @@ def remeshed_copies(mesh, config: dict, shape_index: int) -> list[TrainingShape]
 
 
 def shape_from_mesh(mesh, config: dict, *, use_cache: bool = True) -> TrainingShape:
-    """Operators (computed or from the disk cache) and network input of a :class:`matcher.mesh.Mesh`."""
-    from matcher.operators import DEFAULT_K, DEFAULT_K_CONN, compute_operators
+    """Operators (computed or from the disk cache) and network input of a :class:`matcher.geometry.mesh.Mesh`."""
+    from matcher.geometry.operators import DEFAULT_K, DEFAULT_K_CONN, compute_operators
 
     k_conn = int(config["k_conn"])
     ops = compute_operators(mesh.vertices, mesh.faces, k=max(DEFAULT_K, int(config["k_diffusion"])),
@@ -185,7 +191,7 @@ def shape_from_mesh(mesh, config: dict, *, use_cache: bool = True) -> TrainingSh
 
 
 def shape_from_operators(mesh, ops, config: dict) -> TrainingShape:
-    """The in-memory training shape of a :class:`matcher.mesh.Mesh` with its ``SpectralOperators``."""
+    """The in-memory training shape of a :class:`matcher.geometry.mesh.Mesh` with its ``SpectralOperators``."""
     k_conn = int(config["k_conn"])
     tensors = OperatorTensors.from_operators(ops, k_diffusion=int(config["k_diffusion"]))
     tensors.conn_evals = tensors.conn_evals[:k_conn]
@@ -315,7 +321,7 @@ def run_training(config: dict | None, out_dir: Path, data_root: Path, *, resume:
     reached. ``resume`` continues from the run's checkpoint with its stored config (``config`` unused)."""
     from tqdm import tqdm
 
-    from matcher.mesh import load_mesh
+    from matcher.geometry.mesh import load_mesh
 
     out_dir = Path(out_dir)
     state = None

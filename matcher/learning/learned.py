@@ -9,7 +9,7 @@ Public API (used by :mod:`matcher.pipeline`)::
     FeatureExtractor.features(vertices (n, 3), ops: SpectralOperators) -> np.ndarray (n, d) float32
         ``vertices`` are the mesh's internal (centred, unit-area) coordinates; only XYZ-input models
         use them. Input descriptors (WKS by default, HKS or XYZ) follow the config. Features of weights
-        loaded by load_bundled_model are disk-cached per mesh (matcher.cache, namespace "features", keyed by
+        loaded by load_bundled_model are disk-cached per mesh (matcher.io.cache, namespace "features", keyed by
         the operators' cache key and the weights' checksums).
     adapt(extractor, vertices_S, ops_S, vertices_T, ops_T, *, steps, lr=None, progress=None,
           should_stop=None) -> (features_S (n_S, d), features_T (n_T, d)) float32
@@ -30,15 +30,16 @@ from typing import TYPE_CHECKING
 import numpy as np
 import torch
 
-from matcher import cache, descriptors
-from matcher.fmap_torch import LossSettings, unsupervised_losses
-from matcher.network import DiffusionNet, OperatorTensors
+from matcher.io import cache
+from matcher.learning.network import DiffusionNet, OperatorTensors
 from matcher.progress import ProgressCallback, StopCallback, check_cancelled
+from matcher.spectral import descriptors
+from matcher.spectral.fmap_torch import LossSettings, unsupervised_losses
 
 if TYPE_CHECKING:
-    from matcher.operators import SpectralOperators
+    from matcher.geometry.operators import SpectralOperators
 
-DEFAULT_WEIGHTS = Path(__file__).resolve().parents[1] / "resources" / "weights" / "diffusionnet_default.pt"
+DEFAULT_WEIGHTS = Path(__file__).resolve().parents[2] / "resources" / "weights" / "diffusionnet_default.pt"
 INPUT_KINDS = ("wks", "hks", "xyz")
 DEFAULT_ADAPT_LR = 1e-4
 FEATURES_CACHE_VERSION = 2  # 2: WKS / HKS input from the first k_diffusion eigenpairs only (operators with more)

@@ -5,7 +5,7 @@ is scored against the dataset's ground truth: template point k pairs vertex ``A.
 vertex ``B.vts[k]`` of B, and its error is the geodesic distance on B between ``map[A.vts[k]]`` and
 ``B.vts[k]``, divided by sqrt(total surface area of B); a pair's error is the mean over k, a
 dataset's error the mean over pairs (reported x100). Geodesics are heat-method distances on the
-mesh as stored in the file (see `matcher.geodesics`). A pair is *flipped* when its error against the
+mesh as stored in the file (see `matcher.geometry.geodesics`). A pair is *flipped* when its error against the
 symmetric ground truth (``A.sym.vts``, where the dataset has it) is below the direct one.
 """
 
@@ -27,9 +27,9 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from matcher.cli import add_matcher_options, matcher_options
-from matcher.correspondence_io import read_vts
-from matcher.geodesics import GEODESIC_METHOD, SourceDistances, ground_truth_distances, surface_area
-from matcher.mesh import Mesh, load_mesh
+from matcher.geometry.geodesics import GEODESIC_METHOD, SourceDistances, ground_truth_distances, surface_area
+from matcher.geometry.mesh import Mesh, load_mesh
+from matcher.io.correspondence_io import read_vts
 from matcher.pipeline import FLIP_NOTE, WKS_KEPT_NOTE, match
 
 PCK_THRESHOLDS = np.linspace(0.0, 0.25, 101)
@@ -489,7 +489,7 @@ def _read_pairs_file(path: Path) -> list[tuple[str, str]]:
 
 def _default_data_root() -> Path:
     configured = os.environ.get("CORRVIEW_DATA")
-    return Path(configured) if configured else Path(__file__).resolve().parents[1].parent / "shared" / "data"
+    return Path(configured) if configured else Path(__file__).resolve().parents[3] / "shared" / "data"
 
 
 def register_cli(subparsers: argparse._SubParsersAction) -> None:
