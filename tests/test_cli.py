@@ -202,13 +202,19 @@ def test_building_the_parser_imports_no_heavy_modules():
     assert result.stdout.strip() == "[]"
 
 
-def test_deferred_commands_parse_with_their_modules_options(capsys):
-    from matcher.learning import training
-
-    args = cli.build_parser().parse_args(["train", "--out", "run", "--steps", "3"])
-    assert args.func is training.train_command
-    assert (args.steps, args.export_path) == (3, training.DEFAULT_WEIGHTS)
+def test_train_and_evaluate_parse_without_importing_their_library_modules(capsys):
+    code = ("import sys; from matcher import cli; "
+            "args = cli.build_parser().parse_args(['train', '--out', 'run', '--steps', '3']); "
+            "print(args.func.__module__, args.steps, args.export_path, "
+            "sorted({'torch', 'matplotlib', 'matcher.learning.training', 'matcher.benchmark.evaluation'} "
+            "& set(sys.modules)))")
+    result = subprocess.run([sys.executable, "-c", code], cwd=REPO, env={**os.environ, "PYTHONPATH": str(REPO)},
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.split() == ["matcher.cli.train", "3", "None", "[]"]
     with pytest.raises(SystemExit):
         cli.build_parser().parse_args(["train", "--steps", "3"])
     assert capsys.readouterr().err.splitlines()[-1] == (
         "corrview train: error: the following arguments are required: --out")
+    args = cli.build_parser().parse_args(["evaluate", "--dataset", "FAUST_r", "--fast", "--k", "40"])
+    assert cli.matcher_options(args) == {"fast": True, "k": 40}

@@ -13,6 +13,7 @@ import trimesh
 
 from matcher.benchmark import evaluation
 from matcher.benchmark.evaluation import DATASETS, evaluate, get_dataset, pair_error, vertex_map_floor
+from matcher.cli import evaluate as evaluate_cli
 from matcher.geometry import geodesics
 from matcher.geometry.geodesics import SourceDistances, geodesic_distances, ground_truth_distances, surface_area
 from matcher.pipeline import FLIP_NOTE
@@ -309,7 +310,7 @@ def test_errors_are_normalised_by_the_target_area(tiny_tosca, monkeypatch):
 
 def cli_parser():
     parser = argparse.ArgumentParser()
-    evaluation.register_cli(parser.add_subparsers())
+    evaluate_cli.register(parser.add_subparsers())
     return parser
 
 

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import torch
 
+from matcher.cli.train import run_train as train_command
 from matcher.geometry.mesh import mesh_from_arrays
 from matcher.learning.learned import WeightsUnavailable, adapt, build_model, load_bundled_model, save_weights
 from matcher.learning.training import (
@@ -17,7 +18,6 @@ from matcher.learning.training import (
     load_config,
     run_training,
     shape_from_operators,
-    train_command,
     training_files,
 )
 from matcher.spectral import fmap
@@ -261,7 +261,7 @@ def test_train_command_reports_missing_gpytoolbox_in_one_line(tiny_data, tmp_pat
     import argparse
     import sys
 
-    from matcher.learning.training import register_cli
+    from matcher.cli.train import register as register_cli
 
     monkeypatch.setitem(sys.modules, "gpytoolbox", None)               # import gpytoolbox now fails
     parser = argparse.ArgumentParser()
@@ -291,7 +291,7 @@ def test_a_run_can_start_from_saved_weights(tiny_data, tmp_path, small_config):
 def test_train_command_reports_errors(tmp_path, capsys):
     import argparse
 
-    from matcher.learning.training import register_cli
+    from matcher.cli.train import register as register_cli
 
     parser = argparse.ArgumentParser()
     register_cli(parser.add_subparsers())

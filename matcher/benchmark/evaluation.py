@@ -1,4 +1,4 @@
-"""Benchmark protocol of the shape-matching literature (the ``evaluate`` command).
+"""Benchmark protocol of the shape-matching literature (run by the ``evaluate`` command of :mod:`matcher.cli`).
 
 For a pair (A, B) the matcher's map A->B (``Correspondence.source_to_target``, user vertex numbering)
 is scored against the dataset's ground truth: template point k pairs vertex ``A.vts[k]`` of A with
@@ -11,9 +11,7 @@ symmetric ground truth (``A.sym.vts``, where the dataset has it) is below the di
 
 from __future__ import annotations
 
-import argparse
 import csv
-import itertools
 import json
 import os
 import sys
@@ -26,7 +24,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from matcher.cli import add_matcher_options, matcher_options
+from matcher.benchmark.datasets import DATASETS, Dataset, get_dataset  # noqa: F401 (DATASETS re-exported)
 from matcher.geometry.geodesics import GEODESIC_METHOD, SourceDistances, ground_truth_distances, surface_area
 from matcher.geometry.mesh import Mesh, load_mesh
 from matcher.io.correspondence_io import read_vts
@@ -34,94 +32,6 @@ from matcher.pipeline import FLIP_NOTE, WKS_KEPT_NOTE, match
 
 PCK_THRESHOLDS = np.linspace(0.0, 0.25, 101)
 """Error thresholds (fractions of sqrt(area of B)) of the PCK curve."""
-
-
-@dataclass(frozen=True)
-class Dataset:
-    """Where one benchmark's files are and which pairs it is tested on.
-
-    Shapes are ``<data_root>/<directory>/<shape_folder>/<shape>.off``, ground truth
-    ``<data_root>/<directory>/corres/<shape>.vts`` (and ``<shape>.sym.vts`` when `has_symmetry`); the
-    directory is `name` unless `directory` says otherwise. Test pairs: the lines of `pairs_file` when set,
-    else all ordered pairs of distinct shapes among `test_shapes` (or, when that is None, all ``.off``
-    files of the shape folder), in sorted order. `tuning`: a set of *training* shapes, for choosing
-    settings without looking at the test sets (its numbers are not benchmark results); its pairs come in a fixed
-    shuffled order (seed 0), so that ``--pairs N`` picks N varied pairs rather than N pairs of a few sources.
-    """
-
-    name: str
-    shape_folder: str
-    has_symmetry: bool
-    test_shapes: tuple[str, ...] | None = None
-    pairs_file: str | None = None
-    directory: str | None = None
-    tuning: bool = False
-
-    def folder(self, data_root: os.PathLike | str) -> Path:
-        return Path(data_root) / (self.directory or self.name)
-
-    def shape_path(self, data_root: os.PathLike | str, shape: str) -> Path:
-        return self.folder(data_root) / self.shape_folder / f"{shape}.off"
-
-    def vts_path(self, data_root: os.PathLike | str, shape: str, *, symmetric: bool = False) -> Path:
-        suffix = ".sym.vts" if symmetric else ".vts"
-        return self.folder(data_root) / "corres" / f"{shape}{suffix}"
-
-    def test_pairs(self, data_root: os.PathLike | str) -> list[tuple[str, str]]:
-        """The protocol's (source, target) shape names, in a fixed order."""
-        folder = self.folder(data_root)
-        if not folder.is_dir():
-            raise ValueError(f"{folder}: dataset folder not found")
-        if self.pairs_file is not None:
-            return _read_pairs_file(folder / self.pairs_file)
-        if self.test_shapes is not None:
-            shapes = list(self.test_shapes)
-        else:
-            shapes = sorted(path.stem for path in (folder / self.shape_folder).glob("*.off"))
-            if not shapes:
-                raise ValueError(f"{folder / self.shape_folder}: no .off meshes found")
-        pairs = list(itertools.permutations(shapes, 2))
-        if self.tuning:
-            pairs = [pairs[i] for i in np.random.default_rng(0).permutation(len(pairs))]
-        return pairs
-
-
-DATASETS: dict[str, Dataset] = {
-    dataset.name: dataset
-    for dataset in (
-        Dataset("SMAL_r", "shapes_test", has_symmetry=False),
-        Dataset(
-            "FAUST_r",
-            "",
-            has_symmetry=True,
-            test_shapes=tuple(f"tr_reg_{index:03d}" for index in range(80, 100)),
-        ),
-        Dataset("TOSCA_r", "", has_symmetry=True, pairs_file="test_pairs.txt"),
-        Dataset("FAUST_a", "shapes_test", has_symmetry=False),
-        Dataset("SCAPE_a", "shapes_test", has_symmetry=False),
-        # tuning sets: the training shapes (choose settings here with `--pairs 40`, never on the test sets)
-        Dataset("SMAL_r_train", "shapes_train", has_symmetry=False, directory="SMAL_r", tuning=True),
-        Dataset(
-            "FAUST_r_train",
-            "",
-            has_symmetry=True,
-            test_shapes=tuple(f"tr_reg_{index:03d}" for index in range(80)),
-            directory="FAUST_r",
-            tuning=True,
-        ),
-        # 20 FAUST_r training shapes remeshed unevenly like FAUST_a; written by benchmarks/make_density_tuning_set.py
-        # into a data root of its own (it derives from the benchmark data: never in the repository)
-        Dataset("FAUST_r_train_remeshed", "shapes", has_symmetry=False, tuning=True),
-    )
-}
-
-
-def get_dataset(name: str) -> Dataset:
-    """The dataset called `name` (case-insensitive); ValueError naming the known ones otherwise."""
-    for dataset in DATASETS.values():
-        if dataset.name.lower() == name.lower():
-            return dataset
-    raise ValueError(f"unknown dataset {name!r} (known: {', '.join(DATASETS)})")
 
 
 def pair_error(
@@ -471,66 +381,3 @@ def _prepare_target(shape: _Shape, name: str, progress: bool) -> None:
             file=sys.stderr,
             flush=True,
         )
-
-
-def _read_pairs_file(path: Path) -> list[tuple[str, str]]:
-    if not path.is_file():
-        raise ValueError(f"{path}: test pairs file not found")
-    pairs = []
-    for line_number, line in enumerate(path.read_text().splitlines(), start=1):
-        names = line.split()
-        if not names:
-            continue
-        if len(names) != 2:
-            raise ValueError(f"{path}: line {line_number}: expected two shape names, got {len(names)}")
-        pairs.append((names[0], names[1]))
-    return pairs
-
-
-def _default_data_root() -> Path:
-    configured = os.environ.get("CORRVIEW_DATA")
-    return Path(configured) if configured else Path(__file__).resolve().parents[3] / "shared" / "data"
-
-
-def register_cli(subparsers: argparse._SubParsersAction) -> None:
-    """Add the ``evaluate`` sub-command (its one-line help is in :mod:`matcher.cli`, which lists the command
-    without importing this module)."""
-    parser = subparsers.add_parser(
-        "evaluate",
-        description="Run the matcher on the test pairs of a benchmark and report the mean geodesic error "
-        "(x100, normalised by sqrt(area) of the target, heat-method geodesics), the median, the flipped pairs "
-        "and the time per pair. Writes per_pair.csv, summary.json and pck.png.",
-    )
-    parser.add_argument("--dataset", required=True, help=f"one of {', '.join(DATASETS)}")
-    parser.add_argument(
-        "--data",
-        type=Path,
-        default=_default_data_root(),
-        help="folder holding the dataset folders (default: $CORRVIEW_DATA or ../shared/data)",
-    )
-    parser.add_argument("--pairs", type=int, default=None, help="evaluate only N protocol pairs, spread evenly over the protocol's list")
-    parser.add_argument("--out", type=Path, default=None, help="output folder (default: runs/evaluate/<dataset>)")
-    add_matcher_options(parser)
-    parser.set_defaults(func=_run_cli)
-
-
-def _run_cli(args: argparse.Namespace) -> int:
-    try:
-        spec = get_dataset(args.dataset)
-    except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    if not spec.folder(args.data).is_dir():
-        print(f"error: {spec.folder(args.data)}: dataset folder not found (set --data)", file=sys.stderr)
-        return 2
-    if args.pairs is not None and args.pairs < 1:
-        print(f"error: --pairs must be at least 1, got {args.pairs}", file=sys.stderr)
-        return 2
-    options = matcher_options(args)
-    out_dir = args.out if args.out is not None else Path("runs") / "evaluate" / spec.name
-    try:
-        evaluate(spec.name, args.data, pairs=args.pairs, out_dir=out_dir, match_options=options)
-    except (ValueError, OSError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
-    return 0

@@ -21,11 +21,9 @@ seeded from ``(seed, step)``, so a resumed run draws the same pairs as an uninte
 """
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import os
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,10 +31,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from matcher.geometry.remesh import REMESH_STYLES, RemeshUnavailable, density_varied_remesh
+from matcher.geometry.remesh import REMESH_STYLES, density_varied_remesh
 from matcher.learning.learned import (
     DEFAULT_WEIGHTS,
-    WeightsUnavailable,
     build_model,
     input_features,
     load_bundled_model,
@@ -394,54 +391,3 @@ def export_weights(out_dir: Path, weights_path: Path = DEFAULT_WEIGHTS) -> Path:
     if size > MAX_EXPORT_BYTES:
         raise ValueError(f"{weights_path}: exported weights are {size / 2**20:.1f} MiB, over the 20 MiB limit")
     return Path(weights_path)
-
-
-# ------------------------------------------------------------------------------------------ CLI
-
-
-def register_cli(subparsers) -> None:
-    """Add the ``train`` sub-command to an argparse ``subparsers`` object (its one-line help is in
-    :mod:`matcher.cli`, which lists the command without importing this module)."""
-    parser = subparsers.add_parser(
-        "train",
-        description="Train DiffusionNet features without ground truth (DUO-FMNet-style losses) on the training "
-                    "splits of SMAL_r and FAUST_r.")
-    parser.add_argument("--data", type=Path, default=Path("../shared/data"), help="benchmark data folder")
-    parser.add_argument("--out", type=Path, required=True, help="run folder (config, checkpoint, losses.jsonl)")
-    parser.add_argument("--config", type=Path, default=None, help=f"JSON config (default {DEFAULT_CONFIG.name})")
-    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                        help="override a config entry, e.g. --set lr=5e-4 --set loss_weights.coupling=0")
-    parser.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
-    parser.add_argument("--steps", type=int, default=None, help="total number of steps (overrides the config)")
-    parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
-    parser.add_argument("--threads", type=int, default=None, help="torch CPU threads")
-    parser.add_argument("--export", action="store_true",
-                        help="after training, write the model as bundled weights (see --export-path)")
-    parser.add_argument("--export-path", type=Path, default=DEFAULT_WEIGHTS, help="where --export writes")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
-    parser.set_defaults(func=train_command)
-
-
-def train_command(args: argparse.Namespace) -> int:
-    """Handler of ``train``; returns the exit code."""
-    try:
-        if args.threads is not None:
-            if args.threads < 1:
-                raise ValueError("--threads must be >= 1")
-            torch.set_num_threads(args.threads)
-        if args.device == "cuda" and not torch.cuda.is_available():
-            raise ValueError("--device cuda: no CUDA device available")
-        if args.resume and (args.config is not None or args.overrides):
-            raise ValueError("--resume continues with the run's stored config; drop --config/--set (only --steps may change)")
-        config = None if args.resume else load_config(args.config, args.overrides)
-        reached = run_training(config, args.out, args.data, resume=args.resume, steps=args.steps,
-                               device=args.device, show_progress=not args.no_progress)
-        print(f"run {args.out}: {reached} steps trained")
-        if args.export:
-            path = export_weights(args.out, args.export_path)
-            print(f"exported weights to {path}")
-    except (ValueError, OSError, FloatingPointError, WeightsUnavailable, RemeshUnavailable) as error:
-        print(f"train: error: {error}", file=sys.stderr)
-        return 2
-    return 0
-

@@ -1,18 +1,11 @@
-"""Command-line sub-commands of the matcher: ``match``, ``batch`` and ``info``.
+"""The ``match``, ``batch`` and ``info`` sub-commands.
 
-``register(subparsers)`` adds them (and ``train`` / ``evaluate`` when ``matcher.learning.training`` /
-``matcher.benchmark.evaluation`` exist; those modules, which import torch and matplotlib, are imported only when
-their command is parsed) to an argparse sub-parser group; each handler returns the exit code:
-0 success, 1 some batch pairs failed, 2 bad input (one ``corrview: error: ...`` line on stderr),
-130 interrupted.  ``main(argv)`` runs a parser holding only these commands.
+Their handlers import the matcher (and so torch) only when they run.
 """
 
 from __future__ import annotations
 
 import argparse
-import functools
-import importlib
-import importlib.util
 import shlex
 import sys
 import time
@@ -21,46 +14,24 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from matcher.cli.common import (
+    EXIT_BAD_INPUT,
+    EXIT_OK,
+    EXIT_PAIRS_FAILED,
+    PROG,
+    describe,
+    one_line,
+    reports_errors,
+    warning,
+)
+from matcher.cli.options import add_matcher_options, matcher_options
 from matcher.io.correspondence_io import FORMATS, format_from_path, write_correspondence
 
-__all__ = ["register", "build_parser", "main"]
-
-PROG = "corrview"
-EXIT_OK, EXIT_PAIRS_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
-
-
-# ----------------------------------------------------------------------------- parser
-
-
-_DEFERRED_COMMANDS = {
-    "train": ("matcher.learning.training", "unsupervised training of the DiffusionNet feature extractor"),
-    "evaluate": (
-        "matcher.benchmark.evaluation",
-        "score the matcher on a benchmark dataset (protocol of docs: mean geodesic error x100, flips)",
-    ),
-}
-"""Sub-commands defined by ``register_cli(subparsers)`` of another module: command -> (module, one-line help)."""
-
-
-class _DeferredCommandParser(argparse.ArgumentParser):
-    """Parser of sub-command `command`, whose options and handler come from ``register_cli`` of
-    `module_name`; the module is imported when the command is parsed, not when the parser is built."""
-
-    def __init__(self, command: str, module_name: str, **kwargs):
-        super().__init__(**kwargs)
-        self.command = command
-        self.module_name = module_name
-
-    def parse_known_args(self, args=None, namespace=None):
-        commands = argparse.ArgumentParser().add_subparsers()
-        importlib.import_module(self.module_name).register_cli(commands)
-        command_parser = commands.choices[self.command]
-        command_parser.prog = self.prog
-        return command_parser.parse_known_args(args, namespace)
+__all__ = ["register", "match_collecting_warnings"]
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add ``match``, ``batch``, ``info`` (and ``train``/``evaluate`` when available) to ``subparsers``."""
+    """Add ``match``, ``batch`` and ``info`` to ``subparsers``."""
     match_parser = subparsers.add_parser(
         "match",
         help="densely match SOURCE to TARGET and write the point map",
@@ -94,37 +65,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     info_parser.add_argument("mesh", metavar="MESH", help="mesh file")
     info_parser.set_defaults(func=_run_info)
 
-    for command, (module_name, summary) in _DEFERRED_COMMANDS.items():
-        if importlib.util.find_spec(module_name) is not None:
-            placeholder = subparsers.add_parser(command, help=summary)
-            subparsers.choices[command] = _DeferredCommandParser(command, module_name, prog=placeholder.prog)
-
-
-def _integer_at_least(minimum: int):
-    """An argparse ``type`` accepting integers >= ``minimum``."""
-
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"'{text}' is not an integer") from None
-        if value < minimum:
-            raise argparse.ArgumentTypeError(f"must be >= {minimum}, not {value}")
-        return value
-
-    return parse
-
-
-def _non_negative_number(text: str) -> float:
-    """An argparse ``type`` accepting finite numbers >= 0."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"'{text}' is not a number") from None
-    if not (0.0 <= value < float("inf")):
-        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, not {text}")
-    return value
-
 
 def _add_match_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
@@ -136,102 +76,12 @@ def _add_match_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quiet", action="store_true", help="no progress or summary, only warnings and errors")
 
 
-def add_matcher_options(parser: argparse.ArgumentParser) -> None:
-    """The options of the matcher itself (shared by ``match``, ``batch`` and ``evaluate``); read them back with
-    :func:`matcher_options`."""
-    parser.add_argument("--fast", action="store_true",
-                        help="fast preset, ~3x faster: one refinement candidate, no WKS check (so no fusion), one "
-                             "all-vertex iteration; a learned map that is not self-consistent (round-trip "
-                             "inconsistency above 0.05) is made again with the default settings (README, Speed and "
-                             "Accuracy); --feature-weight given beside it wins")
-    parser.add_argument("--no-refine", dest="refine", action="store_const", const=False, default=None,
-                        help="skip the ZoomOut refinement")
-    parser.add_argument("--features", choices=("learned", "descriptors"), default=None,
-                        help="learned DiffusionNet features (default) or WKS descriptors")
-    parser.add_argument("--recovery", choices=("cq", "c"), default=None,
-                        help="point-map recovery: orientation-aware C+Q (default) or C only")
-    parser.add_argument("--adapt", type=_integer_at_least(0), default=None, metavar="N",
-                        help="test-time adaptation steps of the learned features (default 0)")
-    parser.add_argument("--weights", default=None, metavar="PT",
-                        help="DiffusionNet weights file to use instead of the bundled one (with its .json and .sha256)")
-    parser.add_argument("--k", type=_integer_at_least(2), default=None, metavar="K",
-                        help="Laplace-Beltrami eigenpairs per mesh")
-    parser.add_argument("--k-init", type=_integer_at_least(2), default=None, metavar="K",
-                        help="size of the initial functional map (default: 40 for learned features, 30 for WKS)")
-    parser.add_argument("--feature-weight", type=_non_negative_number, default=None, metavar="W",
-                        help="weight of the features beside the spectral embedding in ZoomOut's point matching "
-                             "(default: 2 for WKS descriptors; learned features try 0 and 2 and keep the more consistent "
-                             "maps; 0: the spectral embedding alone)")
-    parser.add_argument("--no-wks-check", dest="wks_check", action="store_const", const=False, default=None,
-                        help="keep the learned map even when its round-trip inconsistency is high (default: "
-                             "such maps are checked against the WKS-descriptor map and the more consistent is kept)")
-    parser.add_argument("--no-fuse", dest="fuse", action="store_const", const=False, default=None,
-                        help="with the WKS check, keep the most consistent candidate map as it is (default: also fuse "
-                             "it vertex by vertex with the other candidates where their round trips are clearly "
-                             "shorter, and keep the fused map when it ends more consistent; README, Accuracy)")
-    parser.add_argument("--hard-maps", dest="soft_maps", action="store_const", const=False, default=None,
-                        help="fit ZoomOut's functional maps to nearest-neighbour point maps only (default: the learned "
-                             "candidate with features in its queries fits them to Sinkhorn-balanced soft maps; README, "
-                             "Accuracy)")
-
-
-def build_parser() -> argparse.ArgumentParser:
-    """An argparse parser holding only the matcher's sub-commands."""
-    parser = argparse.ArgumentParser(prog=PROG, description="Dense 3D shape correspondence.")
-    subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    register(subparsers)
-    return parser
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Parse ``argv`` (default: sys.argv[1:]) and run the chosen sub-command; returns the exit code."""
-    args = build_parser().parse_args(argv)
-    return args.func(args)
-
-
-# ----------------------------------------------------------------------------- helpers
-
-
-def _error(message: str) -> None:
-    print(f"{PROG}: error: {' '.join(str(message).split())}", file=sys.stderr)
-
-
-def _warning(message: str) -> None:
-    print(f"{PROG}: warning: {' '.join(str(message).split())}", file=sys.stderr)
-
-
-def _describe(error: BaseException) -> str:
-    """One-line description of an exception, e.g. 'cat.off: No such file or directory'."""
-    if isinstance(error, OSError) and error.strerror:
-        return f"{error.filename}: {error.strerror}" if error.filename else error.strerror
-    return str(error) or type(error).__name__
-
-
-def _reports_errors(handler):
-    """Turn bad-input exceptions into one stderr line and exit code 2, Ctrl-C into exit code 130."""
-
-    @functools.wraps(handler)
-    def run(args: argparse.Namespace) -> int:
-        from matcher.progress import MatchCancelled
-
-        try:
-            return handler(args)
-        except (OSError, ValueError) as error:  # includes MeshError and CorrespondenceFileError
-            _error(_describe(error))
-            return EXIT_BAD_INPUT
-        except (KeyboardInterrupt, MatchCancelled):
-            _error("interrupted")
-            return EXIT_INTERRUPTED
-
-    return run
-
-
-def _match_collecting_warnings(source, target, **kwargs):
-    """``matcher.pipeline.match`` with the Python warnings it raises gathered instead of printed.
+def match_collecting_warnings(source, target, **kwargs):
+    """``matcher.match`` with the Python warnings it raises gathered instead of printed.
 
     Returns (Correspondence, warning lines): ``Correspondence.warnings`` plus any other warning, once each.
     """
-    from matcher.pipeline import match
+    from matcher import match
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -242,26 +92,6 @@ def _match_collecting_warnings(source, target, **kwargs):
 
 def _file_label(mesh) -> str:
     return Path(mesh.path).name if mesh.path else mesh.name
-
-
-def matcher_options(args: argparse.Namespace) -> dict:
-    """The options of :func:`add_matcher_options` given on the command line, as ``matcher.pipeline.match``
-    keyword arguments."""
-    options = {
-        "features": args.features,
-        "recovery": args.recovery,
-        "refine": args.refine,
-        "adapt_steps": args.adapt,
-        "k": args.k,
-        "k_init": args.k_init,
-        "weights": args.weights,
-        "wks_check": args.wks_check,
-        "fuse": args.fuse,
-        "soft_maps": args.soft_maps,
-        "feature_weight": args.feature_weight,
-        "fast": args.fast or None,
-    }
-    return {name: value for name, value in options.items() if value is not None}
 
 
 class _StageProgress:
@@ -299,7 +129,7 @@ class _StageProgress:
 # ----------------------------------------------------------------------------- match
 
 
-@_reports_errors
+@reports_errors
 def _run_match(args: argparse.Namespace) -> int:
     output = Path(args.output)
     fmt = args.format or format_from_path(output)
@@ -310,14 +140,14 @@ def _run_match(args: argparse.Namespace) -> int:
 
     started = time.perf_counter()
     with _StageProgress(not args.quiet) as progress:
-        correspondence, messages = _match_collecting_warnings(
+        correspondence, messages = match_collecting_warnings(
             args.source, args.target, progress=progress, **matcher_options(args)
         )
     elapsed = time.perf_counter() - started
     write_correspondence(output, correspondence, fmt=fmt)
 
     for message in messages:
-        _warning(message)
+        warning(message)
     if not args.quiet:
         source, target = correspondence.source, correspondence.target
         print(
@@ -369,9 +199,9 @@ def _output_names(pairs, out_dir: Path, fmt: str, pairs_path: Path) -> list[Path
     return outputs
 
 
-@_reports_errors
+@reports_errors
 def _run_batch(args: argparse.Namespace) -> int:
-    from matcher.geometry.mesh import load_mesh
+    from matcher import load_mesh
 
     pairs_path = Path(args.pairs)
     pairs = _read_pairs(pairs_path)
@@ -414,13 +244,13 @@ def _run_batch(args: argparse.Namespace) -> int:
                 bar.write(f"{PROG}: skipped {label}: {output} exists (use --force to overwrite)", file=sys.stderr)
             else:
                 try:
-                    correspondence, messages = _match_collecting_warnings(
+                    correspondence, messages = match_collecting_warnings(
                         mesh_for(source), mesh_for(target), **options
                     )
                     write_correspondence(output, correspondence, fmt=fmt)
                     written += 1
                     for message in messages:
-                        bar.write(f"{PROG}: warning: {label}: {' '.join(message.split())}", file=sys.stderr)
+                        bar.write(f"{PROG}: warning: {label}: {one_line(message)}", file=sys.stderr)
                 except KeyboardInterrupt:
                     raise
                 except Exception as error:  # one bad pair must not stop the batch; say what went wrong
@@ -428,7 +258,7 @@ def _run_batch(args: argparse.Namespace) -> int:
                     failures.append(label)
                     bar.write(
                         f"{PROG}: error: {pairs_path.name} line {line_number} ({label}): "
-                        f"{kind}{' '.join(_describe(error).split())}",
+                        f"{kind}{describe(error)}",
                         file=sys.stderr,
                     )
             for path in {source.resolve(), target.resolve()}:
@@ -447,7 +277,7 @@ def _run_batch(args: argparse.Namespace) -> int:
 # ----------------------------------------------------------------------------- info
 
 
-@_reports_errors
+@reports_errors
 def _run_info(args: argparse.Namespace) -> int:
     from matcher.geometry.mesh import inspect_mesh
 
@@ -455,6 +285,3 @@ def _run_info(args: argparse.Namespace) -> int:
     print(report.format())
     return EXIT_OK if report.ok else EXIT_BAD_INPUT
 
-
-if __name__ == "__main__":
-    sys.exit(main())

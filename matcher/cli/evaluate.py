@@ -1,0 +1,76 @@
+"""The ``evaluate`` sub-command: the matcher on a benchmark's test pairs (:mod:`matcher.benchmark.evaluation`).
+
+Declaring it imports only the dataset list; the evaluation (matplotlib, the matcher, torch) is imported when the
+command runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+
+from matcher.benchmark.datasets import DATASETS, get_dataset
+from matcher.cli.common import EXIT_BAD_INPUT, EXIT_OK, EXIT_PAIRS_FAILED, describe, error, reports_errors
+from matcher.cli.options import add_matcher_options, matcher_options
+
+__all__ = ["register", "run_evaluate", "default_data_root"]
+
+SUMMARY = "score the matcher on a benchmark dataset (protocol of docs: mean geodesic error x100, flips)"
+
+
+def default_data_root() -> Path:
+    """$CORRVIEW_DATA, else the ``shared/data`` folder beside the repository."""
+    configured = os.environ.get("CORRVIEW_DATA")
+    return Path(configured) if configured else Path(__file__).resolve().parents[3] / "shared" / "data"
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``evaluate`` to ``subparsers``."""
+    parser = subparsers.add_parser(
+        "evaluate",
+        help=SUMMARY,
+        description="Run the matcher on the test pairs of a benchmark and report the mean geodesic error "
+        "(x100, normalised by sqrt(area) of the target, heat-method geodesics), the median, the flipped pairs "
+        "and the time per pair. Writes per_pair.csv, summary.json and pck.png.",
+    )
+    parser.add_argument("--dataset", required=True, help=f"one of {', '.join(DATASETS)}")
+    parser.add_argument(
+        "--data",
+        type=Path,
+        default=default_data_root(),
+        help="folder holding the dataset folders (default: $CORRVIEW_DATA or ../shared/data)",
+    )
+    parser.add_argument("--pairs", type=int, default=None,
+                        help="evaluate only N protocol pairs, spread evenly over the protocol's list")
+    parser.add_argument("--out", type=Path, default=None, help="output folder (default: runs/evaluate/<dataset>)")
+    add_matcher_options(parser)
+    parser.set_defaults(func=run_evaluate)
+
+
+@reports_errors
+def run_evaluate(args: argparse.Namespace) -> int:
+    """Handler of ``evaluate``: 0 when it ran, 2 for a bad dataset, data folder or --pairs, 1 when the evaluation
+    itself failed (a missing shape or ground-truth file, ...)."""
+    try:
+        spec = get_dataset(args.dataset)
+    except ValueError as exception:
+        error(describe(exception))
+        return EXIT_BAD_INPUT
+    if not spec.folder(args.data).is_dir():
+        error(f"{spec.folder(args.data)}: dataset folder not found (set --data)")
+        return EXIT_BAD_INPUT
+    if args.pairs is not None and args.pairs < 1:
+        error(f"--pairs must be at least 1, got {args.pairs}")
+        return EXIT_BAD_INPUT
+    options = matcher_options(args)
+    out_dir = args.out if args.out is not None else Path("runs") / "evaluate" / spec.name
+
+    from matcher.benchmark import evaluation
+
+    try:
+        evaluation.evaluate(spec.name, args.data, pairs=args.pairs, out_dir=out_dir, match_options=options)
+    except (ValueError, OSError) as exception:
+        error(describe(exception))
+        return EXIT_PAIRS_FAILED
+    return EXIT_OK
