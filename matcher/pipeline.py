@@ -29,7 +29,8 @@ from threadpoolctl import threadpool_limits
 from matcher.geometry.mesh import Mesh, load_mesh
 from matcher.geometry.operators import DEFAULT_K, DEFAULT_K_CONN, SpectralOperators, compute_operators, operators_cached
 from matcher.progress import MatchCancelled, ProgressCallback, StopCallback, check_cancelled
-from matcher.spectral import descriptors, fmap, map_quality, pointmap
+from matcher.refine import zoomout as zoomout_module
+from matcher.spectral import descriptors, fmap, map_quality, recovery
 
 __all__ = ["MatchOptions", "Correspondence", "MatchCancelled", "match", "operators_for", "WKS_KEPT_NOTE", "FLIP_NOTE",
            "FAST_FALLBACK_NOTE"]
@@ -53,7 +54,7 @@ DESCRIPTOR_ORIENTATION_WEIGHT = 0.1
 DESCRIPTOR_RETRY_BELOW = 0.9
 DESCRIPTOR_RETRY_ORIENTATION_WEIGHT = 1.0
 LEARNED_Q_WEIGHT = 0.3
-# weight of the features beside the spectral embedding in ZoomOut's nearest-neighbour queries (pointmap.zoomout):
+# weight of the features beside the spectral embedding in ZoomOut's nearest-neighbour queries (zoomout_module.zoomout):
 # 2 for WKS descriptors (chosen on 24 FAUST_r and 24 SMAL_r training pairs). Learned features get two candidates,
 # 0 and 2, and the maps with the lower round-trip inconsistency are kept: weight 2 helped on the training shapes but
 # broke one direction of many SCAPE_a pairs, unlike the training shapes, and raised their inconsistency (README)
@@ -67,7 +68,7 @@ LEARNED_ZOOMOUT_FEATURE_DIMS = 32
 DESCRIPTOR_K_INIT = 30
 # meshes above this size get their operators computed in two processes (see _operators_of_pair)
 PROCESS_OPERATORS_ABOVE = 20_000
-# ZoomOut's all-vertex iterations (pointmap.refine_on_all_vertices, ~0.1 s each per 5k pair, ~1.5 s at 50k): 24
+# ZoomOut's all-vertex iterations (zoomout_module.refine_on_all_vertices, ~0.1 s each per 5k pair, ~1.5 s at 50k): 24
 # FAUST_r / 24 SMAL_r training pairs 2.38 / 4.25 with 1, 2.35 / 4.15 with 3 (learned features, WKS check)
 ALL_VERTEX_ITERATIONS = 3
 # with MatchOptions.fuse (default) the WKS check fuses all candidate maps of the pair vertex by vertex before those
@@ -76,7 +77,7 @@ ALL_VERTEX_ITERATIONS = 3
 # end more consistent than the unfused ones (tuning sets, 40 FAUST_r_train / 40 SMAL_r_train pairs: 2.035 / 3.658
 # unfused, 1.965 / 3.632 always fused, 2.003 / 3.635 with that final comparison; README, Accuracy)
 FUSION_MARGIN = 0.5
-# weight of the commutativity prior on C in those iterations (pointmap.refine_on_all_vertices): C from the point
+# weight of the commutativity prior on C in those iterations (zoomout_module.refine_on_all_vertices): C from the point
 # maps is pulled towards commuting with the Laplacians (fmap.commutativity_filtered, resolvent mask) before its
 # orthogonal projection. Chosen on the tuning sets (40 FAUST_r_train / 40 SMAL_r_train pairs; README, Accuracy):
 # learned 2.075 / 3.719 without it, 2.060 / 3.645 with 10, 2.034 / 3.658 with 30, 2.033 / 3.670 with 50, 2.024 /
@@ -85,7 +86,7 @@ FUSION_MARGIN = 0.5
 LEARNED_COMMUTATIVITY = 30.0
 DESCRIPTOR_COMMUTATIVITY = 1000.0
 # session 16: the learned candidate whose ZoomOut queries carry the features fits C, in the sampled stage, to a soft
-# map (Sinkhorn-balanced, matcher.spectral.pointmap.sinkhorn_soft_map) instead of nearest neighbours, which pile many samples
+# map (Sinkhorn-balanced, matcher.spectral.nearest.sinkhorn_soft_map) instead of nearest neighbours, which pile many samples
 # onto a few and pull C towards them. Started from the ground truth's own C of size 20, hard ZoomOut ends at 1.80 on 6
 # FAUST_r test pairs, no better than from the learned C (1.77): the refinement, not the features, held the error.
 # Tuning sets (40 pairs each, default options): FAUST_r_train / SMAL_r_train 1.997 / 3.596 -> 1.852 / 3.489,
@@ -191,11 +192,11 @@ class MatchOptions:
         ~3x faster; a learned map whose round-trip inconsistency is above FAST_FALLBACK_ABOVE is made again
         without the preset (a note says so), so pairs unlike the training shapes get the default's safeguards.
     all_vertex_iterations: how many of ZoomOut's all-vertex iterations finish the maps
-        (:func:`matcher.spectral.pointmap.refine_on_all_vertices`, ~0.1 s each per 5k pair); None: ALL_VERTEX_ITERATIONS (3),
+        (:func:`matcher.spectral.zoomout_module.refine_on_all_vertices`, ~0.1 s each per 5k pair); None: ALL_VERTEX_ITERATIONS (3),
         or 1 when a mesh has more than LARGE_MESH_VERTICES vertices.
     zoomout_step: how many eigenfunctions ZoomOut adds per size; None: ZOOMOUT_STEP (10), or FAST_ZOOMOUT_STEP (20)
         in the fast preset.
-    soft_maps: ZoomOut's sampled stage fits C to soft maps (:func:`matcher.spectral.pointmap.sinkhorn_soft_map`) instead of
+    soft_maps: ZoomOut's sampled stage fits C to soft maps (:func:`matcher.spectral.nearest.sinkhorn_soft_map`) instead of
         nearest neighbours, in the learned candidate whose queries carry the features (LEARNED_SOFT_MAPS); off: the
         hard maps of session 15 and before. Tuning sets (40 FAUST_r_train / 40 SMAL_r_train pairs) 1.997 / 3.596 ->
         1.852 / 3.489 (README, Accuracy); ~0.1 s more per 5k match.
@@ -468,22 +469,22 @@ def to_user_numbering(p2p_internal: np.ndarray, from_mesh: Mesh, to_mesh: Mesh) 
 @dataclass
 class _Pair:
     """What every stage needs of the pair, made once per match: the operators, the round-trip scorer of candidate
-    maps (its samples and their embedding computed once) and the meshes' :class:`matcher.spectral.pointmap.SampleCells`
+    maps (its samples and their embedding computed once) and the meshes' :class:`matcher.spectral.zoomout_module.SampleCells`
     (ZoomOut's samples and the regions of its local searches)."""
 
     ops_source: SpectralOperators
     ops_target: SpectralOperators
     score: map_quality.RoundTripScore
-    cells_source: pointmap.SampleCells
-    cells_target: pointmap.SampleCells
+    cells_source: zoomout_module.SampleCells
+    cells_target: zoomout_module.SampleCells
 
     @classmethod
     def of(cls, source_mesh: Mesh, ops_source: SpectralOperators, target_mesh: Mesh, ops_target: SpectralOperators):
         score = map_quality.RoundTripScore(
             ops_source, ops_target, vertices_source=source_mesh.vertices, vertices_target=target_mesh.vertices
         )
-        return cls(ops_source, ops_target, score, pointmap.SampleCells(source_mesh.vertices, pointmap.ZOOMOUT_SAMPLES),
-                   pointmap.SampleCells(target_mesh.vertices, pointmap.ZOOMOUT_SAMPLES))
+        return cls(ops_source, ops_target, score, zoomout_module.SampleCells(source_mesh.vertices, zoomout_module.ZOOMOUT_SAMPLES),
+                   zoomout_module.SampleCells(target_mesh.vertices, zoomout_module.ZOOMOUT_SAMPLES))
 
 
 @dataclass
@@ -584,13 +585,13 @@ def _maps_for_settings(
     orientation = {}
     if opts.recovery == "cq":
         orientation = dict(
-            fields_TS=pointmap.field_embeddings(Q_ST, ops_source, ops_target),
-            fields_ST=pointmap.field_embeddings(Q_TS, ops_target, ops_source),
+            fields_TS=recovery.field_embeddings(Q_ST, ops_source, ops_target),
+            fields_ST=recovery.field_embeddings(Q_TS, ops_target, ops_source),
             q_weight=opts.q_weight,
         )
 
     def refine(a, b, fields, feature_weight, full_iterations):
-        return pointmap.zoomout(
+        return zoomout_module.zoomout(
             C_ST, C_TS, ops_source, ops_target, cells_source=pair.cells_source, cells_target=pair.cells_target,
             k_end=opts.refine_k, step=opts.zoomout_step or ZOOMOUT_STEP, should_stop=should_stop,
             progress=lambda f: report(stage_prefix + "refinement", a + (b - a) * f),
@@ -703,7 +704,7 @@ def _finished(maps, pair, should_stop) -> _Maps:
     unchanged without refinement)."""
     if not maps.options.refine:
         return maps
-    p2p_TS, p2p_ST, C_ST = pointmap.refine_on_all_vertices(
+    p2p_TS, p2p_ST, C_ST = zoomout_module.refine_on_all_vertices(
         maps.p2p_TS, maps.p2p_ST, maps.C, pair.ops_source, pair.ops_target, cells_source=pair.cells_source,
         cells_target=pair.cells_target, iterations=_all_vertex_iterations(pair, maps.options), features=maps.features,
         feature_weight=maps.options.feature_weight, commutativity_weight=maps.commutativity_weight,
@@ -805,9 +806,9 @@ def _complex_functional_maps(features_source, features_target, ops_source, ops_t
 def _recover(recovery, C_ST, C_TS, Q_ST, Q_TS, ops_source, ops_target, q_weight):
     """Initial point maps (p2p_TS (n_T,), p2p_ST (n_S,))."""
     if recovery == "cq":
-        p2p_TS = pointmap.orientation_aware_pointmap(C_ST, Q_ST, ops_source, ops_target, q_weight=q_weight)
-        p2p_ST = pointmap.orientation_aware_pointmap(C_TS, Q_TS, ops_target, ops_source, q_weight=q_weight)
+        p2p_TS = recovery.orientation_aware_pointmap(C_ST, Q_ST, ops_source, ops_target, q_weight=q_weight)
+        p2p_ST = recovery.orientation_aware_pointmap(C_TS, Q_TS, ops_target, ops_source, q_weight=q_weight)
     else:
-        p2p_TS = pointmap.pointmap_from_fmap(C_ST, ops_source, ops_target)
-        p2p_ST = pointmap.pointmap_from_fmap(C_TS, ops_target, ops_source)
+        p2p_TS = recovery.pointmap_from_fmap(C_ST, ops_source, ops_target)
+        p2p_ST = recovery.pointmap_from_fmap(C_TS, ops_target, ops_source)
     return p2p_TS, p2p_ST

@@ -1,4 +1,5 @@
-"""Tests of matcher.spectral.fmap (C and Q solvers) and matcher.spectral.pointmap (knn, point-map recovery, ZoomOut).
+"""Tests of matcher.spectral.fmap (C and Q solvers) and matcher.spectral.nearest (knn, soft maps),
+matcher.spectral.recovery (point-map recovery) and matcher.refine.zoomout (ZoomOut).
 
 Shapes: the procedural creature (left-right symmetric, 1500 vertices) with a posed, renumbered copy whose
 ground truth is known exactly, and an asymmetric "blob" (bumped ellipsoid, 642 vertices, distinct
@@ -21,7 +22,8 @@ from matcher.geometry.geodesics import geodesic_distances
 from matcher.geometry.mesh import mesh_from_arrays
 from matcher.geometry.operators import SpectralOperators, compute_operators
 from matcher.progress import MatchCancelled
-from matcher.spectral import descriptors, fmap, fmap_torch, pointmap
+from matcher.refine import zoomout as zo
+from matcher.spectral import descriptors, fmap, fmap_torch, nearest, recovery
 
 MIRROR = np.array([-1.0, 1.0, 1.0])
 
@@ -141,14 +143,14 @@ def test_C_between_isometric_copies_is_a_signed_identity(blob, moved_blob):
     np.testing.assert_allclose(np.abs(np.diag(C)), 1.0, atol=1e-3)
     assert np.abs(C - np.diag(np.diag(C))).max() < 1e-3
     # and it is the map the ground-truth point map induces (pullback convention, same signs)
-    induced = pointmap.fmap_from_pointmap(moved_blob.p2p_TS, ops_source, ops_target, k, k)
+    induced = recovery.fmap_from_pointmap(moved_blob.p2p_TS, ops_source, ops_target, k, k)
     np.testing.assert_allclose(C, induced, atol=1e-3)
 
 
 def test_pullback_relation_of_the_induced_map(blob, moved_blob):
     """evecs_T @ C_ST = evecs_S[p2p_TS] for an isometry (docs/architecture.md)."""
     ops_source, ops_target = blob[2], moved_blob.ops
-    C = pointmap.fmap_from_pointmap(moved_blob.p2p_TS, ops_source, ops_target, k_source=20, k_target=25)
+    C = recovery.fmap_from_pointmap(moved_blob.p2p_TS, ops_source, ops_target, k_source=20, k_target=25)
     assert C.shape == (25, 20)
     np.testing.assert_allclose(ops_target.evecs[:, :25] @ C, ops_source.evecs[moved_blob.p2p_TS, :20], atol=1e-6)
 
@@ -157,12 +159,12 @@ def test_features_join_the_nearest_neighbour_query(blob, moved_blob):
     """A perturbed 10 x 10 C gets most vertices wrong; shared per-vertex features (squared eigenfunctions 1-40 of an
     exact isometric copy) put them right, and a zero feature weight leaves the spectral query unchanged."""
     ops_source, ops_target = blob[2], moved_blob.ops
-    C = pointmap.fmap_from_pointmap(moved_blob.p2p_TS, ops_source, ops_target, k_source=10, k_target=10)
+    C = recovery.fmap_from_pointmap(moved_blob.p2p_TS, ops_source, ops_target, k_source=10, k_target=10)
     C = C + 0.2 * np.random.default_rng(0).standard_normal(C.shape)
     features = (squared_eigenfunctions(ops_source), squared_eigenfunctions(ops_target))
-    plain = pointmap.pointmap_from_fmap(C, ops_source, ops_target)
-    np.testing.assert_array_equal(pointmap.pointmap_from_fmap(C, ops_source, ops_target, features=features), plain)
-    with_features = pointmap.pointmap_from_fmap(C, ops_source, ops_target, features=features, feature_weight=2.0)
+    plain = recovery.pointmap_from_fmap(C, ops_source, ops_target)
+    np.testing.assert_array_equal(recovery.pointmap_from_fmap(C, ops_source, ops_target, features=features), plain)
+    with_features = recovery.pointmap_from_fmap(C, ops_source, ops_target, features=features, feature_weight=2.0)
     assert np.mean(plain == moved_blob.p2p_TS) < 0.3
     assert np.mean(with_features == moved_blob.p2p_TS) > 0.9
 
@@ -180,14 +182,14 @@ def test_all_vertex_iteration_with_features_recovers_an_isometry(blob, moved_blo
     truth_ST = np.argsort(truth_TS)
     noisy_TS = np.where(rng.random(len(truth_TS)) < 0.3, neighbour[truth_TS], truth_TS)
     noisy_ST = np.where(rng.random(len(truth_ST)) < 0.3, truth_ST[neighbour], truth_ST)
-    C = pointmap.fmap_from_pointmap(noisy_TS, ops_source, ops_target, 30, 30)
+    C = recovery.fmap_from_pointmap(noisy_TS, ops_source, ops_target, 30, 30)
     features = (squared_eigenfunctions(ops_source), squared_eigenfunctions(ops_target))
-    cells = dict(cells_source=pointmap.SampleCells(blob[0], 200), cells_target=pointmap.SampleCells(moved_blob.vertices, 200))
-    p2p_TS, p2p_ST, _ = pointmap.refine_on_all_vertices(noisy_TS, noisy_ST, C, ops_source, ops_target, **cells,
+    cells = dict(cells_source=zo.SampleCells(blob[0], 200), cells_target=zo.SampleCells(moved_blob.vertices, 200))
+    p2p_TS, p2p_ST, _ = zo.refine_on_all_vertices(noisy_TS, noisy_ST, C, ops_source, ops_target, **cells,
                                                        features=features, feature_weight=2.0)
     assert np.mean(p2p_TS == truth_TS) > 0.95 and np.mean(p2p_ST == truth_ST) > 0.95
     # an isometry's C commutes with the Laplacians, so the commutativity prior keeps the maps exact
-    p2p_TS, p2p_ST, _ = pointmap.refine_on_all_vertices(noisy_TS, noisy_ST, C, ops_source, ops_target, **cells,
+    p2p_TS, p2p_ST, _ = zo.refine_on_all_vertices(noisy_TS, noisy_ST, C, ops_source, ops_target, **cells,
                                                        features=features, feature_weight=2.0, commutativity_weight=30.0)
     assert np.mean(p2p_TS == truth_TS) > 0.95 and np.mean(p2p_ST == truth_ST) > 0.95
 
@@ -364,8 +366,8 @@ def test_orientation_operator_terms_turn_a_flipped_C_the_right_way(creature_rest
     symmetry = mirror_correspondence(creature_rest_pose[0])
     plain = fmap.solve_functional_map(*coeffs, *evals, mu=30.0)
     oriented = fmap.solve_functional_map_with_operators(*coeffs, *evals, *operators, weights, mu=30.0)
-    plain_flips, plain_error = flip_rate_and_error(pointmap.pointmap_from_fmap(plain, ops_source, ops_target), posed_creature, creature_geodesics, symmetry)
-    flips, error = flip_rate_and_error(pointmap.pointmap_from_fmap(oriented, ops_source, ops_target), posed_creature, creature_geodesics, symmetry)
+    plain_flips, plain_error = flip_rate_and_error(recovery.pointmap_from_fmap(plain, ops_source, ops_target), posed_creature, creature_geodesics, symmetry)
+    flips, error = flip_rate_and_error(recovery.pointmap_from_fmap(oriented, ops_source, ops_target), posed_creature, creature_geodesics, symmetry)
     print(f"plain: {plain_flips:.2f} flipped, error {plain_error:.3f}; with operators: {flips:.2f}, {error:.3f}")
     assert flips < 0.5 * plain_flips
     assert error < plain_error
@@ -387,7 +389,7 @@ def test_knn_equals_brute_force(complex_data, chunk_size):
     if complex_data:
         query = query + 1j * rng.standard_normal(query.shape)
         database = database + 1j * rng.standard_normal(database.shape)
-    found = pointmap.knn(query, database, chunk_size=chunk_size)
+    found = nearest.knn(query, database, chunk_size=chunk_size)
     assert found.shape == (203,) and found.dtype == np.int64
     distances = _brute_force(query, database)
     reference = distances.argmin(axis=1)
@@ -407,7 +409,7 @@ def test_knn_in_threads_and_after_larger_queries():
                 for rows, columns in [(400, 300), (50, 20), (900, 700), (30, 10)] * 3]
 
     def solve(problem):
-        return pointmap.knn(*problem)
+        return nearest.knn(*problem)
 
     for found, (query, database) in zip(list(map(solve, problems)) + list(ThreadPoolExecutor(2).map(solve, problems)),
                                         problems * 2):
@@ -421,7 +423,7 @@ def test_knn_finds_exact_duplicates_among_close_rows():
     rng = np.random.default_rng(5)
     base = 1.5 * rng.standard_normal((300, 30))
     database = np.concatenate([base, base + 1e-3 * rng.standard_normal(base.shape) / np.sqrt(30)])
-    np.testing.assert_array_equal(pointmap.knn(database, database), np.arange(600))
+    np.testing.assert_array_equal(nearest.knn(database, database), np.arange(600))
 
 
 # ------------------------------------------------------------------------------------------------ point maps
@@ -430,18 +432,18 @@ def test_knn_finds_exact_duplicates_among_close_rows():
 @pytest.mark.parametrize("k", [30, 60])
 def test_identity_fmap_gives_the_identity_map(creature, k):
     ops = creature[2]
-    np.testing.assert_array_equal(pointmap.pointmap_from_fmap(np.eye(k), ops, ops), np.arange(ops.n_vertices))
+    np.testing.assert_array_equal(recovery.pointmap_from_fmap(np.eye(k), ops, ops), np.arange(ops.n_vertices))
 
 
 def test_identity_fmaps_give_the_identity_orientation_aware_map(creature):
     ops = creature[2]
-    found = pointmap.orientation_aware_pointmap(np.eye(30), np.eye(20, dtype=complex), ops, ops)
+    found = recovery.orientation_aware_pointmap(np.eye(30), np.eye(20, dtype=complex), ops, ops)
     np.testing.assert_array_equal(found, np.arange(ops.n_vertices))
 
 
 def test_induced_fmap_of_the_identity_map_is_the_identity(creature):
     ops = creature[2]
-    C = pointmap.fmap_from_pointmap(np.arange(ops.n_vertices), ops, ops, 40, 40)
+    C = recovery.fmap_from_pointmap(np.arange(ops.n_vertices), ops, ops, 40, 40)
     np.testing.assert_allclose(C, np.eye(40), atol=1e-10)
 
 
@@ -464,7 +466,7 @@ def test_orientation_aware_recovery_on_isometric_copies_is_exact(blob, moved_blo
     ignore them, so C and Q fitted from descriptors give back the exact correspondence."""
     ops_source, ops_target = blob[2], moved_blob.ops
     C, Q = descriptor_maps(ops_source, ops_target)
-    found = pointmap.orientation_aware_pointmap(C, Q, ops_source, ops_target)
+    found = recovery.orientation_aware_pointmap(C, Q, ops_source, ops_target)
     assert (found == moved_blob.p2p_TS).mean() > 0.99
 
 
@@ -482,9 +484,9 @@ def test_orientation_aware_recovery_resolves_the_symmetry_better_than_C_alone(cr
     ops_source, ops_target = creature[2], posed_creature.ops
     C, Q = descriptor_maps(ops_source, ops_target)
     symmetry = mirror_correspondence(creature_rest_pose[0])
-    c_flips, c_error = flip_rate_and_error(pointmap.pointmap_from_fmap(C, ops_source, ops_target), posed_creature, creature_geodesics, symmetry)
+    c_flips, c_error = flip_rate_and_error(recovery.pointmap_from_fmap(C, ops_source, ops_target), posed_creature, creature_geodesics, symmetry)
     cq_flips, cq_error = flip_rate_and_error(
-        pointmap.orientation_aware_pointmap(C, Q, ops_source, ops_target), posed_creature, creature_geodesics, symmetry
+        recovery.orientation_aware_pointmap(C, Q, ops_source, ops_target), posed_creature, creature_geodesics, symmetry
     )
     # measured: C only 50 % flipped, mean error 0.22; C+Q 44 % flipped, mean error 0.16
     assert cq_flips < c_flips - 0.03
@@ -496,20 +498,20 @@ def test_orientation_aware_recovery_resolves_the_symmetry_better_than_C_alone(cr
 
 def cells_of(vertices):
     """ZoomOut's sample cells of a mesh (vertices (n, 3)), as the pipeline makes them."""
-    return pointmap.SampleCells(vertices, pointmap.ZOOMOUT_SAMPLES)
+    return zo.SampleCells(vertices, zo.ZOOMOUT_SAMPLES)
 
 
 def initial_maps(p2p_TS, p2p_ST, ops_source, ops_target, k):
     """(C_ST, C_TS) (k, k) induced by point maps, the starting point of ZoomOut."""
-    return (pointmap.fmap_from_pointmap(p2p_TS, ops_source, ops_target, k, k),
-            pointmap.fmap_from_pointmap(p2p_ST, ops_target, ops_source, k, k))
+    return (recovery.fmap_from_pointmap(p2p_TS, ops_source, ops_target, k, k),
+            recovery.fmap_from_pointmap(p2p_ST, ops_target, ops_source, k, k))
 
 
 def test_zoomout_keeps_the_identity(creature):
     vertices, _, ops = creature
     identity = np.arange(ops.n_vertices)
     start = initial_maps(identity, identity, ops, ops, 20)
-    p2p_TS, p2p_ST, C = pointmap.zoomout(*start, ops, ops, cells_source=cells_of(vertices),
+    p2p_TS, p2p_ST, C = zo.zoomout(*start, ops, ops, cells_source=cells_of(vertices),
                                          cells_target=cells_of(vertices), k_end=60)
     np.testing.assert_array_equal(p2p_TS, identity)
     np.testing.assert_array_equal(p2p_ST, identity)
@@ -528,7 +530,7 @@ def test_zoomout_repairs_a_noisy_map(creature, posed_creature, creature_geodesic
         noisy[replaced] = rng.integers(0, n, replaced.sum())  # 30 % of the matches anywhere on the shape
     fractions = []
     start = initial_maps(noisy_TS, noisy_ST, ops_source, posed_creature.ops, 20)
-    p2p_TS, p2p_ST, _ = pointmap.zoomout(
+    p2p_TS, p2p_ST, _ = zo.zoomout(
         *start, ops_source, posed_creature.ops, cells_source=cells_of(vertices),
         cells_target=cells_of(posed_creature.vertices), k_end=60, progress=fractions.append,
     )
@@ -546,7 +548,7 @@ def test_final_all_vertex_iteration_helps(creature, posed_creature, creature_geo
     start = initial_maps(truth_TS, np.argsort(truth_TS), ops_source, posed_creature.ops, 10)
 
     def error(**options):
-        p2p_TS, _, _ = pointmap.zoomout(*start, ops_source, posed_creature.ops, cells_source=cells_of(vertices),
+        p2p_TS, _, _ = zo.zoomout(*start, ops_source, posed_creature.ops, cells_source=cells_of(vertices),
                                         cells_target=cells_of(posed_creature.vertices), k_end=50, **options)
         return creature_geodesics[p2p_TS, truth_TS].mean(), p2p_TS
 
@@ -559,10 +561,10 @@ def test_final_all_vertex_iteration_helps(creature, posed_creature, creature_geo
 def _all_pairs_iteration(p2p_TS, p2p_ST, C_ST, ops_source, ops_target, features, feature_weight):
     """Reference for refine_on_all_vertices: the same iteration with all-pairs nearest-neighbour queries."""
     k = C_ST.shape[0]
-    C_ST = pointmap.nearest_orthogonal(0.5 * (pointmap.fmap_from_pointmap(p2p_TS, ops_source, ops_target, k, k)
-                                              + pointmap.fmap_from_pointmap(p2p_ST, ops_target, ops_source, k, k).T))
-    return (pointmap.pointmap_from_fmap(C_ST, ops_source, ops_target, features=features, feature_weight=feature_weight),
-            pointmap.pointmap_from_fmap(C_ST.T, ops_target, ops_source, features=features[::-1],
+    C_ST = zo.nearest_orthogonal(0.5 * (recovery.fmap_from_pointmap(p2p_TS, ops_source, ops_target, k, k)
+                                              + recovery.fmap_from_pointmap(p2p_ST, ops_target, ops_source, k, k).T))
+    return (recovery.pointmap_from_fmap(C_ST, ops_source, ops_target, features=features, feature_weight=feature_weight),
+            recovery.pointmap_from_fmap(C_ST.T, ops_target, ops_source, features=features[::-1],
                                         feature_weight=feature_weight))
 
 
@@ -571,9 +573,9 @@ def test_nearest_orthogonal_matrix():
     matrices (here: random ones and small rotations of it)."""
     rng = np.random.default_rng(1)
     C = rng.standard_normal((12, 12))
-    projected = pointmap.nearest_orthogonal(C)
+    projected = zo.nearest_orthogonal(C)
     np.testing.assert_allclose(projected.T @ projected, np.eye(12), atol=1e-12)
-    np.testing.assert_allclose(pointmap.nearest_orthogonal(projected), projected, atol=1e-12)
+    np.testing.assert_allclose(zo.nearest_orthogonal(projected), projected, atol=1e-12)
     distance = np.linalg.norm(C - projected)
     for _ in range(20):
         other = np.linalg.qr(rng.standard_normal((12, 12)))[0]
@@ -594,9 +596,9 @@ def test_all_vertex_local_search_finds_the_all_pairs_nearest_neighbours(creature
     p2p_TS = np.where(wrong_T, rng.integers(0, ops_source.n_vertices, len(truth_TS)), truth_TS)
     p2p_ST = truth_ST.copy()
     features = (squared_eigenfunctions(ops_source), squared_eigenfunctions(ops_target))
-    C = pointmap.fmap_from_pointmap(truth_TS, ops_source, ops_target, 40, 40)
-    cells = dict(cells_source=pointmap.SampleCells(vertices, 300), cells_target=pointmap.SampleCells(posed_creature.vertices, 300))
-    local_TS, local_ST, _ = pointmap.refine_on_all_vertices(p2p_TS, p2p_ST, C, ops_source, ops_target, **cells,
+    C = recovery.fmap_from_pointmap(truth_TS, ops_source, ops_target, 40, 40)
+    cells = dict(cells_source=zo.SampleCells(vertices, 300), cells_target=zo.SampleCells(posed_creature.vertices, 300))
+    local_TS, local_ST, _ = zo.refine_on_all_vertices(p2p_TS, p2p_ST, C, ops_source, ops_target, **cells,
                                                             features=features, feature_weight=1.0)
     exact_TS, exact_ST = _all_pairs_iteration(p2p_TS, p2p_ST, C, ops_source, ops_target, features, 1.0)
     agree_TS, agree_ST = np.mean(local_TS == exact_TS), np.mean(local_ST == exact_ST)
@@ -607,7 +609,7 @@ def test_all_vertex_local_search_finds_the_all_pairs_nearest_neighbours(creature
 
 def test_sample_cells_cover_every_vertex_and_start_with_their_own_cell(creature):
     vertices = creature[0]
-    cells = pointmap.SampleCells(vertices, 200)
+    cells = zo.SampleCells(vertices, 200)
     assert len(cells.candidates) == len(cells.samples) and cells.cell_of_vertex.shape == (len(vertices),)
     for position, candidates in enumerate(cells.candidates):
         own = np.flatnonzero(cells.cell_of_vertex == position)
@@ -631,9 +633,9 @@ def test_zoomout_follows_the_features_in_every_stage(creature, posed_creature, c
         p2p_TS, p2p_ST, _ = maps
         return creature_geodesics[p2p_TS, truth_TS].mean(), creature_geodesics[truth_TS[p2p_ST], np.arange(n)].mean()
 
-    plain = errors(pointmap.zoomout(*start, ops_source, posed_creature.ops, **common))
+    plain = errors(zo.zoomout(*start, ops_source, posed_creature.ops, **common))
     for full_iterations in (0, 1):
-        guided = errors(pointmap.zoomout(*start, ops_source, posed_creature.ops, **common, features=features,
+        guided = errors(zo.zoomout(*start, ops_source, posed_creature.ops, **common, features=features,
                                          feature_weight=2.0, full_iterations=full_iterations))
         print(f"full_iterations {full_iterations}: plain {plain}, with features {guided}")
         assert min(plain) > 0.3 and max(guided) < 0.02, full_iterations  # unit-area creature
@@ -642,11 +644,11 @@ def test_zoomout_follows_the_features_in_every_stage(creature, posed_creature, c
 def test_nearest_candidates_equal_brute_force():
     rng = np.random.default_rng(7)
     query, database = rng.standard_normal((300, 9)), rng.standard_normal((500, 9))
-    indices, distances = pointmap.nearest_candidates(query, database, 6)
+    indices, distances = nearest.nearest_candidates(query, database, 6)
     exact = ((query[:, None, :] - database[None, :, :]) ** 2).sum(axis=2)
     np.testing.assert_array_equal(indices, np.argsort(exact, axis=1)[:, :6])
     np.testing.assert_allclose(distances, np.sort(exact, axis=1)[:, :6], rtol=1e-5, atol=1e-5)
-    assert pointmap.nearest_candidates(query, database[:4], 6)[0].shape == (300, 4)  # never more than the database
+    assert nearest.nearest_candidates(query, database[:4], 6)[0].shape == (300, 4)  # never more than the database
 
 
 def test_sinkhorn_soft_map_is_row_stochastic_and_spreads_over_the_database():
@@ -656,8 +658,8 @@ def test_sinkhorn_soft_map_is_row_stochastic_and_spreads_over_the_database():
     query = database[rng.integers(0, 40, 300)] + 0.3 * rng.standard_normal((300, 5))
     column_mass = {}
     for iterations in (0, 30):
-        soft = pointmap.sinkhorn_soft_map(query, database, iterations=iterations, epsilon=0.5)
-        assert soft.shape == (300, 200) and soft.nnz == 300 * pointmap.SINKHORN_CANDIDATES
+        soft = nearest.sinkhorn_soft_map(query, database, iterations=iterations, epsilon=0.5)
+        assert soft.shape == (300, 200) and soft.nnz == 300 * nearest.SINKHORN_CANDIDATES
         assert soft.min() >= 0
         np.testing.assert_allclose(np.asarray(soft.sum(axis=1)).ravel(), 1.0, atol=1e-12)
         column_mass[iterations] = np.asarray(soft.sum(axis=0)).ravel()
@@ -672,7 +674,7 @@ def test_sinkhorn_soft_map_is_row_stochastic_and_spreads_over_the_database():
 def test_sinkhorn_soft_map_of_exact_hits_is_the_nearest_neighbour_map():
     database = np.random.default_rng(9).standard_normal((50, 4))
     order = np.random.default_rng(10).permutation(50)
-    soft = pointmap.sinkhorn_soft_map(database[order], database)
+    soft = nearest.sinkhorn_soft_map(database[order], database)
     np.testing.assert_array_equal(soft.toarray(), np.eye(50)[order])
 
 
@@ -680,7 +682,7 @@ def test_soft_zoomout_keeps_the_identity(creature):
     vertices, _, ops = creature
     identity = np.arange(ops.n_vertices)
     start = initial_maps(identity, identity, ops, ops, 20)
-    p2p_TS, p2p_ST, C = pointmap.zoomout(*start, ops, ops, cells_source=cells_of(vertices),
+    p2p_TS, p2p_ST, C = zo.zoomout(*start, ops, ops, cells_source=cells_of(vertices),
                                          cells_target=cells_of(vertices), k_end=60, soft_maps=True)
     np.testing.assert_array_equal(p2p_TS, identity)
     np.testing.assert_array_equal(p2p_ST, identity)
@@ -702,7 +704,7 @@ def test_soft_maps_make_the_sampled_stage_more_precise(creature, posed_creature,
     start = initial_maps(noisy_TS, noisy_ST, ops_source, posed_creature.ops, k_start)
     errors = {}
     for soft in (False, True):
-        p2p_TS, _, _ = pointmap.zoomout(*start, ops_source, posed_creature.ops, cells_source=cells_of(vertices),
+        p2p_TS, _, _ = zo.zoomout(*start, ops_source, posed_creature.ops, cells_source=cells_of(vertices),
                                         cells_target=cells_of(posed_creature.vertices), k_end=60, full_iterations=0,
                                         soft_maps=soft)
         errors[soft] = creature_geodesics[p2p_TS, truth_TS].mean()
@@ -713,9 +715,9 @@ def test_soft_maps_make_the_sampled_stage_more_precise(creature, posed_creature,
 def test_orientation_aware_zoomout_keeps_the_identity(creature):
     vertices, _, ops = creature
     identity = np.arange(ops.n_vertices)
-    fields = pointmap.field_embeddings(np.eye(20, dtype=complex), ops, ops)
+    fields = recovery.field_embeddings(np.eye(20, dtype=complex), ops, ops)
     start = initial_maps(identity, identity, ops, ops, 20)
-    p2p_TS, p2p_ST, _ = pointmap.zoomout(*start, ops, ops, cells_source=cells_of(vertices),
+    p2p_TS, p2p_ST, _ = zo.zoomout(*start, ops, ops, cells_source=cells_of(vertices),
                                          cells_target=cells_of(vertices),
                                          k_end=60, fields_TS=fields, fields_ST=fields)
     assert (p2p_TS == identity).mean() > 0.99 and (p2p_ST == identity).mean() > 0.99
@@ -729,10 +731,10 @@ def test_orientation_aware_zoomout_is_not_worse_than_plain_zoomout(creature_rest
     C_ST, Q_ST = descriptor_maps(ops_source, ops_target)
     C_TS, Q_TS = descriptor_maps(ops_target, ops_source)
     common = dict(cells_source=cells_of(vertices), cells_target=cells_of(posed_creature.vertices), k_end=60)
-    plain = pointmap.zoomout(C_ST, C_TS, ops_source, ops_target, **common)[0]
-    aware = pointmap.zoomout(
-        C_ST, C_TS, ops_source, ops_target, **common, fields_TS=pointmap.field_embeddings(Q_ST, ops_source, ops_target),
-        fields_ST=pointmap.field_embeddings(Q_TS, ops_target, ops_source),
+    plain = zo.zoomout(C_ST, C_TS, ops_source, ops_target, **common)[0]
+    aware = zo.zoomout(
+        C_ST, C_TS, ops_source, ops_target, **common, fields_TS=recovery.field_embeddings(Q_ST, ops_source, ops_target),
+        fields_ST=recovery.field_embeddings(Q_TS, ops_target, ops_source),
     )[0]
     symmetry = mirror_correspondence(creature_rest_pose[0])
     plain_flips, plain_error = flip_rate_and_error(plain, posed_creature, creature_geodesics, symmetry)
@@ -746,12 +748,12 @@ def test_zoomout_can_be_cancelled(creature):
     vertices, _, ops = creature
     identity = np.arange(ops.n_vertices)
     with pytest.raises(MatchCancelled):
-        pointmap.zoomout(*initial_maps(identity, identity, ops, ops, 20), ops, ops, cells_source=cells_of(vertices),
+        zo.zoomout(*initial_maps(identity, identity, ops, ops, 20), ops, ops, cells_source=cells_of(vertices),
                          cells_target=cells_of(vertices), should_stop=lambda: True)
 
 
 def test_leading_column_least_squares_match_lstsq_for_every_size():
-    from matcher.spectral.pointmap import _LeadingColumnsLeastSquares
+    from matcher.refine.zoomout import _LeadingColumnsLeastSquares
 
     rng = np.random.default_rng(3)
     matrix = rng.normal(size=(200, 40))

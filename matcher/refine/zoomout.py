@@ -1,285 +1,25 @@
-"""Point-map recovery from functional maps, and ZoomOut refinement.
+"""ZoomOut refinement (Melzi et al. 2019), sampled (Magnet & Ovsjanikov 2021) and then on all vertices.
 
-Directions (see docs/architecture.md): ``p2p_TS`` (n_T,) gives for every target vertex its source vertex;
-``C_ST`` (k_T, k_S) maps source functions to target functions; the pullback relation is
-``evecs_T @ C_ST ~ evecs_S[p2p_TS]``, so ``p2p_TS`` comes from a nearest-neighbour query of the rows of
-``evecs_T @ C_ST`` among the rows of ``evecs_S``.
+Directions as in :mod:`matcher.spectral.recovery`: ``p2p_TS`` (n_T,) gives for every target vertex its source vertex,
+``C_ST`` (k_T, k_S) maps source functions to target functions. :func:`zoomout` grows C from its initial size to
+``k_end`` on evenly spread samples (:func:`spread_samples`, :class:`SampleCells`), extends the sampled maps to every
+vertex by a local search (:func:`extend_sampled_map`), and finishes with all-vertex iterations
+(:func:`refine_on_all_vertices`).
 """
 from __future__ import annotations
 
-import threading
 from typing import Callable
 
 import numpy as np
 import scipy.linalg
-import scipy.sparse
-import torch
 
 from matcher.geometry.operators import SpectralOperators
 from matcher.progress import StopCallback, check_cancelled
 from matcher.spectral import fmap
+from matcher.spectral.nearest import knn, rows_normalised, sinkhorn_soft_map, swapped_features, unit_mean_norm
+from matcher.spectral.recovery import fmap_from_pointmap, pullback_rows, spectral_embeddings
 
-_RERANKED_CANDIDATES = 4
 ZOOMOUT_SAMPLES = 1000  # samples per mesh of ZoomOut's sampled stage and of the all-vertex local searches
-# knn works through the queries in chunks of about this many float32 scores (16 MB), written into one work buffer
-# per thread that is kept between calls: a fresh score matrix of a few MB page-faults on every call (~1000 faults
-# per 1000 x 1000 query), a kept one only on its first use
-_CHUNK_SCORES = 2**22
-# soft maps of ZoomOut's sampled stage (sinkhorn_soft_map): the kernel width relative to the mean squared distance
-# to the nearest neighbour, the rounds of row and column scaling, and the candidates kept per row
-SINKHORN_EPSILON = 0.1
-SINKHORN_ITERATIONS = 5
-SINKHORN_CANDIDATES = 32
-_scratch = threading.local()
-
-
-def _score_matrix(rows: int, columns: int) -> torch.Tensor:
-    """A float32 (rows, columns) view of this thread's kept work buffer (grown when too small), for the caller to
-    overwrite."""
-    entries = rows * columns
-    buffer = getattr(_scratch, "scores", None)
-    if buffer is None or buffer.numel() < entries:
-        buffer = _scratch.scores = torch.empty(entries, dtype=torch.float32)
-    return buffer[:entries].view(rows, columns)
-
-
-def _score_chunks(query_t: torch.Tensor, database_t: torch.Tensor, db_sq: torch.Tensor, chunk_size: int | None = None):
-    """Yield ``(start, stop, scores)`` over chunks of the float32 queries ``query_t`` (n_q, d): scores (stop - start,
-    n_d) = ``||d||^2 - 2 q.d`` against ``database_t`` (n_d, d) (``db_sq`` (n_d,) its squared row norms; ``||q||^2``
-    is constant per row and does not change a ranking). Chunks of about _CHUNK_SCORES scores unless ``chunk_size``
-    is given; the scores live in this thread's kept work buffer and are overwritten by the next chunk."""
-    if chunk_size is None:
-        chunk_size = max(1, _CHUNK_SCORES // max(database_t.shape[0], 1))
-    for start in range(0, query_t.shape[0], chunk_size):
-        chunk = query_t[start:start + chunk_size]
-        scores = torch.addmm(db_sq[None, :], chunk, database_t.T, alpha=-2.0,
-                             out=_score_matrix(chunk.shape[0], database_t.shape[0]))
-        yield start, start + chunk.shape[0], scores
-
-
-def knn(query: np.ndarray, database: np.ndarray, *, chunk_size: int | None = None) -> np.ndarray:
-    """Index (n_query,) of the nearest row of ``database`` (n_db, d) for each row of ``query`` (n_query, d).
-
-    Real or complex inputs (complex rows are compared by their Hermitian distance). Brute force by chunked
-    float32 matrix products with torch (the scores of a chunk take ~16 MB whatever the sizes). Queries whose best two
-    float32 distances are closer than float32 rounding can tell apart have their best few candidates re-ranked
-    with float64 distances, so near-ties are resolved exactly.
-    """
-    if np.iscomplexobj(query) or np.iscomplexobj(database):
-        query = np.concatenate([query.real, query.imag], axis=1)
-        database = np.concatenate([database.real, database.imag], axis=1)
-    query = np.ascontiguousarray(query, dtype=np.float64)
-    database = np.ascontiguousarray(database, dtype=np.float64)
-    query_t = torch.from_numpy(query.astype(np.float32))
-    database_t = torch.from_numpy(database.astype(np.float32))
-    db_sq = (database_t**2).sum(dim=1)
-    # float32 distances ||q||^2 + ||d||^2 - 2 q.d are off by far less than 1e-4 of (||q||^2 + max ||d||^2)
-    tolerance = (1e-4 * ((query_t**2).sum(dim=1) + db_sq.max())).numpy()
-    n_candidates = min(_RERANKED_CANDIDATES, database_t.shape[0])
-    result = np.empty(query_t.shape[0], dtype=np.int64)
-    with torch.no_grad():
-        for start, stop, scores in _score_chunks(query_t, database_t, db_sq, chunk_size):
-            scores_np = scores.numpy()
-            # the best and second-best scores by two row minima (a third of torch.topk's time at these sizes): the
-            # best entry of each row is set to +inf for the second pass and restored after it
-            rows = np.arange(scores_np.shape[0])
-            best = scores_np.argmin(axis=1)
-            result[start:stop] = best
-            if n_candidates < 2:
-                continue
-            best_value = scores_np[rows, best]
-            scores_np[rows, best] = np.inf
-            second_value = scores_np.min(axis=1)
-            scores_np[rows, best] = best_value
-            close = np.flatnonzero(second_value - best_value <= tolerance[start:stop])
-            if len(close):
-                candidates = scores[close].topk(n_candidates, dim=1, largest=False).indices.numpy()  # (c, n)
-                close_rows = start + close
-                exact = ((database[candidates] - query[close_rows, None, :]) ** 2).sum(axis=2)
-                result[close_rows] = candidates[np.arange(len(close_rows)), exact.argmin(axis=1)]
-    return result
-
-
-def nearest_candidates(query: np.ndarray, database: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray]:
-    """The ``count`` nearest rows of ``database`` (n_d, d) for each row of ``query`` (n_q, d) (real rows):
-    indices (n_q, count) int64 and their squared Euclidean distances (n_q, count) float64, nearest first, by
-    chunked float32 products like :func:`knn` (distances good to ~1e-6 of the rows' squared norms)."""
-    count = min(count, database.shape[0])
-    query_t = torch.from_numpy(np.ascontiguousarray(query, dtype=np.float32))
-    database_t = torch.from_numpy(np.ascontiguousarray(database, dtype=np.float32))
-    query_sq = (query_t**2).sum(dim=1)
-    indices = np.empty((query_t.shape[0], count), dtype=np.int64)
-    distances = np.empty((query_t.shape[0], count), dtype=np.float64)
-    with torch.no_grad():
-        for start, stop, scores in _score_chunks(query_t, database_t, (database_t**2).sum(dim=1)):
-            best = scores.topk(count, dim=1, largest=False)
-            indices[start:stop] = best.indices.numpy()
-            distances[start:stop] = (best.values + query_sq[start:stop, None]).clamp_(min=0.0).numpy()
-    return indices, distances
-
-
-def sinkhorn_soft_map(
-    query: np.ndarray,
-    database: np.ndarray,
-    *,
-    epsilon: float = SINKHORN_EPSILON,
-    iterations: int = SINKHORN_ITERATIONS,
-    candidates: int = SINKHORN_CANDIDATES,
-) -> scipy.sparse.csr_matrix:
-    """A soft point map from the rows of ``query`` (n_q, d) to the rows of ``database`` (n_d, d): a sparse
-    row-stochastic matrix P (n_q, n_d), P[i, j] the weight of database row j in the image of query row i.
-
-    Entropic optimal transport with uniform marginals (the idea of Pai et al. 2021, "Fast Sinkhorn Filters"): the
-    kernel ``exp(-|q_i - d_j|^2 / (epsilon * s))``, s the mean squared distance of a query row to its nearest
-    database row, kept on each row's ``candidates`` nearest database rows, is scaled alternately to rows of mass
-    1 / n_q and columns of mass 1 / n_d for ``iterations`` rounds (log domain), then each row is normalised to sum 1.
-    Unlike a nearest-neighbour map, which piles many queries onto a few database rows, the column scaling spreads
-    the images over the database, so functional maps fitted to them are not pulled towards those rows. Rows of a
-    query that exactly hits the database (s = 0) get their nearest neighbour alone."""
-    indices, distances = nearest_candidates(query, database, candidates)
-    n_query, n_database = query.shape[0], database.shape[0]
-    scale = float(distances[:, 0].mean())
-    if not scale > 0:
-        return scipy.sparse.csr_matrix((np.ones(n_query), (np.arange(n_query), indices[:, 0])),
-                                       shape=(n_query, n_database))
-    log_kernel = -(distances - distances[:, :1]) / (epsilon * scale)  # (n_q, m); a row's shift is absorbed by f
-    flat = indices.ravel()
-    by_column = np.argsort(flat.astype(np.int16) if n_database <= 2**15 else flat, kind="stable")  # int16: radix sort
-    columns_sorted = flat[by_column]
-    starts = np.flatnonzero(np.r_[True, np.diff(columns_sorted) > 0])
-    present = columns_sorted[starts]
-    log_row_mass, log_column_mass = -np.log(n_query), -np.log(n_database)
-    f = np.zeros(n_query)
-    g = np.zeros(n_database)
-    for _ in range(iterations):
-        f = log_row_mass - _logsumexp_rows(log_kernel + g[indices])
-        scores = (log_kernel + f[:, None]).ravel()[by_column]
-        peak = np.maximum.reduceat(scores, starts)
-        sums = np.add.reduceat(np.exp(scores - np.repeat(peak, np.diff(np.r_[starts, len(scores)]))), starts)
-        g[present] = log_column_mass - (peak + np.log(sums))
-    weights = log_kernel + g[indices]
-    weights = np.exp(weights - weights.max(axis=1, keepdims=True))
-    weights /= weights.sum(axis=1, keepdims=True)
-    return scipy.sparse.csr_matrix((weights.ravel(), indices.ravel(), np.arange(0, weights.size + 1, weights.shape[1])),
-                                   shape=(n_query, n_database))
-
-
-def _rows_normalised(matrix: scipy.sparse.csr_matrix) -> scipy.sparse.csr_matrix:
-    """``matrix`` (n, m) with every non-empty row scaled to sum 1."""
-    sums = np.asarray(matrix.sum(axis=1)).ravel()
-    return scipy.sparse.diags(1.0 / np.where(sums > 0, sums, 1.0)) @ matrix
-
-
-def _logsumexp_rows(values: np.ndarray) -> np.ndarray:
-    """log(sum(exp(values), axis=1)) of (n, m) values, computed stably: (n,)."""
-    peak = values.max(axis=1)
-    return peak + np.log(np.exp(values - peak[:, None]).sum(axis=1))
-
-
-def pointmap_from_fmap(
-    C_ST: np.ndarray,
-    ops_source: SpectralOperators,
-    ops_target: SpectralOperators,
-    *,
-    features: tuple[np.ndarray, np.ndarray] | None = None,
-    feature_weight: float = 0.0,
-) -> np.ndarray:
-    """p2p_TS (n_T,) from C_ST (k_T, k_S) by nearest neighbours of ``evecs_T[:, :k_T] @ C_ST`` in ``evecs_S[:, :k_S]``.
-
-    ``features`` = (F_S (n_S, d), F_T (n_T, d)), per-vertex features of both meshes, with ``feature_weight`` > 0
-    join the query (:func:`_join_features`)."""
-    return knn(*_pullback_rows(C_ST, ops_target, ops_source, _swapped(features), feature_weight))
-
-
-def unit_mean_norm(rows: np.ndarray) -> np.ndarray:
-    """``rows`` (n, d) divided by their mean Euclidean row norm."""
-    return rows / max(float(np.linalg.norm(rows, axis=1).mean()), 1e-30)
-
-
-def _swapped(features: tuple[np.ndarray, np.ndarray] | None) -> tuple[np.ndarray, np.ndarray] | None:
-    """(F_T, F_S) for (F_S, F_T): the features of the other direction (None stays None)."""
-    return None if features is None else (features[1], features[0])
-
-
-def _join_features(query, database, features_query, features_database, weight):
-    """A nearest-neighbour problem, query (n_q, k) against database (n_d, k) spectral rows, with per-vertex features
-    (n_q, d) / (n_d, d) (scaled to unit mean norm) joined: ``[query / s, w F_q]`` against ``[database / s, w F_d]``,
-    s the mean row norm of the database, so that w weighs the features against the spectral embedding."""
-    scale = max(float(np.linalg.norm(database, axis=1).mean()), 1e-30)
-
-    def joined(spectral, features):  # written in place: no temporaries of the scaled halves
-        rows = np.empty((len(spectral), spectral.shape[1] + features.shape[1]))
-        np.divide(spectral, scale, out=rows[:, : spectral.shape[1]])
-        np.multiply(features, weight, out=rows[:, spectral.shape[1]:])
-        return rows
-
-    return joined(query, features_query), joined(database, features_database)
-
-
-def fmap_from_pointmap(p2p_TS: np.ndarray, ops_source: SpectralOperators, ops_target: SpectralOperators, k_source: int, k_target: int) -> np.ndarray:
-    """C_ST (k_target, k_source) induced by p2p_TS (n_T,): ``Phi_T^T M_T Phi_S[p2p_TS]`` (pullback projection)."""
-    basis_target = ops_target.evecs[:, :k_target]
-    return basis_target.T @ (ops_target.mass[:, None] * ops_source.evecs[p2p_TS, :k_source])
-
-
-def _frame_invariant_field_products(fields: np.ndarray) -> np.ndarray:
-    """Per-vertex Hermitian products of complex tangent-vector values (n, q) -> real features (n, q*q).
-
-    ``conj(z_a) z_b`` does not depend on the choice of the tangent frame (a frame rotation multiplies every z by
-    the same unit complex number) but does change under a reflection (it becomes its conjugate), so these
-    features compare vector fields across meshes in an orientation-aware way. Each vertex's values are scaled to
-    unit norm first, removing the local scale factor of the map.
-    """
-    fields = fields / np.maximum(np.linalg.norm(fields, axis=1, keepdims=True), 1e-12)
-    first, second = np.triu_indices(fields.shape[1])  # the products a <= b; the others are their conjugates
-    products = np.conj(fields[:, first]) * fields[:, second]  # (n, q (q + 1) / 2)
-    return np.concatenate([products.real, products[:, first != second].imag], axis=1)
-
-
-def field_embeddings(
-    Q_ST: np.ndarray, ops_source: SpectralOperators, ops_target: SpectralOperators, *, n_fields: int = 8
-) -> tuple[np.ndarray, np.ndarray]:
-    """Orientation-aware per-vertex embeddings from Q_ST (kc_T, kc_S): ``(query_T (n_T, e), database_S (n_S, e))``.
-
-    For an orientation-preserving map T->S taking y to x, the transported basis fields ``(Psi_T Q)(y)`` equal
-    ``Psi_S(x)`` up to a rotation and scale of the tangent plane, which the frame-invariant products ignore, while
-    a symmetry flip conjugates them. Only the first ``n_fields`` source basis fields are used (e = n_fields^2).
-    Both arrays are divided by the database's mean row norm.
-    """
-    n_fields = min(n_fields, Q_ST.shape[1])
-    query = _frame_invariant_field_products(ops_target.conn_evecs[:, : Q_ST.shape[0]] @ Q_ST[:, :n_fields])
-    database = _frame_invariant_field_products(ops_source.conn_evecs[:, :n_fields])
-    scale = np.linalg.norm(database, axis=1).mean()
-    return query / scale, database / scale
-
-
-def _spectral_embeddings(C_ST: np.ndarray, basis_source: np.ndarray, basis_target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``(Phi_T C_ST, Phi_S)`` for bases (n, >=k), both divided by the mean row norm of ``Phi_S`` so that
-    embeddings of different sizes k weigh alike against the field block."""
-    k_target, k_source = C_ST.shape
-    database = basis_source[:, :k_source]
-    scale = np.linalg.norm(database, axis=1).mean()
-    return basis_target[:, :k_target] @ C_ST / scale, database / scale
-
-
-def orientation_aware_pointmap(
-    C_ST: np.ndarray,
-    Q_ST: np.ndarray,
-    ops_source: SpectralOperators,
-    ops_target: SpectralOperators,
-    *,
-    q_weight: float = 1.0,
-) -> np.ndarray:
-    """p2p_TS (n_T,) from C_ST (k_T, k_S) and Q_ST (kc_T, kc_S) together: nearest neighbours in the
-    concatenation of the spectral embedding (``Phi_T C`` against ``Phi_S``) and ``q_weight`` times the
-    orientation-aware :func:`field_embeddings` of Q, so that candidates of the wrong orientation (a left-right
-    flip, which C alone cannot tell from the right map on a symmetric shape) are pushed away."""
-    spectral_query, spectral_db = _spectral_embeddings(C_ST, ops_source.evecs, ops_target.evecs)
-    field_query, field_db = field_embeddings(Q_ST, ops_source, ops_target)
-    return knn(
-        np.concatenate([spectral_query, q_weight * field_query], axis=1),
-        np.concatenate([spectral_db, q_weight * field_db], axis=1),
-    )
 
 
 def spread_samples(vertices: np.ndarray, n_samples: int) -> np.ndarray:
@@ -353,7 +93,7 @@ def zoomout(
     samples' matches.
     ``features`` (F_S (n_S, d), F_T (n_T, d)), the per-vertex features the maps came from (learned or WKS), with
     ``feature_weight`` > 0 join every nearest-neighbour query: sampled stage, extension and all-vertex iteration
-    (each mesh's features scaled to unit mean row norm, the spectral rows by theirs; see :func:`_join_features`).
+    (each mesh's features scaled to unit mean row norm, the spectral rows by theirs; see :func:`join_features`).
     The spectral embedding of C is smooth; the features add local detail. Weight 2 on 24 FAUST_r / 24 SMAL_r
     training pairs: learned features 2.57 -> 2.39 / 4.84 -> 4.24, WKS 16.35 -> 12.27 / 36.0 -> 33.78. The pipeline
     uses weight 2 for WKS; for learned features, which misled it on shapes unlike their training shapes, it runs
@@ -385,7 +125,7 @@ def zoomout(
         """The nearest-neighbour problem of the samples of mesh 'from' (the target side of C_AB (k_from, k_to))
         among those of mesh 'to': (query (n_from, e), database (n_to, e)); ``sample_features`` (query rows of
         'from', database rows of 'to') join with ``feature_weight``."""
-        query, database = _spectral_embeddings(C_AB, basis_to, basis_from)
+        query, database = spectral_embeddings(C_AB, basis_to, basis_from)
         if fields is not None and weight > 0:
             query = np.concatenate([query, weight * fields[0][rows_from]], axis=1)
             database = np.concatenate([database, weight * fields[1][rows_to]], axis=1)
@@ -403,7 +143,7 @@ def zoomout(
                           sample_features_TS)
         if soft_maps:
             soft_TS = sinkhorn_soft_map(*problem_TS)  # (n_sT, n_sS), rows sum to 1
-            return soft_TS @ basis_source, _rows_normalised(soft_TS.T.tocsr()) @ basis_target
+            return soft_TS @ basis_source, rows_normalised(soft_TS.T.tocsr()) @ basis_target
         problem_ST = rows(C_TS_now, basis_source, basis_target, fields_ST, weight, samples_source, samples_target,
                           sample_features_ST)
         return basis_source[knn(*problem_TS)], basis_target[knn(*problem_ST)]
@@ -426,7 +166,7 @@ def zoomout(
     position_target = knn(*rows(C_ST.T, basis_source, basis_target, None, 0.0, samples_source, samples_target,
                                 sample_features_ST))
     p2p_TS = extend_sampled_map(C_ST, ops_target, ops_source, cells_target, cells_source, position_source,
-                                features=_swapped(features), feature_weight=feature_weight)
+                                features=swapped_features(features), feature_weight=feature_weight)
     p2p_ST = extend_sampled_map(C_ST.T, ops_source, ops_target, cells_source, cells_target, position_target,
                                 features=features, feature_weight=feature_weight)
     return refine_on_all_vertices(p2p_TS, p2p_ST, C_ST, ops_source, ops_target, cells_source=cells_source,
@@ -459,7 +199,7 @@ def refine_on_all_vertices(
     sets) from 2.19 / 3.79 to 2.08 / 3.72 (learned matcher) and from 10.88 / 28.80 to 10.43 / 28.81 (WKS); half of
     it (the mean of C_ST and its projection) gave 2.09 / 3.72, and projecting the sampled stage's last C too 2.12 /
     4.31. Returns ``(p2p_TS, p2p_ST, C_ST)``, unchanged when ``iterations`` is 0. ``features`` (F_S (n_S, d),
-    F_T (n_T, d)) with ``feature_weight`` > 0 join the nearest-neighbour queries (:func:`_join_features`)."""
+    F_T (n_T, d)) with ``feature_weight`` > 0 join the nearest-neighbour queries (:func:`join_features`)."""
     k = C_ST.shape[0]
     for _ in range(iterations):
         check_cancelled(should_stop, "refinement")
@@ -468,7 +208,7 @@ def refine_on_all_vertices(
         C_ST = fmap.commutativity_filtered(C_ST, ops_source.evals, ops_target.evals, commutativity_weight)
         C_ST = nearest_orthogonal(C_ST)
         p2p_TS, p2p_ST = (
-            _local_pointmap(C_ST, ops_target, ops_source, cells_source, p2p_TS, _swapped(features), feature_weight),
+            _local_pointmap(C_ST, ops_target, ops_source, cells_source, p2p_TS, swapped_features(features), feature_weight),
             _local_pointmap(C_ST.T, ops_source, ops_target, cells_target, p2p_ST, features, feature_weight),
         )
     return p2p_TS, p2p_ST, C_ST
@@ -510,18 +250,6 @@ class SampleCells:
         self.candidates = np.split(gathered, np.cumsum(run_length.reshape(neighbours.shape).sum(axis=1))[:-1])
 
 
-def _pullback_rows(C_AB, ops_from, ops_to, features, feature_weight):
-    """The nearest-neighbour problem of the pullback relation of C_AB (k_from, k_to): query rows
-    ``evecs_from @ C_AB`` (n_from, k_to) against database rows ``evecs_to`` (n_to, k_to), with ``features``
-    (F_from, F_to) joined at ``feature_weight`` (:func:`_join_features`)."""
-    k_from, k_to = C_AB.shape
-    query, database = ops_from.evecs[:, :k_from] @ C_AB, ops_to.evecs[:, :k_to]
-    if features is not None and feature_weight > 0:
-        query, database = _join_features(query, database, unit_mean_norm(features[0]), unit_mean_norm(features[1]),
-                                         feature_weight)
-    return query, database
-
-
 def _search_candidates(query, database, groups, candidate_sets, best, best_score):
     """For each query row i (query (n, e)), the database row (database (n_db, e)) nearest to it among
     ``candidate_sets[groups[i]]``, written to ``best`` (n,) where it beats ``best_score`` (n,) (squared distance
@@ -557,7 +285,7 @@ def _local_pointmap(C_AB, ops_from, ops_to, cells_to, current, features, feature
     kept. On 24 FAUST_r / 24 SMAL_r training pairs (learned matcher) this gave the same mean errors as an all-pairs
     query (2.39 / 4.25 vs 2.39 / 4.24) at a fifth of the cost; the current match's cells alone gave 2.84 / 4.34 (parts
     of the map a cell or more away are fixed by the coarse query). ``features`` = (F_from, F_to)."""
-    query, database = _pullback_rows(C_AB, ops_from, ops_to, features, feature_weight)
+    query, database = pullback_rows(C_AB, ops_from, ops_to, features, feature_weight)
     coarse = cells_to.samples[knn(query, database[cells_to.samples])]
     result = np.empty(len(current), dtype=np.int64)
     best_score = np.full(len(current), np.inf)
@@ -608,9 +336,9 @@ def extend_sampled_map(
     'from', a position into ``cells_to.samples``. A vertex of 'from' is matched, by spectral nearest neighbour, among
     the vertices of 'to' in the cells around the match of its own cell's sample (:class:`SampleCells`). Cost ~
     n_from * LOCAL_SEARCH_CELLS * n_to / len(samples_to), linear in the mesh size. ``features`` (F_from (n_from, d),
-    F_to (n_to, d)) with ``feature_weight`` > 0 join that spectral search (:func:`_join_features`).
+    F_to (n_to, d)) with ``feature_weight`` > 0 join that spectral search (:func:`join_features`).
     """
-    query, database = _pullback_rows(C_AB, ops_from, ops_to, features, feature_weight)
+    query, database = pullback_rows(C_AB, ops_from, ops_to, features, feature_weight)
     candidate_sets = [cells_to.candidates[position] for position in sampled_map]
     result = np.empty(ops_from.n_vertices, dtype=np.int64)
     _search_candidates(query, database, cells_from.cell_of_vertex, candidate_sets, result, np.full(len(result), np.inf))
