@@ -42,7 +42,7 @@ def main(argv=None) -> int:
     parser.add_argument("--data", type=Path, default=Path("../shared/data"), help="benchmark data folder")
     parser.add_argument("--out", type=Path, required=True, help="data root to write (outside the repository)")
     parser.add_argument("--style", choices=sorted(REMESH_STYLES), default="partial",
-                        help="partial: the shape's own vertices outside the coarse region (the session-12 set); "
+                        help="partial: the shape's own vertices outside the coarse region (the set the shipped model was chosen on); "
                              "full: the whole surface remeshed evenly first, like FAUST_a (matcher.geometry.remesh.FAUST_A_LIKE)")
     args = parser.parse_args(argv)
     originals = get_dataset("FAUST_r_train")

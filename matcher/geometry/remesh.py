@@ -13,12 +13,13 @@ length 1.6-2.4 times the input's median edge (Botsch-Kobbelt remeshing from gpyt
 part's vertices held as fixed features and new vertices projected onto the input surface), so its
 triangles are 2.5-6 times larger. Remeshing the whole shape uniformly instead changed its low
 Laplace-Beltrami spectrum (FAUST_r tr_reg_004 at 6.5k vertices: third eigenvalue 8.35 -> 9.81) and gave
-the session-3 model's unsupervised loss between a shape and its remeshing 24-68, against 1.8 between a
-FAUST_r test shape and its FAUST_a version; the partial remeshing gives 0.8-3.5.
+the unsupervised loss of the base model (the one the shipped weights were fine-tuned from) between a shape
+and its remeshing 24-68, against 1.8 between a FAUST_r test shape and its FAUST_a version; the partial
+remeshing gives 0.8-3.5.
 
 With ``fine_edge_factor`` (:data:`FAUST_A_LIKE`, the training config's ``augment_remesh_style="full"``) the
-whole surface is first remeshed evenly, as FAUST_a's fine part is. Fine-tuning with it (session 15, README
-Accuracy) made the tuning sets worse and did not help its own style of meshing; it stays an option.
+whole surface is first remeshed evenly, as FAUST_a's fine part is. Fine-tuning with it (docs/benchmarks.md,
+tried and not kept) made the tuning sets worse and did not help its own style of meshing; it stays an option.
 
 gpytoolbox is an optional dependency (the ``train`` extra): importing this module works without it,
 calling :func:`density_varied_remesh` raises :class:`RemeshUnavailable`.
@@ -37,7 +38,7 @@ their 5th and 95th percentiles). These give ~0.011 and ~0.029 on ~48 % of the ar
 
 REMESH_STYLES = {"partial": {}, "full": FAUST_A_LIKE}
 """Named settings of :func:`density_varied_remesh` (the training config's ``augment_remesh_style``, the tuning-set
-script's ``--style``): "partial" keeps the shape's own vertices outside the coarse region (session 12), "full"
+script's ``--style``): "partial" keeps the shape's own vertices outside the coarse region (the shipped model's), "full"
 remeshes the whole surface evenly first, like FAUST_a's meshes."""
 
 
