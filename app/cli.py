@@ -1,17 +1,18 @@
 """Command-line entry points of the viewer: ``view`` and ``render`` sub-commands, and `run_gui`.
 
-``render`` draws off-screen and never imports Qt, so it runs without a display. Handlers return the exit
-code: 0 success, 2 bad input (one ``corrview: error: ...`` line on stderr), 130 interrupted.
+``render`` draws off-screen and never imports Qt, so it runs without a display; it takes the matcher's options
+(:mod:`matcher.cli.options`) like ``match``. Handlers return the exit codes of :mod:`matcher.cli.common`: 0 success,
+2 bad input (one ``corrview: error: ...`` line on stderr), 130 interrupted.
 """
 from __future__ import annotations
 
 import argparse
-import functools
 import sys
 from pathlib import Path
 
-PROG = "corrview"
-EXIT_OK, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 2, 130
+from matcher.cli.common import EXIT_OK, PROG, reports_errors, warning
+from matcher.cli.options import MATCH_OPTIONS, add_matcher_options, matcher_options
+
 SAMPLES = Path(__file__).resolve().parents[1] / "resources" / "samples"
 SAMPLE_PAIR = ("creature_a.off", "creature_b.off")
 RENDER_MODES = ("color", "texture", "error", "flips", "mirror", "disagreement")
@@ -35,11 +36,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "mirrored gt (--sym), C vs C+Q disagreement (default: color)")
     render.add_argument("--size", type=_window_size, default=(1600, 800), metavar="WxH",
                         help="image size in pixels (default 1600x800)")
-    render.add_argument("--features", choices=("learned", "descriptors"), default=None,
-                        help="features when matching (default: learned)")
-    render.add_argument("--no-refine", dest="refine", action="store_const", const=False, default=None,
-                        help="skip the ZoomOut refinement when matching")
     render.add_argument("-o", "--output", required=True, metavar="FIG.png", help="output PNG file")
+    add_matcher_options(render.add_argument_group("match options (without --map)"))
     render.set_defaults(func=_run_render)
 
 
@@ -60,32 +58,6 @@ def _window_size(text: str) -> tuple[int, int]:
     if not sep or min(size) < 16 or max(size) > 8192:
         raise argparse.ArgumentTypeError(f"'{text}' is not a size like 1600x800 (16 to 8192 pixels a side)")
     return size
-
-
-def _error(message: str) -> None:
-    print(f"{PROG}: error: {' '.join(str(message).split())}", file=sys.stderr)
-
-
-def _reports_errors(handler):
-    """Bad input -> one stderr line and exit code 2; Ctrl-C or a cancelled match -> 130."""
-
-    @functools.wraps(handler)
-    def run(args: argparse.Namespace) -> int:
-        from matcher.progress import MatchCancelled
-
-        try:
-            return handler(args)
-        except (OSError, ValueError) as error:  # MeshError and CorrespondenceFileError are ValueErrors
-            if isinstance(error, OSError) and error.strerror:
-                _error(f"{error.filename}: {error.strerror}" if error.filename else error.strerror)
-            else:
-                _error(str(error) or type(error).__name__)
-            return EXIT_BAD_INPUT
-        except (KeyboardInterrupt, MatchCancelled):
-            _error("interrupted")
-            return EXIT_INTERRUPTED
-
-    return run
 
 
 def _load_pair_state(args: argparse.Namespace):
@@ -116,7 +88,7 @@ class _StageLines:
             self.stage = stage
 
 
-@_reports_errors
+@reports_errors
 def _run_render(args: argparse.Namespace) -> int:
     from app.rendering import render_pair
     from app.state import ViewMode
@@ -126,19 +98,21 @@ def _run_render(args: argparse.Namespace) -> int:
         raise ValueError(f"{output}: the figure is written as PNG, name it *.png")
     if not output.parent.is_dir():
         raise ValueError(f"{output}: output folder {output.parent} does not exist")
-    state = _load_pair_state(args)
     mode = ViewMode(args.mode)
-    if mode is ViewMode.DISAGREEMENT and args.map:
+    options = matcher_options(args)
+    if args.map and mode is ViewMode.DISAGREEMENT:
         raise ValueError("--mode disagreement compares the C-only and C+Q maps of a match: leave out --map")
+    if args.map and options:
+        given = ", ".join(option.flag for option in MATCH_OPTIONS if option.field in options)
+        raise ValueError(f"{given}: match options apply when the pair is matched: leave out --map")
+    state = _load_pair_state(args)
     if not state.has_map:
-        from matcher.pipeline import match
+        from matcher import match
 
-        options = {name: value for name, value in (("features", args.features), ("refine", args.refine))
-                   if value is not None}
         options["compare_c_only"] = mode is ViewMode.DISAGREEMENT
         correspondence = match(state.source, state.target, progress=_StageLines(), **options)
         for message in correspondence.warnings:
-            print(f"{PROG}: warning: {' '.join(message.split())}", file=sys.stderr)
+            warning(message)
         state.set_correspondence(correspondence)
     if mode not in state.available_modes():
         needs = {ViewMode.ERROR: "--gt A.vts B.vts", ViewMode.MIRROR: "--gt A.vts B.vts and --sym A.sym.vts"}
@@ -151,7 +125,7 @@ def _run_render(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-@_reports_errors
+@reports_errors
 def _run_view(args: argparse.Namespace) -> int:
     for path in (args.source, args.target):
         if not Path(path).is_file():

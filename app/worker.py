@@ -40,7 +40,7 @@ class MatchWorker(QtCore.QRunnable):
         return self._stop.is_set()
 
     def run(self) -> None:
-        from matcher.pipeline import MatchCancelled, match
+        from matcher import MatchCancelled, match
 
         try:
             correspondence = match(self.source, self.target, progress=self.signals.progress.emit,

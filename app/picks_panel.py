@@ -1,0 +1,59 @@
+"""The "Picks" dock: the picked vertex pairs as a list, the last one described, and Undo / Clear / Export."""
+from __future__ import annotations
+
+from PySide6 import QtCore, QtGui, QtWidgets
+
+from app.state import PairState
+
+NO_PICK_TEXT = "Click a vertex on either mesh."
+
+
+def pick_line(state: PairState, pick) -> str:
+    """One line of the list: number, source and target vertices ('?' where unmatched), side, error x100."""
+    target = pick.target_vertex if pick.target_vertex >= 0 else "?"
+    source = pick.source_vertex if pick.source_vertex >= 0 else "?"
+    error = state.pick_error(pick)
+    error_text = f"  err {100 * error:.2f}" if error is not None else ""
+    return f"{pick.number:>3}  S {source} -> T {target}  ({pick.side.value}){error_text}"
+
+
+class PicksPanel(QtWidgets.QDockWidget):
+    """Signals: ``undo_requested()``, ``clear_requested()``, ``export_requested()`` (its buttons)."""
+
+    undo_requested = QtCore.Signal()
+    clear_requested = QtCore.Signal()
+    export_requested = QtCore.Signal()
+
+    def __init__(self, parent: QtWidgets.QWidget | None = None) -> None:
+        super().__init__("Picks", parent)
+        self.setObjectName("picks_dock")
+        self.info_label = QtWidgets.QLabel(NO_PICK_TEXT)
+        self.info_label.setObjectName("pick_info")
+        self.info_label.setWordWrap(True)
+        self.info_label.setTextInteractionFlags(QtCore.Qt.TextInteractionFlag.TextSelectableByMouse)
+        self.info_label.setFont(QtGui.QFontDatabase.systemFont(QtGui.QFontDatabase.SystemFont.FixedFont))
+        self.pick_list = QtWidgets.QListWidget()
+        self.pick_list.setObjectName("pick_list")
+        self.buttons = QtWidgets.QHBoxLayout()
+        for text, signal in (("Undo", self.undo_requested), ("Clear", self.clear_requested),
+                             ("Export...", self.export_requested)):
+            button = QtWidgets.QPushButton(text)
+            button.clicked.connect(lambda _checked=False, signal=signal: signal.emit())
+            self.buttons.addWidget(button)
+        layout = QtWidgets.QVBoxLayout()
+        layout.addWidget(self.info_label)
+        layout.addWidget(self.pick_list, stretch=1)
+        layout.addLayout(self.buttons)
+        holder = QtWidgets.QWidget()
+        holder.setLayout(layout)
+        self.setWidget(holder)
+
+    def show_picks(self, state: PairState) -> None:
+        """List the picks of `state`, the last one selected and described."""
+        picks = state.picks
+        self.pick_list.clear()
+        for pick in picks:
+            self.pick_list.addItem(pick_line(state, pick))
+        if picks:
+            self.pick_list.setCurrentRow(len(picks) - 1)
+        self.info_label.setText(state.pick_description(picks[-1]) if picks else NO_PICK_TEXT)
