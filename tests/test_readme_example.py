@@ -44,3 +44,29 @@ def test_readme_python_example_runs_as_written(tmp_path):
     first_matches = [int(value) for value in output[1].strip("[] ").split()]
     assert len(first_matches) == 10 and all(0 <= value < 4800 for value in first_matches)  # creature_b has 4800
     assert output[2] == "(128, 128) (20, 20)"
+
+
+LINK = re.compile(r"\]\(([^)\s]+)\)")
+
+
+def _anchor(heading: str) -> str:
+    """GitHub's anchor of a markdown heading: lower case, punctuation dropped, spaces to hyphens."""
+    return re.sub(r"[^\w\- ]", "", heading.strip().lower()).replace(" ", "-")
+
+
+def test_relative_links_of_the_documentation_resolve():
+    documents = [ROOT / "README.md", ROOT / "CHANGELOG.md", *sorted((ROOT / "docs").glob("*.md"))]
+    broken = []
+    for document in documents:
+        for target in LINK.findall(document.read_text(encoding="utf-8")):
+            if re.match(r"[a-z]+:", target):
+                continue  # an external address
+            path, _, anchor = target.partition("#")
+            resolved = (document.parent / path) if path else document
+            if not resolved.exists():
+                broken.append(f"{document.name}: {target} (no such file)")
+            elif anchor and resolved.suffix == ".md":
+                headings = re.findall(r"^#+ (.+)$", resolved.read_text(encoding="utf-8"), re.MULTILINE)
+                if anchor not in {_anchor(heading) for heading in headings}:
+                    broken.append(f"{document.name}: {target} (no such heading)")
+    assert not broken, "\n".join(broken)
