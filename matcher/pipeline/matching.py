@@ -1,0 +1,123 @@
+"""match(): two meshes in, a dense correspondence out.
+
+Stages: load/validate meshes -> spectral operators (disk-cached) -> per-vertex features (learned DiffusionNet, or
+WKS descriptors) -> the plan (:mod:`matcher.pipeline.plan`) -> candidate maps (:mod:`matcher.pipeline.candidates`:
+functional maps C and complex functional maps Q in both directions, point maps by ZoomOut or by plain recovery)
+-> the selection (:mod:`matcher.pipeline.selection`) -> maps in the user's numbering, with the trace of how they
+were chosen.
+"""
+from __future__ import annotations
+
+import dataclasses
+import os
+from pathlib import Path
+
+from threadpoolctl import threadpool_limits
+
+from matcher.geometry.mesh import Mesh, load_mesh
+from matcher.pipeline import selection
+from matcher.pipeline.candidates import CandidateMaker, Pair
+from matcher.pipeline.context import RunContext
+from matcher.pipeline.features import pair_features
+from matcher.pipeline.operators import operators_of_pair
+from matcher.pipeline.options import MatchOptions
+from matcher.pipeline.plan import MAPS_BEGIN, plan_match
+from matcher.pipeline.result import Correspondence, to_user_numbering
+from matcher.pipeline.trace import FAST_FALLBACK_NOTE, FLIP_NOTE, ORIENTATION, Decision
+from matcher.pipeline.tuning import TUNING, Tuning
+from matcher.progress import ProgressCallback, StopCallback
+
+
+def match(
+    source: Mesh | str | os.PathLike,
+    target: Mesh | str | os.PathLike,
+    *,
+    progress: ProgressCallback | None = None,
+    should_stop: StopCallback | None = None,
+    tuning: Tuning = TUNING,
+    **options,
+) -> Correspondence:
+    """Densely match ``source`` to ``target`` (Mesh objects or mesh file paths).
+
+    ``progress(stage, fraction)`` is called along the way (fraction of the whole job in [0, 1]);
+    ``should_stop()`` is checked between stages and inside long loops, and a True answer raises
+    :class:`MatchCancelled`. Options: see :class:`MatchOptions`. ``tuning``: the pipeline's constants
+    (:class:`matcher.pipeline.tuning.Tuning`; the shipped ``TUNING`` by default). Bad meshes raise ``MeshError``.
+
+    BLAS runs on one thread meanwhile (restored afterwards): the dense products here are small (ZoomOut works on
+    ~1000 samples) and OpenBLAS threads spinning beside torch's thread pool made a warm 5k match 2-3x slower on a
+    2-core machine; the two meshes' operators are computed in two threads instead (two processes above
+    ``tuning.process_operators_above`` vertices).
+    """
+    if not isinstance(tuning, Tuning):
+        raise TypeError(f"tuning must be a matcher.pipeline.tuning.Tuning, not {type(tuning).__name__}")
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _match(source, target, RunContext(progress, should_stop), tuning, options)
+
+
+def _match(source, target, ctx: RunContext, tuning: Tuning, options: dict) -> Correspondence:
+    opts = MatchOptions.from_kwargs(**options)
+
+    started = ctx.stage("loading meshes", 0.0)
+    source_mesh = source if isinstance(source, Mesh) else load_mesh(Path(source))
+    target_mesh = target if isinstance(target, Mesh) else load_mesh(Path(target))
+    for mesh in (source_mesh, target_mesh):
+        ctx.notes.extend(f"{mesh.name}: {w}" for w in mesh.warnings)
+    ctx.set_time("load", started)
+
+    started = ctx.stage("spectral operators", 0.05)
+    ops_source, ops_target = operators_of_pair(source_mesh, target_mesh, opts.k, opts.k_conn,
+                                               process_above=tuning.process_operators_above)
+    ctx.set_time("operators", started)
+
+    started = ctx.stage("features", 0.45)
+    feature_source, features, network_config = pair_features(source_mesh, ops_source, target_mesh, ops_target, opts,
+                                                             ctx)
+    ctx.set_time("features", started)
+
+    pair = Pair.of(source_mesh, ops_source, target_mesh, ops_target)
+    maker = CandidateMaker(pair, {feature_source: features})
+
+    def planned(chosen):
+        return plan_match(chosen, feature_source=feature_source, n_source=ops_source.n_vertices,
+                          n_target=ops_target.n_vertices, k_source=ops_source.k, k_target=ops_target.k,
+                          network_config=network_config, tuning=tuning)
+
+    plan = planned(opts)
+    maps = selection.select(plan, maker, ctx, fusion_margin=tuning.fusion_margin)
+    if selection.needs_fallback(plan, maps, ctx):
+        # (progress goes back to where the maps began, under a stage name that says why)
+        ctx.stage(FAST_FALLBACK_NOTE, MAPS_BEGIN)
+        plan = planned(dataclasses.replace(opts, fast=False))
+        maps = selection.select(plan, maker, ctx, fusion_margin=tuning.fusion_margin)
+
+    orientation = pair.orientation(maps.p2p_TS)
+    if orientation < 0:
+        note = (f"{FLIP_NOTE}, left and right swapped: its orientation agreement is "
+                f"{orientation:+.2f} (+1 keeps orientation, -1 is a mirror image)")
+        ctx.notes.append(note)
+        ctx.trace.decisions.append(Decision(ORIENTATION, "flipped?", f"orientation agreement {orientation:+.2f}", note))
+    else:
+        ctx.trace.decisions.append(Decision(ORIENTATION, "ok", f"orientation agreement {orientation:+.2f}"))
+    ctx.report("done", 1.0)
+    ctx.timings["total"] = sum(ctx.timings.values())
+    return Correspondence(
+        source=source_mesh,
+        target=target_mesh,
+        source_to_target=to_user_numbering(maps.p2p_ST, source_mesh, target_mesh),
+        target_to_source=to_user_numbering(maps.p2p_TS, target_mesh, source_mesh),
+        c_only_source_to_target=(None if maps.c_only_ST is None
+                                 else to_user_numbering(maps.c_only_ST, source_mesh, target_mesh)),
+        C=maps.C,
+        Q=maps.Q,
+        options=maps.options,
+        inconsistency=maps.inconsistency,
+        orientation=orientation,
+        timings=ctx.timings,
+        warnings=ctx.notes,
+        feature_source=maps.spec.features,
+        trace=ctx.trace,
+    )
+
+
+
