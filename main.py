@@ -11,11 +11,14 @@ import sys
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The parser of every sub-command; building it imports no torch, matplotlib, Qt or VTK (handlers import what
+    they need when they run)."""
     import app.cli
     import matcher.cli
+    from matcher.cli.common import PROG
 
-    parser = argparse.ArgumentParser(prog="corrview", description="Dense 3D shape correspondence: match, inspect, export.")
-    parser.add_argument("--version", action="version", version=f"corrview {_version()}")
+    parser = argparse.ArgumentParser(prog=PROG, description="Dense 3D shape correspondence: match, inspect, export.")
+    parser.add_argument("--version", action="version", version=f"{PROG} {_version()}")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
     matcher.cli.register(subparsers)
     app.cli.register(subparsers)

@@ -218,3 +218,58 @@ def test_train_and_evaluate_parse_without_importing_their_library_modules(capsys
         "corrview train: error: the following arguments are required: --out")
     args = cli.build_parser().parse_args(["evaluate", "--dataset", "FAUST_r", "--fast", "--k", "40"])
     assert cli.matcher_options(args) == {"fast": True, "k": 40}
+
+
+# ----------------------------------------------------------------------------- the match options, declared once
+
+
+def test_every_match_options_field_is_on_the_command_line_or_listed_as_not():
+    import dataclasses
+
+    from matcher import MatchOptions
+    from matcher.cli.options import MATCH_OPTIONS, NOT_ON_COMMAND_LINE, check_against
+
+    check_against(MatchOptions)
+    exposed = [option.field for option in MATCH_OPTIONS]
+    assert sorted(exposed + list(NOT_ON_COMMAND_LINE)) == sorted(field.name for field in dataclasses.fields(MatchOptions))
+
+    def like_match_options(**changed):
+        """A dataclass with MatchOptions' fields and defaults, `changed` ones replaced or added."""
+        defaults = {field.name: field.default for field in dataclasses.fields(MatchOptions)} | changed
+        return dataclasses.make_dataclass("Options", [(name, object, dataclasses.field(default=value))
+                                                      for name, value in defaults.items()])
+
+    check_against(like_match_options())
+    with pytest.raises(RuntimeError, match="neither on the command line nor in NOT_ON_COMMAND_LINE: new_knob"):
+        check_against(like_match_options(new_knob=3))
+    with pytest.raises(RuntimeError, match="--no-fuse turns fuse off, but its default is False"):
+        check_against(like_match_options(fuse=False))
+
+
+ALL_MATCH_FLAGS = ["--fast", "--no-refine", "--features", "descriptors", "--recovery", "c", "--adapt", "2",
+                   "--weights", "w.pt", "--k", "60", "--k-init", "20", "--feature-weight", "1.5", "--no-wks-check",
+                   "--no-fuse", "--hard-maps"]
+ALL_MATCH_OPTIONS = {"fast": True, "refine": False, "features": "descriptors", "recovery": "c", "adapt_steps": 2,
+                     "weights": "w.pt", "k": 60, "k_init": 20, "feature_weight": 1.5, "wks_check": False,
+                     "fuse": False, "soft_maps": False}
+
+
+@pytest.mark.parametrize("command", [["match", "a.off", "b.off", "-o", "m.txt"], ["batch", "pairs.txt", "-o", "out"],
+                                     ["evaluate", "--dataset", "FAUST_r"],
+                                     ["render", "a.off", "b.off", "-o", "f.png"]])
+def test_match_batch_evaluate_and_render_take_every_match_option(command):
+    import main
+
+    parse = main.build_parser().parse_args
+    assert cli.matcher_options(parse(command)) == {}
+    assert cli.matcher_options(parse(command + ALL_MATCH_FLAGS)) == ALL_MATCH_OPTIONS
+    assert set(ALL_MATCH_OPTIONS) == {option.field for option in cli.options.MATCH_OPTIONS}
+
+
+def test_the_library_does_not_import_its_command_line():
+    code = ("import sys, matcher.benchmark.evaluation, matcher.learning.training, matcher.pipeline; "
+            "print(sorted(name for name in sys.modules if name == 'app' or name.startswith(('matcher.cli', 'app.'))))")
+    result = subprocess.run([sys.executable, "-c", code], cwd=REPO, env={**os.environ, "PYTHONPATH": str(REPO)},
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "[]"

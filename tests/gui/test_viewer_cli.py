@@ -94,3 +94,14 @@ def test_arguments():
         parser().parse_args(["render", "a.off", "b.off", "--size", "800", "-o", "f.png"])
     missing = parser().parse_args(["view", "missing_a.off", "missing_b.off"])
     assert missing.func(missing) == 2, "missing files are refused before any window opens"
+
+
+def test_render_takes_the_match_options_but_not_beside_a_map(torus_files, identity_map, tmp_path, capsys):
+    args = parser().parse_args(["render", "a.off", "b.off", "-o", "f.png", "--fast", "--recovery", "c", "--k", "40"])
+    assert cli.matcher_options(args) == {"fast": True, "recovery": "c", "k": 40}
+    args = parser().parse_args(["render", str(torus_files["source"]), str(torus_files["target"]), "--map",
+                                str(identity_map), "--no-wks-check", "--k", "40", "-o", str(tmp_path / "x.png")])
+    assert args.func(args) == 2
+    error = capsys.readouterr().err
+    assert error.count("\n") == 1 and "--k, --no-wks-check: match options apply when the pair is matched" in error
+    assert not (tmp_path / "x.png").exists()
