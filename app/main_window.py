@@ -27,7 +27,7 @@ from app.options_dock import OptionsDock
 from app.picks_panel import PicksPanel
 from app.recent_files import RecentFiles
 from app.state import PairState, Side, ViewMode, compute_target_geodesics, file_kind, find_ground_truth_files
-from app.views import MeshView
+from app.views import CameraLink, MeshView
 from app.worker import MatchWorker
 
 APPLICATION_NAME = "CorrView"
@@ -76,9 +76,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self._build_docks()
         self._build_status_bar()
         self.recent = RecentFiles(self.settings, self.recent_menu, self.open_recent)
-        self.cameras_linked = False
-        self._camera_observers: list[tuple[object, int]] = []
-        self._drawn_camera_pose: tuple | None = None
+        self.camera_link = CameraLink(self.views[Side.SOURCE], self.views[Side.TARGET])
         self._restore_settings()
         self.set_cameras_linked(_as_bool(self.settings.value("view/linked", True)))
         self.state.subscribe(self._on_state_changed)
@@ -588,30 +586,13 @@ class MainWindow(QtWidgets.QMainWindow):
     @guarded
     def set_cameras_linked(self, linked: bool) -> None:
         """Share one camera between the views (moving one moves the other) or give each its own."""
-        source, target = (self.views[side].plotter for side in (Side.SOURCE, Side.TARGET))
-        for style, tag in self._camera_observers:
-            style.RemoveObserver(tag)
-        self._camera_observers = []
-        if linked:
-            target.renderer.camera = source.renderer.camera
-            for this, other in ((source, target), (target, source)):
-                style = this.iren.interactor.GetInteractorStyle()
-                for event in ("InteractionEvent", "EndInteractionEvent"):
-                    tag = style.AddObserver(event, functools.partial(self._follow_camera, other))
-                    self._camera_observers.append((style, tag))
-        else:
-            target.renderer.camera = source.renderer.camera.copy()
-        self.cameras_linked = linked
+        self.camera_link.set_linked(linked)
         self.link_action.setChecked(linked)
         self._render_views()
 
-    def _follow_camera(self, other, _caller, _event) -> None:
-        """Redraw the partner view after an interaction moved the shared camera (a plain click does not)."""
-        camera = other.renderer.camera
-        pose = (camera.position, camera.focal_point, camera.up, camera.parallel_scale)
-        if pose != self._drawn_camera_pose:
-            self._drawn_camera_pose = pose
-            other.interactor.update()
+    @property
+    def cameras_linked(self) -> bool:
+        return self.camera_link.linked
 
     def _render_views(self) -> None:
         """Schedule one redraw of each view (merged by Qt into a single frame per view)."""

@@ -208,3 +208,37 @@ class MeshView(QtWidgets.QFrame):
         hit = np.asarray(picker.GetPickPosition())
         distances = np.linalg.norm(self._geometry.points[corners] - hit, axis=1)
         return int(corners[int(np.argmin(distances))])
+
+
+class CameraLink:
+    """Two views sharing one camera (moving one moves the other) or each with its own copy."""
+
+    def __init__(self, first: MeshView, second: MeshView) -> None:
+        self.first, self.second = first, second
+        self.linked = False
+        self._observers: list[tuple[object, int]] = []
+        self._drawn_pose: tuple | None = None
+
+    def set_linked(self, linked: bool) -> None:
+        first, second = self.first.plotter, self.second.plotter
+        for style, tag in self._observers:
+            style.RemoveObserver(tag)
+        self._observers = []
+        if linked:
+            second.renderer.camera = first.renderer.camera
+            for this, other in ((first, second), (second, first)):
+                style = this.iren.interactor.GetInteractorStyle()
+                for event in ("InteractionEvent", "EndInteractionEvent"):
+                    tag = style.AddObserver(event, lambda _caller, _event, other=other: self._follow(other))
+                    self._observers.append((style, tag))
+        else:
+            second.renderer.camera = first.renderer.camera.copy()
+        self.linked = linked
+
+    def _follow(self, other) -> None:
+        """Redraw the partner view after an interaction moved the shared camera (a plain click does not)."""
+        camera = other.renderer.camera
+        pose = (camera.position, camera.focal_point, camera.up, camera.parallel_scale)
+        if pose != self._drawn_pose:
+            self._drawn_pose = pose
+            other.interactor.update()
