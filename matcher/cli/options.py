@@ -2,13 +2,14 @@
 (and read by the viewer's options dock).
 
 Each :class:`MatchOption` names the :class:`matcher.MatchOptions` field it sets; every other field is listed in
-:data:`NOT_ON_COMMAND_LINE` with the reason, and :func:`check_against` (run by the tests and by
-:func:`matcher_options`) fails when a field of ``MatchOptions`` is in neither, so a new knob cannot be forgotten.
-An option left off the command line is not passed on at all: ``MatchOptions`` (and the pipeline's own rules, such
-as the fast preset's) choose its value.
+:data:`NOT_ON_COMMAND_LINE` with the reason. :func:`check_against` compares both with
+``dataclasses.fields(MatchOptions)`` and fails when a field is in neither, when a name is not a field, or when an
+option does not fit its field's default; the tests run it, so a new knob cannot be forgotten. An option left off the
+command line is not passed on at all: ``MatchOptions`` (and the pipeline's own rules, such as the fast preset's)
+choose its value.
 
 This module imports nothing heavy (``MatchOptions`` comes with the matcher, which imports torch), so that building
-the parser stays fast; the check against ``MatchOptions`` runs when a match is about to run anyway.
+the parser, and reading the options back, stays fast.
 """
 
 from __future__ import annotations
@@ -120,9 +121,6 @@ def add_matcher_options(parser: argparse.ArgumentParser) -> None:
 def matcher_options(args: argparse.Namespace) -> dict:
     """The options of :data:`MATCH_OPTIONS` given on the command line, as ``matcher.match`` keyword arguments
     (options not given are left out)."""
-    from matcher import MatchOptions
-
-    check_against(MatchOptions)
     values = {option.field: getattr(args, option.field) for option in MATCH_OPTIONS}
     return {name: value for name, value in values.items() if value is not None}
 

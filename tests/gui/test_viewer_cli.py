@@ -23,6 +23,7 @@ cli.register(parser.add_subparsers(dest="command", required=True))
 args = parser.parse_args(sys.argv[1:])
 code = args.func(args)
 assert "PySide6" not in sys.modules, "render imported Qt"
+assert "--map" not in sys.argv or "torch" not in sys.modules, "render imported the matcher to draw a given map"
 sys.exit(code)
 """
 
