@@ -104,7 +104,7 @@ def _run_render(args: argparse.Namespace) -> int:
         raise ValueError("--mode disagreement compares the C-only and C+Q maps of a match: leave out --map")
     if args.map and options:
         given = ", ".join(option.flag for option in MATCH_OPTIONS if option.field in options)
-        raise ValueError(f"{given}: match options apply when the pair is matched: leave out --map")
+        raise ValueError(f"{given}: match options apply only when the pair is matched, not with --map")
     state = _load_pair_state(args)
     if not state.has_map:
         from matcher import match

@@ -81,7 +81,6 @@ def integer_at_least(minimum: int):
             raise argparse.ArgumentTypeError(f"must be >= {minimum}, not {value}")
         return value
 
-    parse.__name__ = f"integer >= {minimum}"
     return parse
 
 

@@ -104,5 +104,6 @@ def test_render_takes_the_match_options_but_not_beside_a_map(torus_files, identi
                                 str(identity_map), "--no-wks-check", "--k", "40", "-o", str(tmp_path / "x.png")])
     assert args.func(args) == 2
     error = capsys.readouterr().err
-    assert error.count("\n") == 1 and "--k, --no-wks-check: match options apply when the pair is matched" in error
+    assert error.count("\n") == 1
+    assert "--k, --no-wks-check: match options apply only when the pair is matched, not with --map" in error
     assert not (tmp_path / "x.png").exists()
