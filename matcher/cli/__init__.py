@@ -22,17 +22,17 @@ from matcher.cli.options import add_matcher_options, matcher_options
 
 __all__ = ["register", "build_parser", "main", "add_matcher_options", "matcher_options"]
 
-_OPTIONAL_COMMANDS = {
-    "train": ("matcher.learning.training", "matcher.cli.train"),
-    "evaluate": ("matcher.benchmark.evaluation", "matcher.cli.evaluate"),
-}
-"""Commands offered only where the library module they run is installed: command -> (library module, CLI module)."""
+_OPTIONAL_COMMANDS = (
+    ("matcher.learning.training", "matcher.cli.train"),
+    ("matcher.benchmark.evaluation", "matcher.cli.evaluate"),
+)
+"""Commands offered only where the library module they run is installed: (library module, CLI module)."""
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``match``, ``batch``, ``info`` (and ``train``/``evaluate`` when their modules exist) to ``subparsers``."""
     commands.register(subparsers)
-    for library_module, cli_module in _OPTIONAL_COMMANDS.values():
+    for library_module, cli_module in _OPTIONAL_COMMANDS:
         if importlib.util.find_spec(library_module) is not None:
             importlib.import_module(cli_module).register(subparsers)
 
