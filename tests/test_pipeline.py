@@ -311,7 +311,7 @@ class _FakeMaker:
 
     def record(self, ctx, result, name):
         ctx.trace.candidates.append(trace.CandidateRecord(name, result.spec.features, 0.0, False,
-                                                          result.inconsistency, 1.0, True))
+                                                          result.inconsistency, True))
 
 
 def _result(name, inconsistency, value, n=5):
@@ -387,6 +387,8 @@ def test_a_map_with_negative_orientation_agreement_gets_a_note(meshes, monkeypat
     plain = match(*meshes, **FAST)
     assert not any(note.startswith(FLIP_NOTE) for note in plain.warnings)
     assert plain.trace.decision(trace.ORIENTATION).outcome == "ok"
+    kept = plain.trace.candidate(plain.trace.kept)  # without refinement the kept candidate's maps are returned
+    assert not kept.finished and kept.orientation == plain.orientation  # measured when read
     monkeypatch.setattr(map_quality, "orientation_agreement", lambda *args, **kwargs: -0.6)
     result = match(*meshes, **FAST)
     assert result.orientation == -0.6

@@ -245,10 +245,12 @@ class CandidateMaker:
         return dataclasses.replace(maps, p2p_TS=p2p_TS, p2p_ST=p2p_ST, C=C_ST, inconsistency=pair.score(p2p_ST, p2p_TS))
 
     def _record(self, ctx: RunContext, result: CandidateResult, *, finished: bool = False, name: str | None = None):
-        spec = result.spec
+        spec, p2p_TS = result.spec, result.p2p_TS
+        ops_source, ops_target = self.pair.ops_source, self.pair.ops_target
         ctx.trace.candidates.append(CandidateRecord(
             name or spec.name, spec.features, result.options.feature_weight, spec.soft_maps and result.options.refine,
-            result.inconsistency, self.pair.orientation(result.p2p_TS), finished,
+            result.inconsistency, finished,
+            measure=lambda: map_quality.orientation_agreement(p2p_TS, ops_source, ops_target),
         ))
 
     def record(self, ctx: RunContext, result: CandidateResult, name: str) -> None:

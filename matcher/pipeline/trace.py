@@ -7,7 +7,9 @@ fallback, the final orientation check), ``trace.kept`` the name of the candidate
 """
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
+from typing import Callable
 
 FAST_FALLBACK_NOTE = "fast preset: matched again with the default settings"
 WKS_KEPT_NOTE = "kept the WKS-descriptor map"  # how the note starts when the WKS check replaces the learned map
@@ -26,18 +28,23 @@ ORIENTATION = "orientation"  # the returned maps' orientation agreement checked
 @dataclass(frozen=True)
 class CandidateRecord:
     """One candidate map pair as made: its name, features ('learned' or 'descriptors'), feature weight in ZoomOut's
-    queries, whether ZoomOut fitted C to soft maps, its round-trip inconsistency and the orientation agreement of
-    its target -> source map (:mod:`matcher.spectral.map_quality`), and whether these were measured after ZoomOut's
-    all-vertex iterations (``finished``) or before them (candidates are compared before; without refinement there
-    are none)."""
+    queries, whether ZoomOut fitted C to soft maps, its round-trip inconsistency (:mod:`matcher.spectral.map_quality`),
+    and whether that was measured after ZoomOut's all-vertex iterations (``finished``) or before them (candidates
+    are compared before; without refinement there are none). ``orientation``: the orientation agreement of its
+    target -> source map, measured by ``measure`` when first read (it costs ~0.1 s on a 5k mesh, more than the
+    selection needs; NaN without ``measure``)."""
 
     name: str
     features: str
     feature_weight: float
     soft_maps: bool
     inconsistency: float
-    orientation: float
     finished: bool = False
+    measure: Callable[[], float] | None = field(default=None, repr=False, compare=False)
+
+    @functools.cached_property
+    def orientation(self) -> float:
+        return float("nan") if self.measure is None else float(self.measure())
 
 
 @dataclass(frozen=True)
