@@ -339,3 +339,18 @@ def test_landmarks_to_internal_on_a_repaired_mesh(creature):
     internal = landmarks_to_internal(pairs, mesh_a, mesh_b)
     assert internal.tolist() == [[mesh_a.to_internal[0], mesh_b.to_internal[1]],
                                  [mesh_a.to_internal[5], mesh_b.to_internal[7]]]
+
+
+def test_geodesic_coordinates(creature):
+    mesh_a, mesh_b = creature["meshes"]
+    landmarks = side_landmark(creature, mirrored=False)
+    coordinates = lm.geodesic_coordinates(mesh_a.vertices, mesh_a.faces, landmarks[:, 0])
+    assert coordinates.shape == (mesh_a.n_vertices, 1) and coordinates[landmarks[0, 0], 0] < 1e-6
+    # the posed copy keeps them (nearly an isometry): the coordinate of each vertex of A and of its match on B agree
+    on_b = lm.geodesic_coordinates(mesh_b.vertices, mesh_b.faces, landmarks[:, 1])[creature["gt"], 0]
+    assert np.mean(np.abs(on_b - coordinates[:, 0])) < 0.1 * coordinates.mean()
+    features = np.ones((mesh_a.n_vertices, 3)), np.ones((mesh_b.n_vertices, 3))
+    joined_a, joined_b = lm.with_landmark_coordinates(*features, mesh_a.vertices, mesh_a.faces, mesh_b.vertices,
+                                                      mesh_b.faces, landmarks, weight=2.0)
+    assert joined_a.shape == (mesh_a.n_vertices, 4) and joined_b.shape == (mesh_b.n_vertices, 4)
+    assert np.allclose(np.linalg.norm(joined_a[:, :3], axis=1), 1.0)
