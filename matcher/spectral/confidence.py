@@ -1,0 +1,114 @@
+"""How far a finished map can be trusted: unsupervised criteria of a pair of point maps and a calibrated verdict.
+
+The matcher cannot see the ground truth, but a wrong map leaves traces:
+- **round-trip inconsistency** (:class:`matcher.spectral.map_quality.RoundTripScore`): a map sent to the wrong
+  limb, or a body half flipped, does not compose back to the identity;
+- **orientation agreement** (:func:`matcher.spectral.map_quality.orientation_agreement`): about +1 for a map that
+  keeps orientation, about -1 for a mirror image, near 0 for a map that is flipped or broken in places;
+- **coverage** (:func:`coverage`): a correct dense map reaches (nearly) all of the other surface; a map onto a
+  shape with a part missing, or one that piles a region onto a few vertices, leaves a large part of one of the
+  two surfaces unreached in one direction.
+
+:func:`assess` turns them into a :class:`MapConfidence`: ``reliable`` is False when any criterion is past its
+limit (:data:`LIMITS`), which were chosen on calibration maps of the training shapes so that "unreliable" means
+the mean error is likely above 10 (x100 of sqrt(area)): see docs/benchmarks.md#confidence.
+
+Local confidence for the viewer: :func:`round_trip_distances`, per vertex, how far the round trip lands.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+__all__ = ["ConfidenceLimits", "LIMITS", "MapConfidence", "assess", "coverage", "round_trip_distances",
+           "vertex_areas"]
+
+
+def vertex_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Lumped vertex areas (n,): a third of the area of every face around each vertex."""
+    corners = vertices[faces]  # (m, 3, 3)
+    face_areas = 0.5 * np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1)
+    return np.bincount(faces.ravel(), weights=np.repeat(face_areas / 3.0, 3), minlength=len(vertices))
+
+
+def _adjacency(faces: np.ndarray, n: int) -> sp.csr_matrix:
+    edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    graph = sp.coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n, n))
+    return (graph + graph.T).tocsr()
+
+
+def coverage(p2p_AB: np.ndarray, faces_B: np.ndarray, areas_B: np.ndarray, *, rings: int = 1) -> float:
+    """The fraction of B's area that a map A -> B reaches: ``p2p_AB`` (n_A,) gives a vertex of B for each vertex of
+    A; a vertex of B counts as reached when an image vertex lies within ``rings`` edge rings of it (a correct map
+    between meshes of similar density does not hit every vertex exactly). ``faces_B`` (m, 3), ``areas_B`` (n_B,)."""
+    n_B = len(areas_B)
+    reached = np.zeros(n_B, dtype=bool)
+    reached[np.asarray(p2p_AB)] = True
+    adjacency = _adjacency(faces_B, n_B)
+    for _ in range(rings):
+        reached = reached | (adjacency @ reached.astype(np.float64) > 0)
+    return float(areas_B[reached].sum() / areas_B.sum())
+
+
+def round_trip_distances(vertices_A: np.ndarray, faces_A: np.ndarray, p2p_AB: np.ndarray,
+                         p2p_BA: np.ndarray) -> np.ndarray:
+    """Per vertex of A (n_A,): the distance in space from the vertex to where the round trip A -> B -> A
+    (``p2p_BA[p2p_AB]``) brings it, divided by sqrt(area of A). 0 where the maps are mutually inverse; large where
+    they disagree (a region sent to the wrong place in one direction). The viewer's local-confidence colouring."""
+    scale = np.sqrt(vertex_areas(vertices_A, faces_A).sum())
+    returned = np.asarray(p2p_BA)[np.asarray(p2p_AB)]
+    return np.linalg.norm(vertices_A - vertices_A[returned], axis=1) / scale
+
+
+@dataclass(frozen=True)
+class ConfidenceLimits:
+    """Where a criterion makes a map unreliable: round-trip inconsistency above ``inconsistency``, orientation
+    agreement below ``orientation``, or coverage (the smaller of the two directions) below ``coverage``."""
+
+    inconsistency: float = 0.1
+    orientation: float = 0.5
+    coverage: float = 0.8
+
+
+LIMITS = ConfidenceLimits()
+
+
+@dataclass(frozen=True)
+class MapConfidence:
+    """The verdict on a map pair and the criteria behind it.
+
+    reliable: no criterion past its limit. reasons: one short phrase per criterion past its limit (empty when
+    reliable). inconsistency: round-trip inconsistency (0 for a bijection). orientation: orientation agreement
+    (+1 keeps orientation, -1 mirror image). coverage: the smaller of the fractions of the target's area reached by
+    the source -> target map and of the source's area reached by the target -> source map."""
+
+    reliable: bool
+    reasons: tuple[str, ...]
+    inconsistency: float
+    orientation: float
+    coverage: float
+
+    def summary(self) -> str:
+        """One line: 'reliable (...)' or 'probably wrong in places: <reasons>'."""
+        criteria = (f"round-trip inconsistency {self.inconsistency:.3f}, orientation {self.orientation:+.2f}, "
+                    f"coverage {self.coverage:.0%}")
+        if self.reliable:
+            return f"reliable ({criteria})"
+        return f"probably wrong in places: {'; '.join(self.reasons)} ({criteria})"
+
+
+def assess(inconsistency: float, orientation: float, coverage_fraction: float,
+           limits: ConfidenceLimits = LIMITS) -> MapConfidence:
+    """The :class:`MapConfidence` of a map pair from its three criteria (see the module docstring)."""
+    reasons = []
+    if not inconsistency <= limits.inconsistency:
+        reasons.append("the two directions disagree (round trips land far from their start)")
+    if not orientation >= limits.orientation:
+        reasons.append("it may be mirror-flipped (left and right swapped) in places")
+    if not coverage_fraction >= limits.coverage:
+        reasons.append("part of one surface is not reached (a part missing, or regions piled up)")
+    return MapConfidence(not reasons, tuple(reasons), float(inconsistency), float(orientation),
+                         float(coverage_fraction))
