@@ -298,6 +298,12 @@ def test_agreement_tells_a_kept_landmark_from_a_broken_one(creature):
     inverse = nearest(mesh_b.vertices, mesh_b.vertices[gt])  # p2p_TS: the A vertex whose match is nearest
     assert check(gt, inverse) < lm.KEEPS_LANDMARKS_BELOW
     assert check.keeps(gt, inverse) and not check.keeps(creature["mirror"], inverse)
+    # pinning the landmark hides nothing: the one-ring of a pinned broken map still lands on the wrong side
+    pinned_broken = lm.pin_source_to_target(creature["mirror"], landmarks)
+    assert lm.landmark_agreement(pinned_broken, landmarks, mesh_b.vertices, mesh_b.faces) == 0.0
+    assert lm.landmark_agreement(pinned_broken, landmarks, mesh_b.vertices, mesh_b.faces,
+                                 faces_source=mesh_a.faces) > lm.KEEPS_LANDMARKS_BELOW
+    assert not check.keeps(pinned_broken, lm.pin(inverse, landmarks))
     # the consistent-looking but broken candidate loses against the worse-scored one that keeps the landmarks
     assert check.preferred([(creature["mirror"], inverse, 0.01), (gt, inverse, 0.5)]) == 1
     assert lm.LandmarkCheck(np.zeros((0, 2), np.int64), mesh_a.vertices, mesh_a.faces, mesh_b.vertices,

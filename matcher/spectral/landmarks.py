@@ -341,42 +341,70 @@ def _area_scale(vertices: np.ndarray, faces: np.ndarray) -> float:
     return float(np.sqrt(surface_area(vertices, faces)))
 
 
+def _one_rings(faces: np.ndarray, vertex_ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each vertex of ``vertex_ids`` (L,) with its one-ring neighbours in the triangles ``faces`` (m, 3):
+    (members (M,), owner (M,)), owner[r] the position in ``vertex_ids`` whose ring holds members[r]."""
+    members, owner = [], []
+    for position, vertex in enumerate(vertex_ids):
+        ring = np.unique(np.concatenate([[vertex], faces[np.any(faces == vertex, axis=1)].ravel()]))
+        members.append(ring)
+        owner.append(np.full(len(ring), position))
+    return np.concatenate(members).astype(np.int64), np.concatenate(owner).astype(np.int64)
+
+
+def _ring_means(values: np.ndarray, owner: np.ndarray, count: int) -> np.ndarray:
+    return np.bincount(owner, weights=values, minlength=count) / np.maximum(np.bincount(owner, minlength=count), 1)
+
+
 def landmark_distances(p2p_ST: np.ndarray, landmarks, vertices_target: np.ndarray, faces_target: np.ndarray, *,
-                       geodesic: bool = True) -> np.ndarray:
+                       faces_source: np.ndarray | None = None, geodesic: bool = True) -> np.ndarray:
     """For each landmark (i_S, j_T), how far the source -> target map ``p2p_ST`` (n_S,) lands from the partner:
     the distance on the target (vertices (n_T, 3), faces (m, 3)) between ``p2p_ST[i_S]`` and ``j_T``, divided by
-    the square root of the target's area (the benchmark's normalisation): (L,) float64. ``geodesic``: heat-method
-    geodesic distances (one solve per landmark), else Euclidean (a tail laid on a leg can be near in space)."""
+    the square root of the target's area (the benchmark's normalisation): (L,) float64. With ``faces_source`` the
+    mean over i_S and its one-ring neighbours on the source instead, so that a map whose landmark vertices were
+    pinned (:func:`pin`) still shows whether it keeps them (a pinned vertex alone always agrees). ``geodesic``:
+    heat-method geodesic distances (one solve per landmark), else Euclidean (a tail laid on a leg can be near in
+    space)."""
     landmarks = _checked_landmarks(landmarks, len(p2p_ST), len(vertices_target))
     if len(landmarks) == 0:
         return np.zeros(0)
-    reached = np.asarray(p2p_ST, dtype=np.int64)[landmarks[:, 0]]
+    p2p_ST = np.asarray(p2p_ST, dtype=np.int64)
+    if faces_source is not None:
+        members, owner = _one_rings(np.asarray(faces_source), landmarks[:, 0])
+    else:
+        members, owner = landmarks[:, 0], np.arange(len(landmarks))
+    reached = p2p_ST[members]
     if geodesic:
         rows = geodesic_distances(vertices_target, faces_target, landmarks[:, 1])  # (L, n_T)
-        distances = rows[np.arange(len(landmarks)), reached]
+        distances = rows[owner, reached]
     else:
-        distances = np.linalg.norm(vertices_target[reached] - vertices_target[landmarks[:, 1]], axis=1)
-    return distances / _area_scale(vertices_target, faces_target)
+        distances = np.linalg.norm(vertices_target[reached] - vertices_target[landmarks[owner, 1]], axis=1)
+    return _ring_means(distances, owner, len(landmarks)) / _area_scale(vertices_target, faces_target)
 
 
 def landmark_agreement(p2p_ST: np.ndarray, landmarks, vertices_target: np.ndarray, faces_target: np.ndarray, *,
-                       geodesic: bool = True) -> float:
+                       faces_source: np.ndarray | None = None, geodesic: bool = True) -> float:
     """How well a candidate source -> target map ``p2p_ST`` (n_S,) keeps the landmarks: the mean of
     :func:`landmark_distances` (0: every landmark on its partner; a map that keeps them stays below
-    KEEPS_LANDMARKS_BELOW, a mirror-flipped one lands about a body width away). No landmarks: 0. For the other
-    direction pass ``p2p_TS``, ``landmarks[:, ::-1]`` and the source mesh."""
-    distances = landmark_distances(p2p_ST, landmarks, vertices_target, faces_target, geodesic=geodesic)
+    KEEPS_LANDMARKS_BELOW, a mirror-flipped one lands about a body width away). Pass ``faces_source`` for maps whose
+    landmarks are pinned. No landmarks: 0. For the other direction pass ``p2p_TS``, ``landmarks[:, ::-1]`` and the
+    meshes the other way round."""
+    distances = landmark_distances(p2p_ST, landmarks, vertices_target, faces_target, faces_source=faces_source,
+                                   geodesic=geodesic)
     return float(distances.mean()) if len(distances) else 0.0
 
 
 class LandmarkCheck:
     """Scores candidate map pairs of one mesh pair by their landmarks, the geodesic distances from the landmarks
-    computed once: ``check(p2p_ST, p2p_TS)`` is the mean of :func:`landmark_agreement` in both directions (the
-    source -> target map at the source landmarks, measured on the target, and the target -> source map at the
-    target landmarks, measured on the source). :meth:`keeps` says whether that is below KEEPS_LANDMARKS_BELOW, for
-    candidate selection: a candidate that breaks the landmarks loses against one that keeps them.
+    computed once: ``check(p2p_ST, p2p_TS)`` is the mean of :func:`landmark_agreement` (with the one-rings, so
+    pinned maps are judged too) in both directions (the source -> target map at the source landmarks' rings,
+    measured on the target, and the target -> source map at the target landmarks' rings, measured on the source).
+    :meth:`keeps` says whether that is below ``tolerance`` (KEEPS_LANDMARKS_BELOW), and :meth:`preferred` chooses
+    between candidates: a candidate that breaks the landmarks loses against one that keeps them.
 
-    vertices_* (n, 3), faces_* (m, 3) of both meshes (internal numbering), ``landmarks`` (L, 2)."""
+    vertices_* (n, 3), faces_* (m, 3) of both meshes (internal numbering), ``landmarks`` (L, 2). On the sample pair
+    with one landmark on the mirrored partner, the learned map (which ignores it) scored 0.34 and the WKS map (which
+    follows it) 0.017."""
 
     def __init__(self, landmarks, vertices_source: np.ndarray, faces_source: np.ndarray, vertices_target: np.ndarray,
                  faces_target: np.ndarray, *, tolerance: float = KEEPS_LANDMARKS_BELOW):
@@ -387,13 +415,17 @@ class LandmarkCheck:
                 vertices_target, faces_target)
             self._on_source = geodesic_distances(vertices_source, faces_source, self.landmarks[:, 0]) / _area_scale(
                 vertices_source, faces_source)
+            self._rings_source = _one_rings(np.asarray(faces_source), self.landmarks[:, 0])
+            self._rings_target = _one_rings(np.asarray(faces_target), self.landmarks[:, 1])
 
     def __call__(self, p2p_ST: np.ndarray, p2p_TS: np.ndarray) -> float:
         if len(self.landmarks) == 0:
             return 0.0
-        rows = np.arange(len(self.landmarks))
-        forward = self._on_target[rows, np.asarray(p2p_ST)[self.landmarks[:, 0]]]
-        backward = self._on_source[rows, np.asarray(p2p_TS)[self.landmarks[:, 1]]]
+        count = len(self.landmarks)
+        members, owner = self._rings_source
+        forward = _ring_means(self._on_target[owner, np.asarray(p2p_ST)[members]], owner, count)
+        members, owner = self._rings_target
+        backward = _ring_means(self._on_source[owner, np.asarray(p2p_TS)[members]], owner, count)
         return float(0.5 * (forward.mean() + backward.mean()))
 
     def keeps(self, p2p_ST: np.ndarray, p2p_TS: np.ndarray) -> bool:
