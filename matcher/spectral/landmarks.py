@@ -46,6 +46,7 @@ __all__ = [
     "LandmarkCheck",
     "farthest_point_landmarks",
     "DEFAULT_WEIGHT",
+    "DEFAULT_ROW_WEIGHT",
     "KEEPS_LANDMARKS_BELOW",
 ]
 
@@ -58,6 +59,11 @@ DEFAULT_WEIGHT = 1.0
 KEEPS_LANDMARKS_BELOW = 0.05
 # heat times of the fit rows (0 = the landmark's own eigenfunction row), in units of 1 / lambda_k of the fit
 FIT_ROW_TIMES = (0.0, 1.0, 4.0)
+# relative weight of the fit rows in ZoomOut (fit_with_landmark_rows, fmap_from_pointmap_with_landmarks): on 4
+# SMAL_r training pairs (learned features, the soft-map candidate with feature weight 2, landmark columns of weight
+# 1 in C and Q, all fits and all-vertex iterations with the rows, maps pinned) the mean error with 5 farthest-point
+# ground-truth landmarks was 4.01 without rows, 3.88 with 0.02, 3.91 with 0.1, 3.96 with 0.5 (no landmarks: 4.10)
+DEFAULT_ROW_WEIGHT = 0.02
 
 
 def _checked_landmarks(landmarks, n_source: int | None = None, n_target: int | None = None) -> np.ndarray:
