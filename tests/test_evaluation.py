@@ -16,7 +16,8 @@ from matcher.benchmark.evaluation import DATASETS, evaluate, get_dataset, pair_e
 from matcher.cli import evaluate as evaluate_cli
 from matcher.geometry import geodesics
 from matcher.geometry.geodesics import SourceDistances, geodesic_distances, ground_truth_distances, surface_area
-from matcher.pipeline import FLIP_NOTE
+from matcher.pipeline import FLIP_NOTE, WKS_KEPT_NOTE, Decision, Trace
+from matcher.pipeline.trace import FAST_FALLBACK, FUSION, ORIENTATION, WKS_CHECK
 from tests.meshfiles import write_off
 
 DATA_ROOT = Path(os.environ.get("CORRVIEW_DATA", Path(__file__).resolve().parents[1].parent / "shared" / "data"))
@@ -239,13 +240,17 @@ def fake_match(mirror):
         flip = Path(source.path).stem == "ball1"
         n = len(source.input_vertices)
         source_to_target = mirror.copy() if flip else np.arange(n)
-        notes = ["fake matcher"] if flip else ["fake matcher", "kept the WKS-descriptor map: its round-trip ..."]
-        if flip:
-            notes.append(f"{FLIP_NOTE}, left and right swapped: its orientation ...")
+        trace = Trace()
+        if flip:  # a fast map that fell back, then a possible flip
+            trace.decisions.append(Decision(FAST_FALLBACK, "fell back", "...", "fast preset: matched again ..."))
+            trace.decisions.append(Decision(ORIENTATION, "flipped?", "...", f"{FLIP_NOTE}, left and right swapped: ..."))
+        else:  # the WKS map kept and fused
+            trace.decisions.append(Decision(WKS_CHECK, "WKS w=2", "...", f"{WKS_KEPT_NOTE}: its round-trip ..."))
+            trace.decisions.append(Decision(FUSION, "kept", "..."))
+        notes = ["fake matcher", *trace.notes]
         return SimpleNamespace(
             source_to_target=source_to_target, feature_source="learned" if flip else "descriptors", warnings=notes,
-            inconsistency=0.25 if flip else 0.0, orientation=-0.9 if flip else 1.0,
-            options=SimpleNamespace(fuse=not flip),
+            inconsistency=0.25 if flip else 0.0, orientation=-0.9 if flip else 1.0, trace=trace,
         )
 
     return matcher
@@ -269,12 +274,13 @@ def test_evaluate_scores_pairs_and_writes_outputs(tiny_tosca, tmp_path, monkeypa
     rows = list(csv.DictReader((out / "per_pair.csv").open()))
     assert [row["flipped"] for row in rows] == ["0", "1"]
     assert set(rows[0]) == {"source", "target", "error_x100", "sym_error_x100", "flipped", "seconds", "features",
-                            "inconsistency", "orientation", "fused", "floor_x100"}
+                            "inconsistency", "orientation", "fused", "floor_x100", "fell_back"}
     assert [row["floor_x100"] for row in rows] == ["0.0000", "0.0000"]   # one template point per vertex
     assert [(row["features"], row["inconsistency"], row["orientation"], row["fused"]) for row in rows] == [
         ("descriptors", "0.0000", "1.0000", "1"), ("learned", "0.2500", "-0.9000", "0")]
+    assert [row["fell_back"] for row in rows] == ["0", "1"]
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["pairs"] == 2 and summary["flipped_pairs"] == 1
+    assert summary["pairs"] == 2 and summary["flipped_pairs"] == 1 and summary["fell_back_pairs"] == 1
     assert summary["mean_error_x100"] == pytest.approx(100 * result.mean_error)
     assert summary["vertex_map_floor_x100"] == 0.0
     assert summary["match_options"] == {"features": "descriptors"}
@@ -298,7 +304,7 @@ def test_errors_are_normalised_by_the_target_area(tiny_tosca, monkeypatch):
 
     def shifted_match(source, target, **options):
         return SimpleNamespace(source_to_target=neighbour, feature_source="descriptors", warnings=[], inconsistency=0.0,
-                               orientation=1.0, options=SimpleNamespace(fuse=False))
+                               orientation=1.0, trace=Trace())
 
     monkeypatch.setattr(evaluation, "match", shifted_match)
     result = evaluate("TOSCA_r", data_root, pairs=1, progress=False)

@@ -28,7 +28,8 @@ from matcher.benchmark.datasets import DATASETS, Dataset, get_dataset  # noqa: F
 from matcher.geometry.geodesics import GEODESIC_METHOD, SourceDistances, ground_truth_distances, surface_area
 from matcher.geometry.mesh import Mesh, load_mesh
 from matcher.io.correspondence_io import read_vts
-from matcher.pipeline import FLIP_NOTE, WKS_KEPT_NOTE, match
+from matcher.pipeline import match
+from matcher.pipeline.trace import FAST_FALLBACK, ORIENTATION, WKS_CHECK
 
 PCK_THRESHOLDS = np.linspace(0.0, 0.25, 101)
 """Error thresholds (fractions of sqrt(area of B)) of the PCK curve."""
@@ -110,6 +111,7 @@ class PairResult:
     orientation: float = float("nan")
     fused: bool = False
     floor: float = float("nan")   # vertex_map_floor of the pair: the lowest error a vertex map can have
+    fell_back: bool = False   # the fast preset's map was made again with the default settings
 
 
 @dataclass
@@ -180,6 +182,7 @@ class EvaluationResult:
             "median_error_x100": 100 * self.median_error,
             "vertex_map_floor_x100": 100 * self.mean_floor,
             "flipped_pairs": self.flipped_pairs,
+            "fell_back_pairs": sum(pair.fell_back for pair in self.pairs),
             "seconds_per_pair": self.seconds_per_pair,
             "geodesics": self.geodesic_method,
             "normalisation": "geodesic distance / sqrt(total surface area of the target mesh)",
@@ -199,7 +202,7 @@ class EvaluationResult:
             writer = csv.writer(stream)
             writer.writerow(
                 ["source", "target", "error_x100", "sym_error_x100", "flipped", "seconds", "features", "inconsistency",
-                 "orientation", "fused", "floor_x100"]
+                 "orientation", "fused", "floor_x100", "fell_back"]
             )
             for pair in self.pairs:
                 writer.writerow(
@@ -215,6 +218,7 @@ class EvaluationResult:
                         f"{pair.orientation:.4f}",
                         int(pair.fused),
                         f"{100 * pair.floor:.4f}",
+                        int(pair.fell_back),
                     ]
                 )
         (out_dir / "summary.json").write_text(json.dumps(self.summary_dict(), indent=2) + "\n")
@@ -299,9 +303,11 @@ def evaluate(
         correspondence = match(source.mesh, target.mesh, **match_options)
         seconds = time.perf_counter() - started
         _append_new(features_used, [correspondence.feature_source])
-        # which map the WKS check kept and the orientation agreement are in the per-pair results; other notes are
-        # listed once each
-        _append_new(match_warnings, [note for note in correspondence.warnings if not note.startswith((WKS_KEPT_NOTE, FLIP_NOTE))])
+        # which map the WKS check kept, the fast preset's fallback and the orientation agreement are in the per-pair
+        # results (the trace's decisions); other notes are listed once each
+        trace = correspondence.trace
+        per_pair = {decision.note for decision in trace.decisions if decision.step in (WKS_CHECK, FAST_FALLBACK, ORIENTATION)}
+        _append_new(match_warnings, [note for note in correspondence.warnings if note not in per_pair])
         error, per_point = pair_error(
             correspondence.source_to_target, source.vts, target.vts, target.geodesics, target.area
         )
@@ -316,8 +322,8 @@ def evaluate(
         results.append(
             PairResult(source_name, target_name, error, symmetric_error, flipped, seconds,
                        correspondence.feature_source, correspondence.inconsistency, correspondence.orientation,
-                       correspondence.options.fuse,
-                       vertex_map_floor(source.vts, target.vts, target.geodesics, target.area))
+                       trace.fused, vertex_map_floor(source.vts, target.vts, target.geodesics, target.area),
+                       trace.fell_back)
         )
         if progress:
             symmetric = ""
