@@ -18,6 +18,21 @@ landmark is off the symmetry plane. Both meshes use the same scales (:class:`Ker
 each column has unit M-weighted norm like the WKS columns, and :func:`with_landmark_columns` scales the block to the
 mean column norm of the features they join (times a weight), so C and Q (from the gradients of all the columns)
 see them as ordinary descriptors.
+
+Measured (2026-12-22; sample pair creature_a -> creature_b, one landmark on the vertex farthest to the side, errors
+x100 against the direct / mirrored ground truth; 4 SMAL_r training pairs with farthest-point ground-truth landmarks):
+- WKS descriptors with C alone and no orientation terms (blind to left and right) end flipped after ZoomOut (22.1 /
+  2.0); one landmark with its true partner gives 1.01 / 22.9, with its mirrored partner 22.9 / 1.2: one landmark
+  decides the orientation. With the pipeline's WKS settings (orientation terms, Q) the mirrored landmark still
+  wins (22.1 / 2.0).
+- Learned features with Q resist a single landmark: its mirrored partner leaves the map unflipped at column weight 3
+  (0.86), and weights of 30-100 break the map before they flip it (2.98, 18.6). A flip of a learned map is
+  therefore undone by choosing between candidates (:class:`LandmarkCheck`: the WKS candidate with the landmark
+  columns follows the landmark), not by the columns alone.
+- SMAL_r (learned, ZoomOut candidate with feature weight 2 and soft maps): mean error 4.10 without landmarks; 5
+  landmarks as C/Q columns (weight 1) and pinned 4.01, with ZoomOut fit rows (DEFAULT_ROW_WEIGHT) 3.88. Most of the
+  error of these pairs is spread over the shape (median point error close to the mean), which a few landmarks do
+  not move.
 """
 from __future__ import annotations
 
