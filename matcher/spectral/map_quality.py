@@ -11,8 +11,7 @@ number does not depend on the mesh's size or resolution.
 A map can be consistent and still wrong (both directions agreeing on the same mistake), so the score is meant for
 choosing between candidate maps of one pair, as ``matcher.pipeline`` does (the learned and the WKS map, learned maps
 with and without features in ZoomOut, a WKS map and its orientation retry), and, vertex by vertex, for fusing the
-candidates (fuse_by_round_trip). Between the learned and the WKS map (session 4),
-on 24 FAUST_r and 24 SMAL_r training pairs the learned maps scored 0.02-0.05 and 0.04-0.23, the WKS maps
+candidates (fuse_by_round_trip). Between the learned and the WKS map, on 24 FAUST_r and 24 SMAL_r training pairs the learned maps scored 0.02-0.05 and 0.04-0.23, the WKS maps
 0.03-0.90 and 0.10-1.77, and on every pair the map with the lower score had the lower error.
 """
 from __future__ import annotations
