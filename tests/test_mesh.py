@@ -97,6 +97,17 @@ def moebius(n_around: int = 60, n_across: int = 3) -> tuple[np.ndarray, np.ndarr
     return vertices, np.array(faces)
 
 
+def cross_cap(n_around: int = 60, n_across: int = 4) -> tuple[np.ndarray, np.ndarray]:
+    """Closed non-orientable surface (a projective plane): the Möbius strip's one boundary loop closed by a fan of
+    triangles around an extra vertex at the origin, wound so that the file is consistent except across the strip's
+    own seam (as a scan with a twisted fold is): (n_around * n_across + 1, 3) vertices."""
+    vertices, faces = moebius(n_around, n_across)
+    half_edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    _, edge, count = np.unique(np.sort(half_edges, axis=1), axis=0, return_inverse=True, return_counts=True)
+    boundary = half_edges[count[edge.ravel()] == 1]
+    cap = np.stack([np.full(len(boundary), len(vertices)), boundary[:, 1], boundary[:, 0]], axis=1)
+    return np.concatenate([vertices, [[0.0, 0.0, 0.0]]]), np.concatenate([faces, cap])
+
 def write_obj(path: Path, vertices, faces) -> Path:
     lines = ["# written by test_mesh"]
     lines += ["v " + " ".join(f"{x:.17g}" for x in vertex) for vertex in vertices]
@@ -151,15 +162,18 @@ def nearest(points: np.ndarray, candidates: np.ndarray) -> np.ndarray:
 
 
 def assert_consistent_mapping(mesh) -> None:
-    """input_ids / to_internal agree with each other and with the vertex arrays."""
+    """input_ids / to_internal agree with each other and with the vertex arrays (seam copies, which only a cut
+    non-orientable surface has, come last and stand for kept user vertices)."""
     assert mesh.input_ids.dtype == np.int64 and mesh.to_internal.dtype == np.int64
     assert mesh.faces.dtype == np.int64 and mesh.input_faces.dtype == np.int64
-    assert np.all(np.diff(mesh.input_ids) > 0)
-    np.testing.assert_array_equal(mesh.to_internal[mesh.input_ids], np.arange(mesh.n_vertices))
+    n_kept = len(np.unique(mesh.input_ids))
+    kept_ids, copies = mesh.input_ids[:n_kept], mesh.input_ids[n_kept:]
+    assert np.all(np.diff(kept_ids) > 0) and np.all(np.isin(copies, kept_ids))
+    np.testing.assert_array_equal(mesh.to_internal[kept_ids], np.arange(n_kept))
     np.testing.assert_allclose(mesh.vertices, (mesh.input_vertices[mesh.input_ids] - mesh.center) * mesh.scale)
     dropped = np.setdiff1d(np.arange(mesh.n_input_vertices), mesh.input_ids)
     if len(dropped):
-        kept_positions = mesh.input_vertices[mesh.input_ids]
+        kept_positions = mesh.input_vertices[kept_ids]
         expected = nearest(mesh.input_vertices[dropped], kept_positions)
         np.testing.assert_array_equal(mesh.to_internal[dropped], expected)
 
@@ -406,11 +420,6 @@ def test_refuses_two_large_components(tmp_path, sphere):
     assert "hold 50.0% of the area" in message
 
 
-def test_refuses_non_orientable_surface(tmp_path):
-    message = refusal(write_off(tmp_path / "moebius.off", *moebius()))
-    assert "non-orientable surface" in message
-
-
 def test_refuses_all_degenerate_faces(tmp_path):
     vertices = np.stack([np.arange(120.0), np.zeros(120), np.zeros(120)], axis=1)  # all on a line
     faces = np.stack([np.arange(118), np.arange(1, 119), np.arange(2, 120)], axis=1)
@@ -588,6 +597,83 @@ def test_open_surface_keeps_majority_winding(tmp_path, upward):
     np.testing.assert_array_equal(mesh.faces, faces)
 
 
+def assert_orientable_cut(mesh) -> None:
+    """The internal mesh of a cut non-orientable surface: consistently wound, each copy at its user vertex."""
+    assert trimesh.Trimesh(mesh.vertices, mesh.faces, process=False).is_winding_consistent
+    assert mesh_from_arrays(mesh.vertices, mesh.faces).warnings == []  # nothing left to repair
+    n_copies = mesh.n_vertices - len(np.unique(mesh.input_ids))
+    assert n_copies > 0
+    copies = np.arange(mesh.n_vertices - n_copies, mesh.n_vertices)
+    np.testing.assert_array_equal(mesh.vertices[copies], mesh.vertices[mesh.to_internal[mesh.input_ids[copies]]])
+    # Every file triangle survives, as a triangle of the same user vertices.
+    np.testing.assert_array_equal(np.sort(mesh.input_ids[mesh.faces], axis=1), np.sort(mesh.input_faces, axis=1))
+    assert_consistent_mapping(mesh)
+
+
+def test_cuts_non_orientable_strip_open(tmp_path, private_cache):
+    vertices, faces = moebius()
+    path = write_off(tmp_path / "moebius.off", vertices, faces)
+    mesh = load_mesh(path)
+    assert mesh.warnings == [
+        "non-orientable surface (like a Moebius strip): cut open along a seam of 2 edges where no consistent "
+        "winding exists, its 3 vertices duplicated internally (results use the file's vertices)"
+    ]
+    assert (mesh.n_input_vertices, mesh.n_vertices, len(mesh.faces)) == (180, 183, 240)
+    np.testing.assert_array_equal(mesh.input_ids[:180], np.arange(180))
+    assert_orientable_cut(mesh)
+    # Cut open, the strip is a disk: one boundary loop, Euler characteristic 1.
+    cut = trimesh.Trimesh(mesh.vertices, mesh.faces, process=False)
+    assert cut.euler_number == 1
+    report = inspect_mesh(path)
+    assert report.ok and report.repairs == mesh.warnings and report.n_boundary_loops == 1
+    assert "non-orientable surface" in report.format() and "loads with repairs" in report.format()
+    _assert_same_mesh(mesh, load_mesh(path))  # the cached copy keeps the seam copies
+
+
+def test_cuts_closed_non_orientable_surface_along_a_short_seam(tmp_path):
+    vertices, faces = cross_cap()
+    mesh = load_mesh(write_off(tmp_path / "cross_cap.off", *shuffled(vertices, faces)))
+    assert len(mesh.warnings) == 1
+    # The shortest cut that makes a projective plane orientable crosses the strip (3 edges) and the cap (2).
+    assert "cut open along a seam of 5 edges" in mesh.warnings[0]
+    assert "its 5 vertices duplicated internally" in mesh.warnings[0]
+    assert mesh.n_vertices == mesh.n_input_vertices + 5
+    assert_orientable_cut(mesh)
+
+
+def test_closed_mesh_with_a_flipped_patch_is_re_oriented_without_a_cut(tmp_path):
+    vertices, faces = icosphere(3)
+    centroids = vertices[faces].mean(axis=1)
+    patch = np.linalg.norm(centroids - vertices[0], axis=1) < 0.6  # one connected cap of faces
+    bad = faces.copy()
+    bad[patch] = bad[patch][:, [0, 2, 1]]
+    mesh = load_mesh(write_off(tmp_path / "patch.off", vertices, bad))
+    assert mesh.warnings == [f"re-oriented {patch.sum()} faces of {len(faces)} to give all faces a consistent winding"]
+    np.testing.assert_array_equal(mesh.faces, faces)
+    assert mesh.n_vertices == mesh.n_input_vertices
+
+
+def test_non_orientable_meshes_are_matched_in_the_users_numbering(tmp_path):
+    """matcher.match on cut surfaces, as source and as target: maps of the files' sizes into the files' ids, every
+    seam copy answering for its user vertex."""
+    from matcher import match
+
+    cap_vertices, cap_faces = cross_cap(80, 5)
+    strip = load_mesh(write_off(tmp_path / "cross_cap.off", cap_vertices, cap_faces))
+    sphere_vertices, sphere_faces = icosphere(3)
+    bad = sphere_faces.copy()
+    bad[:40] = bad[:40, [0, 2, 1]]
+    flipped = load_mesh(write_off(tmp_path / "flipped.off", sphere_vertices, bad))
+    normal = load_mesh(write_off(tmp_path / "torus.off", *torus_triangles(30, 16)))
+    assert strip.n_vertices > strip.n_input_vertices and flipped.warnings
+    for source, target in [(strip, normal), (normal, strip), (flipped, normal), (strip, flipped)]:
+        result = match(source, target, features="descriptors", refine=False)
+        for forward, (start, end) in [(result.source_to_target, (source, target)),
+                                      (result.target_to_source, (target, source))]:
+            assert forward.shape == (start.n_input_vertices,) and forward.dtype == np.int64
+            assert forward.min() >= 0 and forward.max() < end.n_input_vertices
+
+
 @pytest.mark.parametrize("writer", [write_off, write_obj, write_ply_binary, write_ply_ascii])
 def test_fan_triangulates_polygons(tmp_path, writer):
     vertices, quads = torus_quads()
@@ -761,11 +847,13 @@ def test_edited_file_is_analysed_again(tmp_path, monkeypatch, sphere):
     np.testing.assert_allclose(after.input_vertices, 2.0 * before.input_vertices)
 
 
-def test_refused_file_is_checked_on_every_load(tmp_path, monkeypatch, private_cache):
-    path = write_off(tmp_path / "moebius.off", *moebius())
+def test_refused_file_is_checked_on_every_load(tmp_path, monkeypatch, private_cache, sphere):
+    vertices, faces = sphere
+    both = np.concatenate([vertices, vertices + [3.0, 0, 0]]), np.concatenate([faces, faces + len(vertices)])
+    path = write_off(tmp_path / "pair.off", *both)
     calls = _count_analyses(monkeypatch)
     for _ in range(2):
-        with pytest.raises(MeshError, match="non-orientable"):
+        with pytest.raises(MeshError, match="2 connected components"):
             load_mesh(path)
     assert len(calls) == 2
     assert not list(private_cache.glob("**/meshes/*.npz"))

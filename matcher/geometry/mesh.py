@@ -5,11 +5,13 @@ Two numberings exist for every mesh:
 - the **user's** numbering: the vertices exactly as stored in the file, in file order
   (``Mesh.input_vertices``, ``Mesh.input_faces``). Everything that leaves the library uses it.
 - the **internal** numbering: the repaired mesh the operators are computed on (``Mesh.vertices``,
-  ``Mesh.faces``). It keeps the user's vertices that lie on the kept surface, in the user's order.
+  ``Mesh.faces``). It keeps the user's vertices that lie on the kept surface, in the user's order, followed
+  (only for a non-orientable surface, cut open along a seam to make it orientable) by internal copies of the
+  seam's vertices.
 
 ``Mesh.input_ids`` (internal -> user) and ``Mesh.to_internal`` (user -> internal) convert between them.
 A user vertex that was dropped (unreferenced, or on a dropped small component) stands for its nearest kept
-vertex in 3D.
+vertex in 3D; a seam vertex stands for its first internal copy, and every copy maps back to it.
 
 Every problem is either repaired (one warning line in ``Mesh.warnings``) or refused with a ``MeshError``
 whose text is one line, ``'<file name>: <problem>'``. Warning lines carry no file name; prefix them with
@@ -23,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.csgraph import connected_components
+from scipy.sparse.csgraph import breadth_first_order, connected_components, minimum_spanning_tree
 from scipy.spatial import cKDTree
 
 from matcher.io import cache, mesh_formats
@@ -59,7 +61,8 @@ class Mesh:
     and scaled to unit total area; ``faces`` (m, 3) int64 into ``vertices``, consistently oriented.
     User arrays (what files and viewers use): ``input_vertices`` (n_input, 3) float64 exactly as in the file,
     ``input_faces`` (m_input, 3) int64, the file's triangles (polygons fan-triangulated), user numbering.
-    Maps: ``input_ids`` (n,) int64, user vertex of internal vertex i; ``to_internal`` (n_input,) int64,
+    Maps: ``input_ids`` (n,) int64, user vertex of internal vertex i (increasing, except that the copies of the
+    seam vertices of a non-orientable surface, cut open internally, come last); ``to_internal`` (n_input,) int64,
     internal vertex standing for each user vertex (itself if kept, else the nearest kept vertex in 3D).
     ``vertices == (input_vertices[input_ids] - center) * scale``.
     ``warnings``: one line per repair made (no file name). ``non_manifold``: operators must use a robust
@@ -382,7 +385,7 @@ def _analyse(polygons: Polygons, min_vertices: int) -> _Findings:
     to_internal = np.full(n_input, -1, dtype=np.int64)
     to_internal[input_ids] = np.arange(len(input_ids))
     internal_faces = to_internal[kept_faces]
-    internal_faces = _inspect_topology(vertices[input_ids], internal_faces, found)
+    internal_faces, seam_copies = _inspect_topology(vertices[input_ids], internal_faces, found)
 
     if len(input_ids) < min_vertices:
         dropped = f" after repair (the file has {n_input})" if len(input_ids) < n_input else ""
@@ -394,10 +397,10 @@ def _analyse(polygons: Polygons, min_vertices: int) -> _Findings:
     if len(dropped_ids):
         _, nearest = cKDTree(vertices[input_ids]).query(vertices[dropped_ids])
         to_internal[dropped_ids] = nearest
-    found.input_ids = input_ids
+    found.input_ids = np.r_[input_ids, input_ids[seam_copies]]  # seam copies stand for their user vertex
     found.to_internal = to_internal
     found.internal_faces = internal_faces
-    found.center, found.scale, found.internal_vertices = _normalise(vertices[input_ids], internal_faces)
+    found.center, found.scale, found.internal_vertices = _normalise(vertices[found.input_ids], internal_faces)
     return found
 
 
@@ -513,10 +516,12 @@ def _largest_component(faces: np.ndarray, face_area: np.ndarray, n_vertices: int
     return faces[face_label == largest]
 
 
-def _inspect_topology(vertices: np.ndarray, faces: np.ndarray, found: _Findings) -> np.ndarray:
+def _inspect_topology(vertices: np.ndarray, faces: np.ndarray, found: _Findings) -> tuple[np.ndarray, np.ndarray]:
     """Count boundary / non-manifold elements and orient the faces consistently (outward when closed).
 
-    vertices (n, 3), faces (m, 3) in internal numbering. Returns the re-oriented faces (m, 3).
+    vertices (n, 3), faces (m, 3) in internal numbering. Returns the re-oriented faces (m, 3) and ``seam_copies``
+    (d,): a non-orientable surface is cut open along a seam, and its faces then use d new vertices n..n+d-1, copies
+    of the internal vertices ``seam_copies`` (empty for an orientable surface).
     Half-edge h = 3 f + k runs from corner k to corner (k + 1) % 3 of face f; corner ids equal half-edge ids.
     """
     n_vertices, n_faces = len(vertices), len(faces)
@@ -565,22 +570,33 @@ def _inspect_topology(vertices: np.ndarray, faces: np.ndarray, found: _Findings)
             "kept as is, operators use a robust (tufted) Laplacian"
         )
 
-    return _orient(vertices, faces, first, second, same_direction, faces_on_half_edge, found)
+    flip, conflict, patch, cut_patch = _winding(faces, first, second, same_direction, faces_on_half_edge, found)
+    seam_copies = np.zeros(0, dtype=np.int64)
+    if conflict.any():
+        glued_corners = (np.r_[first, end_corner[first]], np.r_[corner_a, corner_b])
+        faces, seam_copies = _cut_seam(n_vertices, faces, glued_corners, np.r_[conflict, conflict], found)
+    oriented = np.where(flip[:, None], faces[:, [0, 2, 1]], faces)
+    return _face_outward(np.r_[vertices, vertices[seam_copies]], oriented, patch, cut_patch, faces_on_half_edge,
+                         found), seam_copies
 
 
-def _orient(
-    vertices: np.ndarray,
+def _winding(
     faces: np.ndarray,
     first: np.ndarray,
     second: np.ndarray,
     same_direction: np.ndarray,
     faces_on_half_edge: np.ndarray,
     found: _Findings,
-) -> np.ndarray:
-    """Faces (m, 3) with a consistent winding across manifold edges, closed parts facing outward.
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A consistent winding across manifold edges: (flip (m,) bool, conflict (g,) bool over the glued half-edge
+    pairs (first, second), patch (m,) label of each face's edge-connected patch, cut (p,) bool: the patch is cut).
 
     Each face has two states (as given, flipped); two faces across a manifold edge must take states that make
     them traverse the edge in opposite directions. Components of the doubled state graph solve this at once.
+    A patch where no such winding exists (non-orientable, like a Moebius strip) gets one grown along a spanning
+    tree of its faces that crosses as few edges wound inconsistently in the file as it can (so the file's largest
+    consistently wound patches keep their winding); the manifold edges where that winding still conflicts are
+    marked in ``conflict``: the seam along which the surface is cut open.
     """
     n_faces = len(faces)
     manifold = faces_on_half_edge[first] == 2
@@ -595,17 +611,19 @@ def _orient(
         shape=(2 * n_faces, 2 * n_faces),
     )
     _, state_label = connected_components(states, directed=False)
-    conflicting = state_label[:n_faces] == state_label[n_faces:]
-    if conflicting.any():
-        found.problems.append(
-            "non-orientable surface (like a Moebius strip): no consistent winding exists for "
-            f"{_plural(int(conflicting.sum()), 'face')}"
-        )
-        return faces
     face_graph = sp.coo_matrix((np.ones(len(face_1)), (face_1, face_2)), shape=(n_faces, n_faces))
-    _, patch = connected_components(face_graph, directed=False)
+    n_patches, patch = connected_components(face_graph, directed=False)
     _, reference = np.unique(patch, return_index=True)
     flip = state_label[n_faces:] == state_label[reference[patch]]
+    cut = np.zeros(n_patches, dtype=bool)
+    cut[patch[state_label[:n_faces] == state_label[n_faces:]]] = True
+    conflict = np.zeros(len(first), dtype=bool)
+    if cut.any():
+        on_cut = cut[patch[face_1]]
+        grown = _grown_winding(n_faces, face_1[on_cut], face_2[on_cut], consistent[on_cut])
+        flip = np.where(cut[patch], grown, flip)
+        conflict[np.flatnonzero(manifold)[on_cut]] = consistent[on_cut] != (grown[face_1[on_cut]] ==
+                                                                           grown[face_2[on_cut]])
     patch_size = np.bincount(patch)
     flip ^= (np.bincount(patch, weights=flip) > patch_size / 2)[patch]  # keep the majority's winding
     n_inconsistent = int(flip.sum())
@@ -613,22 +631,119 @@ def _orient(
         found.repairs.append(
             f"re-oriented {_plural(n_inconsistent, 'face')} of {n_faces} to give all faces a consistent winding"
         )
-    oriented = np.where(flip[:, None], faces[:, [0, 2, 1]], faces)
+    return flip, conflict, patch, cut
 
-    corners = vertices[oriented]
+
+def _grown_winding(n_faces: int, face_1: np.ndarray, face_2: np.ndarray, consistent: np.ndarray) -> np.ndarray:
+    """flip (n_faces,) bool for the faces of non-orientable patches (glued across manifold edges (face_1, face_2),
+    ``consistent``: wound consistently in the file), False elsewhere.
+
+    The winding is carried along a minimum spanning tree of the faces in which edges wound inconsistently in the
+    file cost more, from a face of the largest consistently wound patch: every face takes its tree parent's
+    winding across their shared edge. Linear-logarithmic in the number of faces (pointer jumping along the tree).
+    """
+    weight = np.where(consistent, 1.0, 2.0)
+    tree = minimum_spanning_tree(
+        sp.coo_matrix((weight, (face_1, face_2)), shape=(n_faces, n_faces)).tocsr()
+    )
+    tree = tree + tree.T
+    consistent_graph = sp.coo_matrix(
+        (np.ones(int(consistent.sum())), (face_1[consistent], face_2[consistent])), shape=(n_faces, n_faces)
+    )
+    _, region = connected_components(consistent_graph, directed=False)
+    in_tree = np.zeros(n_faces, dtype=bool)
+    in_tree[face_1] = True
+    in_tree[face_2] = True
+    region_size = np.bincount(region[in_tree], minlength=region.max() + 1)
+    parent = np.full(n_faces, -1, dtype=np.int64)
+    unreached = in_tree.copy()
+    while unreached.any():  # one tree per non-orientable patch, rooted in its largest consistent region
+        candidates = np.flatnonzero(unreached)
+        root = candidates[np.argmax(region_size[region[candidates]])]
+        order, predecessors = breadth_first_order(tree, root, directed=False, return_predecessors=True)
+        parent[order[1:]] = predecessors[order[1:]]
+        unreached[order] = False
+    # Relation to the parent: True when the face must be wound opposite to its parent's file winding.
+    child = np.flatnonzero(parent >= 0)
+    key_faces = np.sort(np.stack([face_1, face_2], axis=1), axis=1)
+    keys = key_faces[:, 0] * n_faces + key_faces[:, 1]
+    order = np.argsort(keys, kind="stable")
+    wanted = np.minimum(child, parent[child]) * n_faces + np.maximum(child, parent[child])
+    position = order[np.searchsorted(keys[order], wanted)]
+    parity = np.zeros(n_faces, dtype=bool)
+    parity[child] = ~consistent[position]
+    ancestor = parent.copy()
+    while (ancestor >= 0).any():  # parity[f]: XOR of the relations on the path from f up to ancestor[f]
+        jump = np.flatnonzero(ancestor >= 0)
+        parity[jump] ^= parity[ancestor[jump]]
+        ancestor[jump] = ancestor[ancestor[jump]]
+    return parity
+
+
+def _cut_seam(
+    n_vertices: int, faces: np.ndarray, glued_corners: tuple[np.ndarray, np.ndarray], cut: np.ndarray,
+    found: _Findings,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Cut the surface open along the seam: (faces (m, 3) using new vertices n.., seam_copies (d,)).
+
+    ``glued_corners``: pairs of corner ids (3 f + k) joined across a shared edge, ``cut``: the pairs joined across
+    a seam edge. Around a vertex on the seam, the corners still joined form fans; the fan holding the vertex's
+    first corner keeps the vertex, each other fan gets a new copy of it.
+    """
+    n_corners = faces.size
+    corner_vertex = faces.ravel()
+    seam = np.zeros(n_vertices, dtype=bool)
+    seam[corner_vertex[glued_corners[0][cut]]] = True
+    keep = ~cut
+    graph = sp.coo_matrix(
+        (np.ones(int(keep.sum())), (glued_corners[0][keep], glued_corners[1][keep])), shape=(n_corners, n_corners)
+    )
+    n_fans, fan = connected_components(graph, directed=False)
+    fan_vertex = np.empty(n_fans, dtype=np.int64)
+    fan_vertex[fan] = corner_vertex
+    fan_first = np.full(n_fans, n_corners, dtype=np.int64)
+    np.minimum.at(fan_first, fan, np.arange(n_corners))
+    by_vertex = np.lexsort((fan_first, fan_vertex))
+    opens_vertex = np.r_[True, fan_vertex[by_vertex][1:] != fan_vertex[by_vertex][:-1]]
+    copied = np.zeros(n_fans, dtype=bool)
+    copied[by_vertex[~opens_vertex]] = True
+    copied &= seam[fan_vertex]
+    new_vertex = fan_vertex.copy()
+    new_vertex[copied] = n_vertices + np.arange(int(copied.sum()))
+    seam_copies = fan_vertex[copied]
+    n_edges = int(cut.sum()) // 2
+    found.repairs.append(
+        "non-orientable surface (like a Moebius strip): cut open along a seam of "
+        f"{_plural(n_edges, 'edge')} where no consistent winding exists, its "
+        f"{_plural(len(np.unique(seam_copies)), 'vertex', 'vertices')} duplicated internally "
+        "(results use the file's vertices)"
+    )
+    return new_vertex[fan].reshape(-1, 3), seam_copies
+
+
+def _face_outward(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    patch: np.ndarray,
+    cut_patch: np.ndarray,
+    faces_on_half_edge: np.ndarray,
+    found: _Findings,
+) -> np.ndarray:
+    """Consistently wound faces (m, 3) with the winding of each closed patch reversed where it faces inward."""
+    corners = vertices[faces]
     signed_volume = np.bincount(
         patch, weights=np.einsum("ij,ij->i", corners[:, 0], np.cross(corners[:, 1], corners[:, 2])) / 6.0
     )
     open_patch = np.bincount(patch, weights=(faces_on_half_edge != 2).reshape(-1, 3).any(axis=1)) > 0
-    inward = ~open_patch & (signed_volume < 0)
+    inward = ~open_patch & ~cut_patch & (signed_volume < 0)
     if inward.any():
         found.repairs.append(
             "reversed the winding of "
             + ("all faces" if inward.all() else f"{_plural(int(inward[patch].sum()), 'face')}")
             + " so that the normals of the closed surface point outward"
         )
-        oriented = np.where(inward[patch][:, None], oriented[:, [0, 2, 1]], oriented)
-    return oriented
+        faces = np.where(inward[patch][:, None], faces[:, [0, 2, 1]], faces)
+    return faces
 
 
 def _normalise(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
