@@ -18,6 +18,9 @@ NAN_RGB = (150, 150, 150)
 ERROR_CLIM = (0.0, 0.25)
 ERROR_CMAP = "YlOrRd"
 DISAGREEMENT_CMAP = "viridis"
+CONFIDENCE_CMAP = "inferno_r"
+CONFIDENCE_MIN_HIGH = 10.0   # x100: the colour scale of the round-trip distances reaches at least this
+CONFIDENCE_TITLE = "Round trip distance x100 of sqrt(area)"
 CHECKER_SQUARES = 12
 
 
@@ -134,6 +137,11 @@ def pair_style(state: PairState, mode: ViewMode | None = None) -> PairStyle:
     elif mode is ViewMode.MIRROR:
         style = PairStyle(SurfaceStyle(scalars=state.mirror().per_vertex, categories=MIRROR_CATEGORIES,
                                        title="Closer to"), neutral)
+    elif mode is ViewMode.CONFIDENCE:
+        distance = 100.0 * state.round_trip()
+        high = max(CONFIDENCE_MIN_HIGH, float(np.percentile(distance, 98))) if distance.size else CONFIDENCE_MIN_HIGH
+        style = PairStyle(SurfaceStyle(scalars=distance, cmap=CONFIDENCE_CMAP, clim=(0.0, high),
+                                       title=CONFIDENCE_TITLE), neutral)
     else:
         distance = state.disagreement()
         high = max(0.05, float(np.percentile(distance, 98))) if distance.size else 0.05

@@ -6,7 +6,12 @@ template points of the ``.vts`` convention: source vertex ``gt.source_ids[k]`` m
 ``gt.target_ids[k]``; the mirrored ground truth pairs ``gt.sym_source_ids[k]`` with ``gt.target_ids[k]``.
 
 Listeners registered with `PairState.subscribe` are called with the name of what changed:
-``"source"``, ``"target"``, ``"map"``, ``"ground_truth"``, ``"picks"`` or ``"mode"``.
+``"source"``, ``"target"``, ``"map"``, ``"ground_truth"``, ``"picks"``, ``"landmarks"`` or ``"mode"``.
+
+Every map the pair gets (a match, a rematch with landmarks, a map file) is kept in the pair's **map history**
+(`PairState.map_history`, at most MAX_MAP_HISTORY entries): `undo_map` / `redo_map` / `restore_map` bring an
+earlier map back, so a bad correction costs nothing. The landmarks (`PairState.landmarks`, an
+`app.landmarks.LandmarkSet`) stay as they are when the map changes; new meshes clear both.
 """
 from __future__ import annotations
 
@@ -42,6 +47,7 @@ class ViewMode(str, Enum):
     FLIPS = "flips"                # source triangles whose image is orientation-reversed
     MIRROR = "mirror"              # source vertices closer to the mirrored ground truth
     DISAGREEMENT = "disagreement"  # distance between the C-only and the C+Q maps
+    CONFIDENCE = "confidence"      # per source vertex, how far the round trip source -> target -> source lands
 
     @property
     def label(self) -> str:
@@ -55,7 +61,10 @@ _MODE_LABELS = {
     ViewMode.FLIPS: "Orientation flips",
     ViewMode.MIRROR: "Mirrored ground truth",
     ViewMode.DISAGREEMENT: "C vs C+Q disagreement",
+    ViewMode.CONFIDENCE: "Local confidence (round trip)",
 }
+
+MAX_MAP_HISTORY = 20
 
 
 @dataclass(frozen=True)
@@ -66,6 +75,19 @@ class GroundTruth:
     source_ids: np.ndarray
     target_ids: np.ndarray
     sym_source_ids: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class MapEntry:
+    """One map of the pair's history: how it was made (`label`), the maps (user numbering), the Correspondence
+    when it was matched here (None for a map file) and the landmark pairs (L, 2) it was computed with."""
+
+    label: str
+    source_to_target: np.ndarray
+    target_to_source: np.ndarray
+    c_only_source_to_target: np.ndarray | None
+    correspondence: object
+    landmarks: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -156,6 +178,11 @@ class PairState:
         self.target_vts: np.ndarray | None = None
         self.source_sym_vts: np.ndarray | None = None
         self.picks: list[Pick] = []
+        from app.landmarks import LandmarkSet
+
+        self.landmarks = LandmarkSet(lambda: self._changed("landmarks"))
+        self.map_history: list[MapEntry] = []
+        self.map_index = -1
         self.view_mode = ViewMode.COLOR
         self.use_geodesic_error = False
         self._geodesics: TargetGeodesics | None = None
@@ -187,7 +214,13 @@ class PairState:
             self._geodesics = None
         self._cache.clear()
         self._drop_maps()
+        self.map_history, self.map_index = [], -1
         self.picks.clear()
+        listeners, self._listeners = self._listeners, []   # one notification for the new mesh, not two
+        try:
+            self.landmarks.reset(self.vertex_count(Side.SOURCE), self.vertex_count(Side.TARGET))
+        finally:
+            self._listeners = listeners
         self._changed(side.value)
 
     def load_mesh(self, side: Side, path: os.PathLike | str):
@@ -226,18 +259,23 @@ class PairState:
         self.target_to_source = None
         self.c_only_source_to_target = None
 
-    def set_correspondence(self, correspondence) -> None:
-        """Adopt a matcher Correspondence (its meshes must be the loaded ones)."""
+    def set_correspondence(self, correspondence, label: str | None = None, landmarks=None) -> None:
+        """Adopt a matcher Correspondence (its meshes must be the loaded ones) as the newest map of the history;
+        `label` says how it was made (default 'Match (<features> features)'), `landmarks` (L, 2) what it was
+        computed with."""
         if correspondence.source is not self.source or correspondence.target is not self.target:
             raise ValueError("the correspondence was computed for other meshes than the loaded pair")
         self._set_maps(correspondence.source_to_target, correspondence.target_to_source,
                        getattr(correspondence, "c_only_source_to_target", None))
         self.correspondence = correspondence
+        features = getattr(correspondence, "feature_source", None)
+        self._push_map(label or (f"Match ({features} features)" if features else "Match"), landmarks)
         self._changed("map")
 
     def set_point_map(self, source_to_target: np.ndarray | None = None,
-                      target_to_source: np.ndarray | None = None) -> None:
-        """Set the maps directly; a missing direction is derived by nearest preimage."""
+                      target_to_source: np.ndarray | None = None, label: str = "Point map") -> None:
+        """Set the maps directly (newest map of the history, named `label`); a missing direction is derived by
+        nearest preimage."""
         self._require_pair()
         if source_to_target is None and target_to_source is None:
             raise ValueError("give at least one direction of the point map")
@@ -246,6 +284,7 @@ class PairState:
         if target_to_source is None:
             target_to_source = nearest_inverse_map(source_to_target, self.target_points)
         self._set_maps(source_to_target, target_to_source, None)
+        self._push_map(label, None)
         self._changed("map")
 
     def _set_maps(self, p2p_ST, p2p_TS, c_only) -> None:
@@ -266,10 +305,11 @@ class PairState:
         self._require_pair()
         loaded = read_correspondence(path, source_vertices=self.vertex_count(Side.SOURCE),
                                      target_vertices=self.vertex_count(Side.TARGET))
+        label = f"Opened {Path(path).name}"
         if loaded.direction == "source_to_target":
-            self.set_point_map(source_to_target=loaded.point_map)
+            self.set_point_map(source_to_target=loaded.point_map, label=label)
         else:
-            self.set_point_map(target_to_source=loaded.point_map)
+            self.set_point_map(target_to_source=loaded.point_map, label=label)
 
     def export_map(self, path: os.PathLike | str, fmt: str | None = None,
                    direction: str = "source_to_target") -> Path:
@@ -282,7 +322,61 @@ class PairState:
         correspondence = self.correspondence
         return write_correspondence(path, point_map, fmt=fmt, source=self.source, target=self.target,
                                     C=getattr(correspondence, "C", None), Q=getattr(correspondence, "Q", None),
-                                    direction=direction)
+                                    direction=direction, landmarks=len(self.map_landmarks))
+
+    # ------------------------------------------------------------------ map history
+
+    def _push_map(self, label: str, landmarks) -> None:
+        landmarks = np.zeros((0, 2), np.int64) if landmarks is None else \
+            np.asarray(landmarks, dtype=np.int64).reshape(-1, 2)
+        entry = MapEntry(label, self.source_to_target, self.target_to_source, self.c_only_source_to_target,
+                         self.correspondence, landmarks)
+        self.map_history = self.map_history[: self.map_index + 1] + [entry]
+        del self.map_history[:-MAX_MAP_HISTORY]
+        self.map_index = len(self.map_history) - 1
+
+    @property
+    def current_map_entry(self) -> MapEntry | None:
+        return self.map_history[self.map_index] if 0 <= self.map_index < len(self.map_history) else None
+
+    @property
+    def map_landmarks(self) -> np.ndarray:
+        """The landmark pairs (L, 2) the current map was computed with ((0, 2) without)."""
+        entry = self.current_map_entry
+        return entry.landmarks if entry is not None else np.zeros((0, 2), np.int64)
+
+    @property
+    def can_undo_map(self) -> bool:
+        return self.map_index > 0
+
+    @property
+    def can_redo_map(self) -> bool:
+        return self.map_index < len(self.map_history) - 1
+
+    def restore_map(self, index: int) -> MapEntry:
+        """Show map `index` of the history again (the history itself is kept, so later maps stay reachable)."""
+        if not 0 <= index < len(self.map_history):
+            raise ValueError(f"there is no map {index + 1} in this pair's history ({len(self.map_history)} maps)")
+        entry = self.map_history[index]
+        self._set_maps(entry.source_to_target, entry.target_to_source, entry.c_only_source_to_target)
+        self.correspondence = entry.correspondence
+        self.map_index = index
+        self._changed("map")
+        return entry
+
+    def undo_map(self) -> MapEntry | None:
+        """Back to the previous map of the history (None when this is the first)."""
+        return self.restore_map(self.map_index - 1) if self.can_undo_map else None
+
+    def redo_map(self) -> MapEntry | None:
+        """Forward to the next map of the history (None when this is the newest)."""
+        return self.restore_map(self.map_index + 1) if self.can_redo_map else None
+
+    @property
+    def confidence(self):
+        """The matcher's verdict on the current map (`matcher.spectral.confidence.MapConfidence`), or None (a map
+        file, or a matcher without confidence)."""
+        return getattr(self.correspondence, "confidence", None)
 
     # ------------------------------------------------------------------ ground truth
 
@@ -435,6 +529,20 @@ class PairState:
         return self._cached("measure:mirror", lambda: coloring.mirror_comparison(
             self.source_to_target, gt.source_ids, gt.target_ids, gt.sym_source_ids, self.target_points))
 
+    def round_trip(self) -> np.ndarray | None:
+        """Local confidence (n_S,): how far the round trip source -> target -> source lands from each source vertex,
+        divided by sqrt(source area) (`matcher.spectral.confidence.round_trip_distances`; 0 = consistent)."""
+        if not self.has_map:
+            return None
+
+        def compute() -> np.ndarray:
+            from matcher.spectral.confidence import round_trip_distances
+
+            return round_trip_distances(np.asarray(self.source.input_vertices, dtype=np.float64),
+                                        self.faces(Side.SOURCE), self.source_to_target, self.target_to_source)
+
+        return self._cached("measure:round_trip", compute)
+
     def disagreement(self) -> np.ndarray | None:
         """Distance (n_S,) on the unit-area target between the C-only and the final (C+Q) images."""
         if not self.has_map or self.c_only_source_to_target is None:
@@ -455,6 +563,7 @@ class PairState:
                 modes.append(ViewMode.MIRROR)
             if self.c_only_source_to_target is not None:
                 modes.append(ViewMode.DISAGREEMENT)
+            modes.append(ViewMode.CONFIDENCE)
         return modes
 
     def set_view_mode(self, mode: ViewMode) -> None:
@@ -539,8 +648,9 @@ class PairState:
         return "\n".join(lines)
 
     def export_landmarks(self, path: os.PathLike | str) -> Path:
-        """Write the picks as CSV (``.csv``, with a header row and coordinates) or as text (``.txt``:
-        ``source_vertex target_vertex`` per line, 0-based, ``#`` header)."""
+        """Write the picks as CSV (``.csv``, with a header row and coordinates) or as a landmark file (``.txt``,
+        `matcher.io.landmarks.write_landmarks`: ``source_vertex target_vertex`` per line, 0-based, ``#`` header;
+        every pick needs its partner). Both are read back by `matcher.io.landmarks.read_landmarks`."""
         path = Path(path)
         suffix = path.suffix.lower()
         if suffix not in LANDMARK_SUFFIXES:
@@ -548,10 +658,13 @@ class PairState:
         if not self.picks:
             raise ValueError("no picks to export")
         if suffix == ".txt":
-            lines = ["# corrview landmarks: source_vertex target_vertex (0-based user ids)"]
-            lines += [f"{pick.source_vertex} {pick.target_vertex}" for pick in self.picks]
-            path.write_text("\n".join(lines) + "\n", encoding="utf-8")
-            return path
+            from matcher.io.landmarks import write_landmarks
+
+            unmatched = [pick.number for pick in self.picks if pick.source_vertex < 0 or pick.target_vertex < 0]
+            if unmatched:
+                raise ValueError(f"pick {unmatched[0]} has no partner yet: match first, or export as .csv")
+            return write_landmarks(path, [(pick.source_vertex, pick.target_vertex) for pick in self.picks],
+                                   self.vertex_count(Side.SOURCE), self.vertex_count(Side.TARGET))
         with path.open("w", newline="", encoding="utf-8") as handle:
             writer = csv.writer(handle)
             writer.writerow(["number", "picked_on", "source_vertex", "target_vertex", "source_x", "source_y",
@@ -578,6 +691,7 @@ def _mode_requirement(mode: ViewMode) -> str:
         ViewMode.FLIPS: "a correspondence",
         ViewMode.MIRROR: "a correspondence and a mirrored ground truth (.sym.vts)",
         ViewMode.DISAGREEMENT: "a match computed with the C-only comparison",
+        ViewMode.CONFIDENCE: "a correspondence",
     }.get(mode, "a loaded pair")
 
 

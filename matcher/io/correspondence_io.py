@@ -8,7 +8,8 @@ File formats (chosen from the file extension unless ``fmt`` is given):
 ``.txt`` (default)
     Header lines starting with ``#`` (``# corrview-correspondence 1``, ``# direction: ...``,
     ``# index_base: 0``, ``# source_vertices: N``, ``# target_vertices: M``, ``# source: <file>``,
-    ``# target: <file>``, ``# program: corrview <version>``), then one line per row of the map
+    ``# target: <file>``, ``# program: corrview <version>``, and ``# landmarks: L`` when the map was computed
+    with L landmark pairs), then one line per row of the map
     holding the 0-based index of the matched vertex.  A header-less text file is read as 0-based.
 ``.npy``
     int64 array ``(n_S,)``, 0-based, source -> target.
@@ -57,6 +58,7 @@ _HEADER_KEYS = (
     "source",
     "target",
     "program",
+    "landmarks",
 )
 
 
@@ -197,6 +199,7 @@ def write_correspondence(
     C: np.ndarray | None = None,
     Q: np.ndarray | None = None,
     direction: str = "source_to_target",
+    landmarks: int | None = None,
 ) -> Path:
     """Write a point map to ``path`` atomically (temp file + rename) and return the path.
 
@@ -206,9 +209,14 @@ def write_correspondence(
     ``target_to_source``, 0-based.  ``source``/``target`` (a Mesh, or a file name used only as a
     label) and ``C``/``Q`` override what the Correspondence holds.  ``fmt`` defaults to the
     extension.  An existing file is replaced: callers decide whether that is allowed.
-    ``.npy`` and ``.map`` carry no header, so they only store source->target maps.
+    ``.npy`` and ``.map`` carry no header, so they only store source->target maps.  ``landmarks``: the
+    number of landmark pairs the map was computed with, written as the header entry ``landmarks`` (``.txt``,
+    ``.mat``) when it is given and not 0.
     """
     path = Path(path)
+    if landmarks is not None and (isinstance(landmarks, bool) or not isinstance(landmarks, (int, np.integer))
+                                  or landmarks < 0):
+        raise ValueError(f"landmarks must be a count of landmark pairs (an integer >= 0), not {landmarks!r}")
     fmt = _resolve_format(path, fmt)
     if direction not in DIRECTIONS:
         raise ValueError(f"direction must be one of {', '.join(DIRECTIONS)}, not '{direction}'")
@@ -258,6 +266,7 @@ def write_correspondence(
         "source": _mesh_label(source),
         "target": _mesh_label(target),
         "program": f"corrview {_program_version()}",
+        "landmarks": int(landmarks) if landmarks else None,
     }
     header = {key: value for key, value in header.items() if value is not None}
 
@@ -278,7 +287,7 @@ def _format_index_lines(values: np.ndarray) -> str:
 
 def _format_text(point_map: np.ndarray, header: dict) -> str:
     lines = [f"# {_MAGIC} {_FILE_VERSION}", f"# direction: {header['direction']}", "# index_base: 0"]
-    for key in ("source_vertices", "target_vertices", "source", "target", "program"):
+    for key in ("source_vertices", "target_vertices", "source", "target", "program", "landmarks"):
         if key in header:
             lines.append(f"# {key}: {header[key]}")
     return "\n".join(lines) + "\n" + _format_index_lines(point_map)
@@ -293,7 +302,7 @@ def _save_mat(handle, point_map: np.ndarray, header: dict, C, Q) -> None:
         "direction": header["direction"],
         "program": header["program"],
     }
-    for key in ("source_vertices", "target_vertices", "source", "target"):
+    for key in ("source_vertices", "target_vertices", "source", "target", "landmarks"):
         if key in header:
             contents[key] = header[key]
     if C is not None:
