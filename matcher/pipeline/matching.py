@@ -12,9 +12,11 @@ import dataclasses
 import os
 from pathlib import Path
 
+import numpy as np
 from threadpoolctl import threadpool_limits
 
 from matcher.geometry.mesh import Mesh, load_mesh
+from matcher.io.landmarks import landmarks_to_internal, validate_landmarks
 from matcher.pipeline import selection
 from matcher.pipeline.candidates import CandidateMaker, Pair
 from matcher.pipeline.context import RunContext
@@ -23,9 +25,19 @@ from matcher.pipeline.operators import operators_of_pair
 from matcher.pipeline.options import MatchOptions
 from matcher.pipeline.plan import MAPS_BEGIN, plan_match
 from matcher.pipeline.result import Correspondence, to_user_numbering
-from matcher.pipeline.trace import FAST_FALLBACK_NOTE, FLIP_NOTE, ORIENTATION, Decision
+from matcher.pipeline.trace import (
+    CONFIDENCE,
+    FAST_FALLBACK_NOTE,
+    FLIP_NOTE,
+    LANDMARKS,
+    LANDMARKS_BROKEN_NOTE,
+    ORIENTATION,
+    UNRELIABLE_NOTE,
+    Decision,
+)
 from matcher.pipeline.tuning import TUNING, Tuning
 from matcher.progress import ProgressCallback, StopCallback
+from matcher.spectral import confidence
 
 
 def match(
@@ -35,6 +47,7 @@ def match(
     progress: ProgressCallback | None = None,
     should_stop: StopCallback | None = None,
     tuning: Tuning = TUNING,
+    landmarks=None,
     **options,
 ) -> Correspondence:
     """Densely match ``source`` to ``target`` (Mesh objects or mesh file paths).
@@ -44,6 +57,15 @@ def match(
     :class:`MatchCancelled`. Options: see :class:`MatchOptions`. ``tuning``: the pipeline's constants
     (:class:`matcher.pipeline.tuning.Tuning`; the shipped ``TUNING`` by default). Bad meshes raise ``MeshError``.
 
+    ``landmarks``: pairs ``[(i_S, j_T), ...]`` (or an (L, 2) integer array) of source and target vertices known to
+    correspond, in the meshes' own 0-based vertex numbering (:func:`matcher.io.landmarks.read_landmarks` reads the
+    viewer's landmark files). They are checked right after the meshes are loaded (``LandmarkError``, a
+    ``ValueError`` with a one-line message, before any other work) and then steer every stage: their kernel-map
+    columns join C and Q, ZoomOut's fits carry their rows, every point map sends each landmark to its partner, and a
+    candidate map that breaks them loses to one that keeps them (with learned features the WKS candidate always
+    runs, also in the fast preset: it follows a landmark the learned map resists). ``Correspondence.landmarks`` and
+    the trace say what they did (docs/benchmarks.md#landmarks). None or empty: no landmarks, the maps as without.
+
     BLAS runs on one thread meanwhile (restored afterwards): the dense products here are small (ZoomOut works on
     ~1000 samples) and OpenBLAS threads spinning beside torch's thread pool made a warm 5k match 2-3x slower on a
     2-core machine; the two meshes' operators are computed in two threads instead (two processes above
@@ -52,10 +74,10 @@ def match(
     if not isinstance(tuning, Tuning):
         raise TypeError(f"tuning must be a matcher.pipeline.tuning.Tuning, not {type(tuning).__name__}")
     with threadpool_limits(limits=1, user_api="blas"):
-        return _match(source, target, RunContext(progress, should_stop), tuning, options)
+        return _match(source, target, RunContext(progress, should_stop), tuning, options, landmarks)
 
 
-def _match(source, target, ctx: RunContext, tuning: Tuning, options: dict) -> Correspondence:
+def _match(source, target, ctx: RunContext, tuning: Tuning, options: dict, landmarks=None) -> Correspondence:
     opts = MatchOptions.from_kwargs(**options)
 
     started = ctx.stage("loading meshes", 0.0)
@@ -64,6 +86,7 @@ def _match(source, target, ctx: RunContext, tuning: Tuning, options: dict) -> Co
     for mesh in (source_mesh, target_mesh):
         ctx.notes.extend(f"{mesh.name}: {w}" for w in mesh.warnings)
     ctx.set_time("load", started)
+    user_landmarks, internal_landmarks = _checked_landmarks(landmarks, source_mesh, target_mesh)
 
     started = ctx.stage("spectral operators", 0.05)
     ops_source, ops_target = operators_of_pair(source_mesh, target_mesh, opts.k, opts.k_conn,
@@ -75,13 +98,14 @@ def _match(source, target, ctx: RunContext, tuning: Tuning, options: dict) -> Co
                                                              ctx)
     ctx.set_time("features", started)
 
-    pair = Pair.of(source_mesh, ops_source, target_mesh, ops_target)
+    pair = Pair.of(source_mesh, ops_source, target_mesh, ops_target, internal_landmarks,
+                   landmark_tolerance=tuning.landmark_keeps_below)
     maker = CandidateMaker(pair, {feature_source: features})
 
     def planned(chosen):
         return plan_match(chosen, feature_source=feature_source, n_source=ops_source.n_vertices,
                           n_target=ops_target.n_vertices, k_source=ops_source.k, k_target=ops_target.k,
-                          network_config=network_config, tuning=tuning)
+                          network_config=network_config, tuning=tuning, landmarks=len(internal_landmarks))
 
     plan = planned(opts)
     maps = selection.select(plan, maker, ctx, fusion_margin=tuning.fusion_margin)
@@ -99,6 +123,9 @@ def _match(source, target, ctx: RunContext, tuning: Tuning, options: dict) -> Co
         ctx.trace.decisions.append(Decision(ORIENTATION, "flipped?", f"orientation agreement {orientation:+.2f}", note))
     else:
         ctx.trace.decisions.append(Decision(ORIENTATION, "ok", f"orientation agreement {orientation:+.2f}"))
+    if pair.check is not None:
+        _landmark_verdict(pair, maps, ctx)
+    verdict = _confidence(maps, orientation, source_mesh, ops_source, target_mesh, ops_target, ctx, tuning)
     ctx.report("done", 1.0)
     ctx.timings["total"] = sum(ctx.timings.values())
     return Correspondence(
@@ -117,7 +144,54 @@ def _match(source, target, ctx: RunContext, tuning: Tuning, options: dict) -> Co
         warnings=ctx.notes,
         feature_source=maps.spec.features,
         trace=ctx.trace,
+        confidence=verdict,
+        landmarks=user_landmarks,
     )
+
+
+def _checked_landmarks(landmarks, source_mesh: Mesh, target_mesh: Mesh) -> tuple[np.ndarray, np.ndarray]:
+    """The landmark pairs given to :func:`match`, checked: (user ids (L, 2), internal ids (L', 2)) int64; (0, 2)
+    each when there are none. Raises LandmarkError."""
+    if landmarks is None:
+        empty = np.zeros((0, 2), dtype=np.int64)
+        return empty, empty
+    user = validate_landmarks(landmarks, source_mesh.n_input_vertices, target_mesh.n_input_vertices)
+    return user, (landmarks_to_internal(user, source_mesh, target_mesh) if len(user) else user)
+
+
+def _landmark_verdict(pair: Pair, maps, ctx: RunContext) -> None:
+    """Whether the returned maps keep the landmarks, in the trace; a note when they break them."""
+    score = pair.landmark_score(maps)
+    reason = (f"landmark agreement {score:.3f} of the returned maps ({len(pair.landmarks)} landmark pairs; "
+              f"kept below {pair.check.tolerance:g})")
+    if score < pair.check.tolerance:
+        ctx.trace.decisions.append(Decision(LANDMARKS, "kept", reason))
+        return
+    note = (f"{LANDMARKS_BROKEN_NOTE}: around the landmarks the map lands {score:.3f} (x sqrt(area)) from their "
+            "partners; check that each pair marks the same point on both shapes")
+    ctx.notes.append(note)
+    ctx.trace.decisions.append(Decision(LANDMARKS, "broken", reason, note))
+
+
+def _confidence(maps, orientation, source_mesh, ops_source, target_mesh, ops_target, ctx: RunContext,
+                tuning: Tuning) -> confidence.MapConfidence:
+    """The confidence verdict of the returned maps (:mod:`matcher.spectral.confidence`, limits from ``tuning``), in
+    the trace, and a note in the warnings when the maps are unreliable."""
+    limits = confidence.ConfidenceLimits(inconsistency=tuning.confidence_max_inconsistency,
+                                         orientation=tuning.confidence_min_orientation,
+                                         coverage=tuning.confidence_min_coverage)
+    verdict = confidence.assess_maps(
+        maps.p2p_ST, maps.p2p_TS, faces_source=source_mesh.faces, faces_target=target_mesh.faces,
+        areas_source=ops_source.mass, areas_target=ops_target.mass, inconsistency=maps.inconsistency,
+        orientation=orientation, limits=limits)
+    note = None
+    if not verdict.reliable:
+        note = (f"{UNRELIABLE_NOTE}: {'; '.join(verdict.reasons)}. Place a few landmark pairs on matching points "
+                "and rematch (viewer: landmark mode; CLI: --landmarks FILE)")
+        ctx.notes.append(note)
+    ctx.trace.decisions.append(Decision(CONFIDENCE, "reliable" if verdict.reliable else "unreliable",
+                                        verdict.criteria(), note))
+    return verdict
 
 
 

@@ -8,6 +8,7 @@ import numpy as np
 from matcher.geometry.mesh import Mesh
 from matcher.pipeline.options import MatchOptions
 from matcher.pipeline.trace import Trace
+from matcher.spectral.confidence import MapConfidence
 
 
 @dataclass
@@ -26,7 +27,10 @@ class Correspondence:
     0 for a bijection, good maps score below ~0.1). orientation: the orientation agreement of the returned target
     -> source map (:func:`matcher.spectral.map_quality.orientation_agreement`: ~+1 orientation kept, ~-1
     mirror-flipped; a note says when it is below 0). trace: the candidates made and the decisions that picked the
-    maps (:class:`matcher.pipeline.trace.Trace`).
+    maps (:class:`matcher.pipeline.trace.Trace`). confidence: whether the maps can be trusted
+    (:class:`matcher.spectral.confidence.MapConfidence`: ``reliable`` False means the map is probably wrong in places,
+    with the reasons; a note in ``warnings`` says so), None for results not made by :func:`match`. landmarks: the
+    landmark pairs (L, 2) the maps were made with (user ids, checked; (0, 2) without).
     """
 
     source: Mesh
@@ -43,6 +47,8 @@ class Correspondence:
     inconsistency: float = float("nan")
     orientation: float = float("nan")
     trace: Trace = field(default_factory=Trace)
+    confidence: MapConfidence | None = None
+    landmarks: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), dtype=np.int64))
 
     def describe(self) -> str:
         """How the maps were made, for summary lines: e.g. 'learned features, fused with the other candidate maps

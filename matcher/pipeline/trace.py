@@ -13,7 +13,9 @@ from typing import Callable
 
 FAST_FALLBACK_NOTE = "fast preset: matched again with the default settings"
 WKS_KEPT_NOTE = "kept the WKS-descriptor map"  # how the note starts when the WKS check replaces the learned map
+LANDMARKS_BROKEN_NOTE = "the map does not keep the landmarks"  # how the note starts when the returned maps break them
 FLIP_NOTE = "the map may be broken or (partly) mirror-flipped"  # how the note starts when the orientation agreement is below 0
+UNRELIABLE_NOTE = "this map is probably wrong in places"  # how the note starts when the confidence verdict says so
 
 # Decision.step values
 FEATURE_WEIGHT = "feature weight"  # the most consistent of one feature source's candidates (one per feature weight)
@@ -23,6 +25,8 @@ WKS_CHECK_SKIPPED = "WKS check skipped"  # large meshes keep the learned maps
 FUSION = "fusion"  # the vertex-by-vertex fusion of the candidates, kept only when its finished maps are more consistent
 FAST_FALLBACK = "fast fallback"  # the fast preset's map checked for self-consistency
 ORIENTATION = "orientation"  # the returned maps' orientation agreement checked
+CONFIDENCE = "confidence"  # the returned maps' confidence verdict (matcher.spectral.confidence)
+LANDMARKS = "landmarks"  # a choice between candidates by the landmark pairs, or the returned maps checked against them
 
 
 @dataclass(frozen=True)
@@ -50,8 +54,10 @@ class CandidateRecord:
 @dataclass(frozen=True)
 class Decision:
     """One choice of the selection: its ``step`` (FEATURE_WEIGHT, ORIENTATION_RETRY, WKS_CHECK, WKS_CHECK_SKIPPED,
-    FUSION, FAST_FALLBACK or ORIENTATION), its ``outcome`` (the name of the candidate kept, or for FUSION 'kept',
-    'rejected' or 'unchanged', for FAST_FALLBACK 'fell back' or 'kept', for ORIENTATION 'ok' or 'flipped?'), why,
+    FUSION, FAST_FALLBACK, ORIENTATION, CONFIDENCE or LANDMARKS), its ``outcome`` (the name of the candidate kept, or for FUSION
+    'kept', 'rejected' or 'unchanged', for FAST_FALLBACK 'fell back' or 'kept', for ORIENTATION 'ok' or 'flipped?', for
+    CONFIDENCE 'reliable' or 'unreliable', for LANDMARKS the candidate kept or, for the returned maps, 'kept' or
+    'broken'), why,
     and the note it added to ``Correspondence.warnings`` (None when it added none)."""
 
     step: str

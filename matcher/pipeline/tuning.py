@@ -17,6 +17,8 @@ _RESULTS = f"{_DOCS}#current-results"
 _ABLATION = f"{_DOCS}#ablation"
 _SPEED = f"{_DOCS}#speed"
 _NOT_KEPT = f"{_DOCS}#tried-and-not-kept"
+_CONFIDENCE = f"{_DOCS}#confidence"
+_LANDMARKS = f"{_DOCS}#landmarks"
 
 
 def _knob(default, reason: str, see: str):
@@ -99,6 +101,30 @@ class Tuning:
     fast_fallback_above: float = _knob(
         0.05, "a less consistent fast learned map is made again with the default settings: twice the largest of the "
         "80 FAUST_r tuning pairs, passes 33 of the 40 SMAL_r_train pairs", _TUNING_SETS)
+
+    # the confidence verdict (matcher.spectral.confidence): a map past any of these limits is reported unreliable
+    confidence_max_inconsistency: float = _knob(
+        0.1, "round-trip inconsistency above which a map is unreliable (good training-pair maps: 0.01-0.09)",
+        _CONFIDENCE)
+    confidence_min_orientation: float = _knob(
+        0.9, "orientation agreement below which a map is unreliable (good training-pair maps: 0.94-1.00, mirrored "
+        "maps -0.77 to -1.00)", _CONFIDENCE)
+    confidence_min_coverage: float = _knob(
+        0.8, "coverage (the smaller direction) below which a map is unreliable (good maps: 0.81-0.99; a target "
+        "with 30 % cut away leaves ~0.7 of the source unreached)", _CONFIDENCE)
+
+    # landmark pairs (match(..., landmarks=...); matcher.spectral.landmarks)
+    landmark_column_weight: float = _knob(
+        1.0, "each landmark's kernel-map columns in C and Q count like one feature column: on the sample pair one "
+        "landmark turns the WKS map (C only) from flipped to unflipped; learned C and Q resist even weight 30",
+        _LANDMARKS)
+    landmark_row_weight: float = _knob(
+        0.02, "weight of the landmark rows in ZoomOut's fits of C (relative to the sample rows): 4 SMAL_r training "
+        "pairs, 5 landmarks, 4.01 without rows, 3.88 with 0.02, 3.91 with 0.1, 3.96 with 0.5", _LANDMARKS)
+    landmark_keeps_below: float = _knob(
+        0.05, "a candidate whose landmarks land farther than this from their partners on average (geodesic, over "
+        "each landmark's one-ring, / sqrt(area)) breaks them and loses to one that keeps them: a mirror-flipped map "
+        "scores ~0.3, one that follows the landmarks ~0.02", _LANDMARKS)
 
     @classmethod
     def reason(cls, name: str) -> str:

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-__all__ = ["ConfidenceLimits", "LIMITS", "MapConfidence", "assess", "coverage", "round_trip_distances",
+__all__ = ["ConfidenceLimits", "LIMITS", "MapConfidence", "assess", "assess_maps", "coverage", "round_trip_distances",
            "vertex_areas"]
 
 
@@ -65,8 +65,9 @@ def round_trip_distances(vertices_A: np.ndarray, faces_A: np.ndarray, p2p_AB: np
 
 @dataclass(frozen=True)
 class ConfidenceLimits:
-    """Where a criterion makes a map unreliable: round-trip inconsistency above ``inconsistency``, orientation
-    agreement below ``orientation``, or coverage (the smaller of the two directions) below ``coverage``."""
+    """The calibrated verdict (see docs/benchmarks.md#confidence). A map is unreliable when any criterion is past its
+    limit: round-trip inconsistency above ``inconsistency``, orientation agreement below ``orientation``, or
+    coverage (the smaller of the two directions) below ``coverage``."""
 
     inconsistency: float = 0.1
     orientation: float = 0.5
@@ -80,10 +81,11 @@ LIMITS = ConfidenceLimits()
 class MapConfidence:
     """The verdict on a map pair and the criteria behind it.
 
-    reliable: no criterion past its limit. reasons: one short phrase per criterion past its limit (empty when
-    reliable). inconsistency: round-trip inconsistency (0 for a bijection). orientation: orientation agreement
-    (+1 keeps orientation, -1 mirror image). coverage: the smaller of the fractions of the target's area reached by
-    the source -> target map and of the source's area reached by the target -> source map."""
+    reliable: no criterion past its limit (:class:`ConfidenceLimits`). reasons: one short phrase per criterion past
+    its limit (empty when reliable). inconsistency: round-trip inconsistency (0 for a bijection). orientation:
+    orientation agreement (+1 keeps orientation, -1 mirror image). coverage: the smaller of the fractions of the
+    target's area reached by the source -> target map and of the source's area reached by the target -> source
+    map."""
 
     reliable: bool
     reasons: tuple[str, ...]
@@ -91,13 +93,16 @@ class MapConfidence:
     orientation: float
     coverage: float
 
+    def criteria(self) -> str:
+        """The three criteria in one line."""
+        return (f"round-trip inconsistency {self.inconsistency:.3f}, orientation {self.orientation:+.2f}, "
+                f"coverage {self.coverage:.0%}")
+
     def summary(self) -> str:
-        """One line: 'reliable (...)' or 'probably wrong in places: <reasons>'."""
-        criteria = (f"round-trip inconsistency {self.inconsistency:.3f}, orientation {self.orientation:+.2f}, "
-                    f"coverage {self.coverage:.0%}")
+        """One line: 'reliable (<criteria>)' or 'probably wrong in places: <reasons> (<criteria>)'."""
         if self.reliable:
-            return f"reliable ({criteria})"
-        return f"probably wrong in places: {'; '.join(self.reasons)} ({criteria})"
+            return f"reliable ({self.criteria()})"
+        return f"probably wrong in places: {'; '.join(self.reasons)} ({self.criteria()})"
 
 
 def assess(inconsistency: float, orientation: float, coverage_fraction: float,
@@ -112,3 +117,12 @@ def assess(inconsistency: float, orientation: float, coverage_fraction: float,
         reasons.append("part of one surface is not reached (a part missing, or regions piled up)")
     return MapConfidence(not reasons, tuple(reasons), float(inconsistency), float(orientation),
                          float(coverage_fraction))
+
+
+def assess_maps(p2p_ST: np.ndarray, p2p_TS: np.ndarray, *, faces_source: np.ndarray, faces_target: np.ndarray,
+                areas_source: np.ndarray, areas_target: np.ndarray, inconsistency: float, orientation: float,
+                limits: ConfidenceLimits = LIMITS) -> MapConfidence:
+    """:func:`assess` of a map pair p2p_ST (n_S,), p2p_TS (n_T,) (one numbering for both: internal or the user's)
+    whose round-trip inconsistency and orientation agreement are known; the coverage is measured here."""
+    reached = min(coverage(p2p_ST, faces_target, areas_target), coverage(p2p_TS, faces_source, areas_source))
+    return assess(inconsistency, orientation, reached, limits)

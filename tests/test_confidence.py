@@ -1,0 +1,92 @@
+"""Tests of matcher.spectral.confidence (the map-confidence criteria and verdict) and of the verdict in match()."""
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from matcher.benchmark.proxies import cut_away, mirrored, stretched
+from matcher.benchmark.synthetic import make_creature_mesh
+from matcher.spectral import confidence
+
+SAMPLES = Path(__file__).resolve().parents[1] / "resources" / "samples"
+
+
+@pytest.fixture(scope="module")
+def creature():
+    return make_creature_mesh(1500, seed=0)
+
+
+def test_vertex_areas_sum_to_the_surface_area(creature):
+    vertices, faces = creature
+    corners = vertices[faces]
+    total = 0.5 * np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1).sum()
+    assert confidence.vertex_areas(vertices, faces).sum() == pytest.approx(total)
+
+
+def test_coverage_is_full_for_a_bijection_and_small_for_a_collapsed_map(creature):
+    vertices, faces = creature
+    areas = confidence.vertex_areas(vertices, faces)
+    n = len(vertices)
+    assert confidence.coverage(np.random.default_rng(0).permutation(n), faces, areas) == pytest.approx(1.0)
+    assert confidence.coverage(np.zeros(n, dtype=np.int64), faces, areas) < 0.01
+    # every other vertex hit: one ring of dilation reaches (nearly) everything
+    assert confidence.coverage(np.arange(0, n, 2), faces, areas, rings=1) > 0.9
+    assert confidence.coverage(np.arange(0, n, 2), faces, areas, rings=0) < 0.6
+
+
+def test_round_trip_distances_vanish_for_inverse_maps_and_grow_where_they_disagree(creature):
+    vertices, faces = creature
+    n = len(vertices)
+    forward = np.random.default_rng(1).permutation(n)
+    backward = np.argsort(forward)
+    assert np.all(confidence.round_trip_distances(vertices, faces, forward, backward) == 0)
+    broken = backward.copy()
+    broken[forward[:10]] = 0  # ten vertices come back to vertex 0
+    distances = confidence.round_trip_distances(vertices, faces, forward, broken)
+    assert np.count_nonzero(distances) >= 9 and distances.max() > 0.1
+
+
+def test_assess_names_each_criterion_past_its_limit():
+    limits = confidence.ConfidenceLimits(inconsistency=0.1, orientation=0.9, coverage=0.8)
+    good = confidence.assess(0.02, 0.99, 0.97, limits)
+    assert good.reliable and good.reasons == () and good.summary().startswith("reliable")
+    mirrored_map = confidence.assess(0.02, -0.95, 0.97, limits)
+    assert not mirrored_map.reliable and "mirror" in mirrored_map.reasons[0]
+    everything = confidence.assess(0.5, 0.1, 0.5, limits)
+    assert len(everything.reasons) == 3 and everything.summary().startswith("probably wrong in places")
+    assert not confidence.assess(float("nan"), 1.0, 1.0, limits).reliable  # an unknown criterion is no evidence
+
+
+def test_proxy_deformations_keep_the_vertex_order(creature):
+    vertices, faces = creature
+    moved = stretched(vertices, np.random.default_rng(0))
+    assert moved.shape == vertices.shape
+    edge = lambda v: np.linalg.norm(v[faces[:, 0]] - v[faces[:, 1]], axis=1)  # noqa: E731
+    ratio = edge(moved) / edge(vertices)
+    assert ratio.std() / ratio.mean() > 0.1  # strongly non-isometric: edge lengths change unevenly
+    reflected, reversed_faces = mirrored(vertices, faces)
+    assert np.allclose(reflected[:, 0], -vertices[:, 0]) and np.array_equal(reversed_faces[:, 0], faces[:, 2])
+    kept_vertices, kept_faces, kept = cut_away(vertices, faces, 0.3, np.array([1.0, 0.0, 0.0]))
+    assert 0.6 * len(vertices) <= len(kept_vertices) <= 0.71 * len(vertices)
+    assert np.array_equal(kept_vertices, vertices[kept]) and kept_faces.max() < len(kept_vertices)
+
+
+def test_match_reports_a_reliable_verdict_on_the_sample_pair_and_an_unreliable_one_past_the_limits(tmp_path,
+                                                                                               monkeypatch):
+    from matcher import match
+    from matcher.pipeline.trace import CONFIDENCE, UNRELIABLE_NOTE
+    from matcher.pipeline.tuning import TUNING
+
+    monkeypatch.setenv("CORRVIEW_CACHE", str(tmp_path / "cache"))
+    source, target = SAMPLES / "creature_a.off", SAMPLES / "creature_b.off"
+    result = match(source, target, fast=True)
+    assert result.confidence.reliable
+    assert result.trace.decision(CONFIDENCE).outcome == "reliable"
+    assert not any(note.startswith(UNRELIABLE_NOTE) for note in result.warnings)
+    strict = dataclasses.replace(TUNING, confidence_max_inconsistency=result.inconsistency / 2)
+    flagged = match(source, target, fast=True, tuning=strict)
+    assert not flagged.confidence.reliable
+    assert flagged.trace.decision(CONFIDENCE).outcome == "unreliable"
+    assert any(note.startswith(UNRELIABLE_NOTE) and "landmark" in note for note in flagged.warnings)
+    np.testing.assert_array_equal(flagged.source_to_target, result.source_to_target)  # the verdict changes no map
