@@ -274,13 +274,14 @@ def test_evaluate_scores_pairs_and_writes_outputs(tiny_tosca, tmp_path, monkeypa
     rows = list(csv.DictReader((out / "per_pair.csv").open()))
     assert [row["flipped"] for row in rows] == ["0", "1"]
     assert set(rows[0]) == {"source", "target", "error_x100", "sym_error_x100", "flipped", "seconds", "features",
-                            "inconsistency", "orientation", "fused", "floor_x100", "fell_back"}
+                            "inconsistency", "orientation", "fused", "floor_x100", "fell_back", "landmarks"}
     assert [row["floor_x100"] for row in rows] == ["0.0000", "0.0000"]   # one template point per vertex
     assert [(row["features"], row["inconsistency"], row["orientation"], row["fused"]) for row in rows] == [
         ("descriptors", "0.0000", "1.0000", "1"), ("learned", "0.2500", "-0.9000", "0")]
     assert [row["fell_back"] for row in rows] == ["0", "1"]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["pairs"] == 2 and summary["flipped_pairs"] == 1 and summary["fell_back_pairs"] == 1
+    assert summary["landmarks"] == 0 and [row["landmarks"] for row in rows] == ["0", "0"]
     assert summary["mean_error_x100"] == pytest.approx(100 * result.mean_error)
     assert summary["vertex_map_floor_x100"] == 0.0
     assert summary["match_options"] == {"features": "descriptors"}
@@ -346,6 +347,32 @@ def test_cli_passes_match_options(tiny_tosca, tmp_path, monkeypatch):
     assert args.func(args) == 0
     assert seen == [{"features": "descriptors", "refine": False, "recovery": "c", "adapt_steps": 3}]
     assert (out / "per_pair.csv").is_file()
+
+
+def test_cli_landmarks_give_each_pair_the_same_ground_truth_landmarks(tiny_tosca, tmp_path, monkeypatch, capsys):
+    data_root, mirror = tiny_tosca
+    seen = []
+
+    def recording_match(source, target, **options):
+        seen.append(options.pop("landmarks"))
+        return fake_match(mirror)(source, target)
+
+    monkeypatch.setattr(evaluation, "match", recording_match)
+    for run in ("first", "second"):
+        out = tmp_path / run
+        args = cli_parser().parse_args(["evaluate", "--dataset", "TOSCA_r", "--data", str(data_root), "--out", str(out),
+                                        "--landmarks", "4"])
+        assert args.func(args) == 0
+        assert json.loads((out / "summary.json").read_text())["landmarks"] == 4
+        assert [row["landmarks"] for row in csv.DictReader((out / "per_pair.csv").open())] == ["4", "4"]
+    assert "4 ground-truth landmark pairs per pair" in capsys.readouterr().out
+    assert len(seen) == 4 and all(landmarks.shape == (4, 2) for landmarks in seen)
+    # the ground truth of the balls is the identity: every landmark pairs a vertex with itself, spread apart
+    assert all(np.array_equal(landmarks[:, 0], landmarks[:, 1]) and len(set(landmarks[:, 0])) == 4 for landmarks in seen)
+    assert np.array_equal(seen[0], seen[2]) and np.array_equal(seen[1], seen[3])  # the same in every run
+    args = cli_parser().parse_args(["evaluate", "--dataset", "TOSCA_r", "--data", str(data_root), "--landmarks", "-1"])
+    assert args.func(args) == 2
+    assert "--landmarks must be at least 0" in capsys.readouterr().err
 
 
 def test_density_tuning_set_is_written_from_training_shapes(tmp_path):

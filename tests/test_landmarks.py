@@ -4,6 +4,9 @@ ground-truth landmarks), the latter on the synthetic creature pair (A in the res
 and meshed independently; exact ground truth and its mirror image)."""
 from __future__ import annotations
 
+from pathlib import Path
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 from scipy.spatial import cKDTree
@@ -360,3 +363,168 @@ def test_geodesic_coordinates(creature):
                                                       mesh_b.faces, landmarks, weight=2.0)
     assert joined_a.shape == (mesh_a.n_vertices, 4) and joined_b.shape == (mesh_b.n_vertices, 4)
     assert np.allclose(np.linalg.norm(joined_a[:, :3], axis=1), 1.0)
+
+
+# ----------------------------------------------------------------------------- match(landmarks=...), the CLI
+
+SAMPLES = Path(__file__).resolve().parents[1] / "resources" / "samples"
+
+
+@pytest.fixture(scope="module")
+def sample_pair(tmp_path_factory):
+    """The bundled sample pair (creature_a -> creature_b), its ground truth and mirrored ground truth, and the
+    landmark on the source vertex farthest to the side with its true and its mirrored partner (user ids)."""
+    import os
+
+    from matcher import load_mesh
+    from matcher.io.correspondence_io import read_vts
+
+    os.environ["CORRVIEW_CACHE"] = str(tmp_path_factory.mktemp("operator-cache"))
+    source, target = load_mesh(SAMPLES / "creature_a.off"), load_mesh(SAMPLES / "creature_b.off")
+    vts_source, vts_target = read_vts(SAMPLES / "creature_a.vts"), read_vts(SAMPLES / "creature_b.vts")
+    sym_source = read_vts(SAMPLES / "creature_a.sym.vts")
+    side = int(np.argmax(np.abs(source.input_vertices[:, 0])))
+    true_partner = int(vts_target[np.flatnonzero(vts_source == side)[0]])
+    mirrored_partner = int(vts_target[np.flatnonzero(sym_source == side)[0]])
+    yield SimpleNamespace(source=source, target=target, vts_source=vts_source, vts_target=vts_target,
+                          sym_source=sym_source, true=[(side, true_partner)], mirrored=[(side, mirrored_partner)])
+    os.environ.pop("CORRVIEW_CACHE", None)
+
+
+def mean_distance(pair, source_to_target, vts_source) -> float:
+    """Mean Euclidean distance on the target between where the map sends the ground-truth points and where they
+    belong (``vts_source``: the direct or the mirrored ground truth)."""
+    points = pair.target.input_vertices
+    return float(np.linalg.norm(points[source_to_target[vts_source]] - points[pair.vts_target], axis=1).mean())
+
+
+# the WKS path made blind to left and right: C alone (no Q), no orientation operator terms, no orientation retry
+BLIND_WKS = dict(features="descriptors", recovery="c")
+
+
+def blind_tuning():
+    import dataclasses
+
+    from matcher.pipeline.tuning import TUNING
+
+    return dataclasses.replace(TUNING, descriptor_orientation_weight=0.0, descriptor_retry_below=-2.0)
+
+
+def test_one_landmark_turns_a_flipped_match_into_an_unflipped_one(sample_pair):
+    from matcher import match
+    from matcher.pipeline.trace import LANDMARKS
+
+    plain = match(sample_pair.source, sample_pair.target, tuning=blind_tuning(), **BLIND_WKS)
+    assert plain.orientation < 0  # flipped: nearer the mirrored ground truth than the direct one
+    assert mean_distance(sample_pair, plain.source_to_target, sample_pair.sym_source) < 0.5 * mean_distance(
+        sample_pair, plain.source_to_target, sample_pair.vts_source)
+    assert len(plain.landmarks) == 0 and not any(d.step == LANDMARKS for d in plain.trace.decisions)
+
+    steered = match(sample_pair.source, sample_pair.target, tuning=blind_tuning(), landmarks=sample_pair.true,
+                    **BLIND_WKS)
+    assert steered.orientation > 0.9
+    direct = mean_distance(sample_pair, steered.source_to_target, sample_pair.vts_source)
+    assert direct < 0.2 * mean_distance(sample_pair, steered.source_to_target, sample_pair.sym_source)
+    assert direct < 0.2 * mean_distance(sample_pair, plain.source_to_target, sample_pair.vts_source)
+    (source_vertex, target_vertex), = sample_pair.true
+    assert steered.source_to_target[source_vertex] == target_vertex  # pinned
+    assert steered.target_to_source[target_vertex] == source_vertex
+    assert steered.landmarks.tolist() == [[source_vertex, target_vertex]]
+    verdict = [d for d in steered.trace.decisions if d.step == LANDMARKS][-1]
+    assert verdict.outcome == "kept" and "landmark agreement" in verdict.reason
+
+
+def test_without_landmarks_the_plan_is_unchanged_and_with_them_the_wks_candidate_always_runs():
+    from matcher import MatchOptions
+    from matcher.pipeline.plan import plan_match
+    from matcher.pipeline.tuning import TUNING
+
+    config = {"fmap_mu": 1.0, "complex_fmap_mu": 1.0}
+
+    def planned(landmarks, **options):
+        return plan_match(MatchOptions(**options), feature_source="learned", n_source=5000, n_target=5000,
+                          network_config=config, landmarks=landmarks)
+
+    assert planned(0) == plan_match(MatchOptions(), feature_source="learned", n_source=5000, n_target=5000,
+                                    network_config=config)
+    assert planned(0).primary.landmark_weight == 0 and planned(0, fast=True).wks_check is None
+    for options in ({}, {"fast": True}, {"wks_check": False}):
+        plan = planned(3, **options)
+        assert plan.landmarks == 3 and plan.wks_check is not None
+        for cset in plan.candidate_sets:
+            assert cset.landmark_weight == TUNING.landmark_column_weight
+            assert cset.landmark_row_weight == TUNING.landmark_row_weight
+    assert not planned(3, fast=True).fuse and planned(3).fuse
+    with pytest.raises(ValueError, match="landmarks"):
+        planned(-1)
+
+
+@pytest.mark.parametrize("landmarks, message", [
+    ([(0, 10**6)], "landmark 0: target vertex 1000000 is out of range"),
+    ([(0, 1), (0, 2)], "source vertex 0 is paired with target 2 here but with target 1"),
+    ([(0.5, 1)], "landmark 0: vertex ids must be integers"),
+    ("landmarks.txt", "read a landmark file with read_landmarks"),
+    ([(-1, 3)], "negative source vertex id -1"),
+])
+def test_bad_landmarks_are_refused_before_any_work(sample_pair, landmarks, message):
+    from matcher import match
+
+    stages = []
+    with pytest.raises(LandmarkError, match=message) as raised:
+        match(sample_pair.source, sample_pair.target, landmarks=landmarks, features="descriptors",
+              progress=lambda stage, fraction: stages.append(stage))
+    assert isinstance(raised.value, ValueError) and "\n" not in str(raised.value)
+    assert stages == ["loading meshes"]
+
+
+def test_cli_match_with_landmarks(sample_pair, tmp_path, capsys):
+    from matcher import cli
+    from matcher.io.correspondence_io import read_correspondence
+
+    source, target = SAMPLES / "creature_a.off", SAMPLES / "creature_b.off"
+    quick = ["--features", "descriptors", "--no-refine", "--quiet"]
+    bad = write(tmp_path, "# corrview landmarks\n3 999999\n", "bad.txt")
+    output = tmp_path / "map.txt"
+    assert cli.main(["match", str(source), str(target), "-o", str(output), "--landmarks", str(bad), *quick]) == 2
+    error = capsys.readouterr().err.strip()
+    assert "bad.txt: line 2: target vertex 999999 is out of range" in error and "\n" not in error
+    assert not output.exists()
+    assert cli.main(["match", str(source), str(target), "-o", str(output), "--landmarks",
+                     str(tmp_path / "missing.txt"), *quick]) == 2
+    assert "missing.txt: no such file" in capsys.readouterr().err and not output.exists()
+
+    good = tmp_path / "good.txt"
+    write_landmarks(good, sample_pair.true + [(10, 20)])
+    assert cli.main(["match", str(source), str(target), "-o", str(output), "--landmarks", str(good), *quick]) == 0
+    written = read_correspondence(output)
+    assert written.header["landmarks"] == "2"
+    (source_vertex, target_vertex), = sample_pair.true
+    assert written.point_map[source_vertex] == target_vertex and written.point_map[10] == 20
+    plain = tmp_path / "plain.txt"
+    assert cli.main(["match", str(source), str(target), "-o", str(plain), *quick]) == 0
+    assert "landmarks" not in read_correspondence(plain).header
+
+
+def test_cli_batch_takes_a_landmark_file_per_pair(sample_pair, tmp_path, capsys):
+    from matcher import cli
+    from matcher.io.correspondence_io import read_correspondence
+
+    quick = ["--features", "descriptors", "--no-refine", "--quiet"]
+    for name in ("creature_a.off", "creature_b.off"):
+        (tmp_path / name).write_bytes((SAMPLES / name).read_bytes())
+    write_landmarks(tmp_path / "lm.txt", sample_pair.true)
+    write(tmp_path, "oops 1\n", "broken.txt")
+    pairs = write(tmp_path, "creature_a.off creature_b.off lm.txt\ncreature_b.off creature_a.off broken.txt\n",
+                  "pairs.txt")
+    out = tmp_path / "out"
+    assert cli.main(["batch", str(pairs), "-o", str(out), *quick]) == 2
+    error = capsys.readouterr().err.strip()
+    assert "line 2:" in error and "broken.txt: line 1: 'oops' is not an integer vertex id" in error
+    assert "\n" not in error and not out.exists()
+
+    write(tmp_path, "creature_a.off creature_b.off lm.txt\ncreature_b.off creature_a.off\n", "pairs.txt")
+    assert cli.main(["batch", str(pairs), "-o", str(out), *quick]) == 0
+    steered = read_correspondence(out / "creature_a__creature_b.txt")
+    (source_vertex, target_vertex), = sample_pair.true
+    assert steered.header["landmarks"] == "1" and steered.point_map[source_vertex] == target_vertex
+    assert "landmarks" not in read_correspondence(out / "creature_b__creature_a.txt").header

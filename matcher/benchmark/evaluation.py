@@ -7,6 +7,10 @@ vertex ``B.vts[k]`` of B, and its error is the geodesic distance on B between ``
 dataset's error the mean over pairs (reported x100). Geodesics are heat-method distances on the
 mesh as stored in the file (see `matcher.geometry.geodesics`). A pair is *flipped* when its error against the
 symmetric ground truth (``A.sym.vts``, where the dataset has it) is below the direct one.
+
+With ``landmarks=N`` every pair is matched with N ground-truth landmark pairs (``match(..., landmarks=...)``):
+:func:`matcher.spectral.landmarks.farthest_point_landmarks` of the pair's ground truth, spread over the source by
+farthest-point sampling from seed 0, so the same pair always gets the same landmarks.
 """
 
 from __future__ import annotations
@@ -30,6 +34,10 @@ from matcher.geometry.mesh import Mesh, load_mesh
 from matcher.io.correspondence_io import read_vts
 from matcher.pipeline import match
 from matcher.pipeline.trace import FAST_FALLBACK, ORIENTATION, WKS_CHECK
+from matcher.spectral.landmarks import farthest_point_landmarks
+
+LANDMARK_SEED = 0
+"""Seed of the first ground-truth landmark of every pair (``evaluate(..., landmarks=N)``)."""
 
 PCK_THRESHOLDS = np.linspace(0.0, 0.25, 101)
 """Error thresholds (fractions of sqrt(area of B)) of the PCK curve."""
@@ -112,6 +120,7 @@ class PairResult:
     fused: bool = False
     floor: float = float("nan")   # vertex_map_floor of the pair: the lowest error a vertex map can have
     fell_back: bool = False   # the fast preset's map was made again with the default settings
+    landmarks: int = 0   # ground-truth landmark pairs the pair was matched with
 
 
 @dataclass
@@ -127,6 +136,7 @@ class EvaluationResult:
     features_used: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
     geodesic_method: str = GEODESIC_METHOD
+    landmarks: int = 0
 
     @property
     def mean_error(self) -> float:
@@ -166,8 +176,9 @@ class EvaluationResult:
     def summary_text(self) -> str:
         flipped = "n/a (no symmetric ground truth)" if self.flipped_pairs is None else f"{self.flipped_pairs}"
         tuning = " (training shapes: a tuning set, not a benchmark result)" if get_dataset(self.dataset).tuning else ""
+        landmarks = f" | {self.landmarks} ground-truth landmark pairs per pair" if self.landmarks else ""
         return (
-            f"{self.dataset}{tuning}: {len(self.pairs)} pairs | mean error x100 {100 * self.mean_error:.2f} | "
+            f"{self.dataset}{tuning}: {len(self.pairs)} pairs{landmarks} | mean error x100 {100 * self.mean_error:.2f} | "
             f"median x100 {100 * self.median_error:.2f} | vertex-map floor x100 {100 * self.mean_floor:.2f} | "
             f"flipped pairs {flipped} | "
             f"{self.seconds_per_pair:.2f} s per pair (matching only) | maps from "
@@ -178,6 +189,7 @@ class EvaluationResult:
         return {
             "dataset": self.dataset,
             "pairs": len(self.pairs),
+            "landmarks": self.landmarks,
             "mean_error_x100": 100 * self.mean_error,
             "median_error_x100": 100 * self.median_error,
             "vertex_map_floor_x100": 100 * self.mean_floor,
@@ -202,7 +214,7 @@ class EvaluationResult:
             writer = csv.writer(stream)
             writer.writerow(
                 ["source", "target", "error_x100", "sym_error_x100", "flipped", "seconds", "features", "inconsistency",
-                 "orientation", "fused", "floor_x100", "fell_back"]
+                 "orientation", "fused", "floor_x100", "fell_back", "landmarks"]
             )
             for pair in self.pairs:
                 writer.writerow(
@@ -219,6 +231,7 @@ class EvaluationResult:
                         int(pair.fused),
                         f"{100 * pair.floor:.4f}",
                         int(pair.fell_back),
+                        pair.landmarks,
                     ]
                 )
         (out_dir / "summary.json").write_text(json.dumps(self.summary_dict(), indent=2) + "\n")
@@ -268,6 +281,7 @@ def evaluate(
     out_dir: os.PathLike | str | None = None,
     match_options: dict | None = None,
     progress: bool = True,
+    landmarks: int = 0,
 ) -> EvaluationResult:
     """Run `matcher.pipeline.match` on the protocol pairs of `dataset` and score every map A->B.
 
@@ -276,7 +290,10 @@ def evaluate(
     options of `match` (features, recovery, refine, adapt_steps, ...). Each mesh is loaded once and
     reused for all its pairs. progress: print a line per pair to stderr and the summary to stdout.
     out_dir: where to write ``per_pair.csv``, ``summary.json`` and ``pck.png`` (nothing written if None).
+    landmarks: match each pair with this many ground-truth landmark pairs (:func:`pair_landmarks`; 0: none).
     """
+    if isinstance(landmarks, bool) or not isinstance(landmarks, (int, np.integer)) or landmarks < 0:
+        raise ValueError(f"the number of landmarks must be an integer >= 0, got {landmarks!r}")
     spec = get_dataset(dataset)
     pair_names = spec.test_pairs(data_root)
     if pairs is not None:
@@ -299,8 +316,11 @@ def evaluate(
                 f"{source_name} -> {target_name}: ground truth lists {len(source.vts)} and {len(target.vts)} "
                 "template points"
             )
+        pair_options = dict(match_options)
+        if landmarks:
+            pair_options["landmarks"] = pair_landmarks(source.mesh, source.vts, target.vts, landmarks)
         started = time.perf_counter()
-        correspondence = match(source.mesh, target.mesh, **match_options)
+        correspondence = match(source.mesh, target.mesh, **pair_options)
         seconds = time.perf_counter() - started
         _append_new(features_used, [correspondence.feature_source])
         # which map the WKS check kept, the fast preset's fallback and the orientation agreement are in the per-pair
@@ -323,7 +343,7 @@ def evaluate(
             PairResult(source_name, target_name, error, symmetric_error, flipped, seconds,
                        correspondence.feature_source, correspondence.inconsistency, correspondence.orientation,
                        trace.fused, vertex_map_floor(source.vts, target.vts, target.geodesics, target.area),
-                       trace.fell_back)
+                       trace.fell_back, int(landmarks))
         )
         if progress:
             symmetric = ""
@@ -343,6 +363,7 @@ def evaluate(
         match_options=match_options,
         features_used=features_used,
         warnings=match_warnings,
+        landmarks=int(landmarks),
     )
     if out_dir is not None:
         result.write(out_dir)
@@ -353,6 +374,14 @@ def evaluate(
         if out_dir is not None:
             print(f"results written to {out_dir}", flush=True)
     return result
+
+
+def pair_landmarks(source: Mesh, source_vts: np.ndarray, target_vts: np.ndarray, n: int) -> np.ndarray:
+    """``n`` ground-truth landmark pairs (n, 2) of a benchmark pair (user ids): the template points' (source
+    vertex, target vertex) pairs ``(source_vts[k], target_vts[k])`` thinned by farthest-point sampling on the
+    source (:func:`matcher.spectral.landmarks.farthest_point_landmarks`, seed LANDMARK_SEED), deterministic."""
+    return farthest_point_landmarks(source.input_vertices, np.stack([source_vts, target_vts], axis=1), n,
+                                    seed=LANDMARK_SEED)
 
 
 def _append_new(collected: list[str], items: list[str]) -> None:

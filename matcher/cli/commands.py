@@ -41,6 +41,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     match_parser.add_argument("source", metavar="SOURCE", help="source mesh file (.off, .obj, .ply, .stl, ...)")
     match_parser.add_argument("target", metavar="TARGET", help="target mesh file")
     match_parser.add_argument("-o", "--output", required=True, metavar="OUT", help="output map file")
+    match_parser.add_argument(
+        "--landmarks", metavar="FILE", default=None,
+        help="landmark pairs that steer the match: a text file of 'source_vertex target_vertex' lines (0-based "
+        "vertex ids of the two mesh files; '#' comments), or the viewer's landmark .txt/.csv export. A bad file "
+        "is an error (exit 2) and nothing is written; the map's header then says '# landmarks: N'")
     _add_match_options(match_parser)
     match_parser.set_defaults(func=_run_match)
 
@@ -48,9 +53,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "batch",
         help="match every pair listed in a PAIRS file",
         description="Each non-empty line of PAIRS not starting with '#' names a source and a target mesh "
-        "(relative to the PAIRS file's folder; quote paths with spaces). Writes "
+        "and, optionally, a third column: a landmark file for that pair (the format of match --landmarks); "
+        "all paths relative to the PAIRS file's folder; quote paths with spaces. Writes "
         "OUT_DIR/<source stem>__<target stem>.<format>. Failing pairs are reported and skipped; "
-        "existing outputs are skipped unless --force.",
+        "existing outputs are skipped unless --force. A landmark file that is missing or unreadable stops the "
+        "batch before any match (exit 2); one whose ids do not fit its meshes fails that pair.",
     )
     batch_parser.add_argument("pairs", metavar="PAIRS", help="text file listing one mesh pair per line")
     batch_parser.add_argument("-o", "--output", required=True, metavar="OUT_DIR", help="output folder")
@@ -139,12 +146,15 @@ def _run_match(args: argparse.Namespace) -> int:
         raise ValueError(f"{output}: output folder {output.parent} does not exist")
 
     started = time.perf_counter()
+    source, target, landmarks = args.source, args.target, None
+    if args.landmarks is not None:
+        source, target, landmarks = _with_landmarks(source, target, Path(args.landmarks))
     with _StageProgress(not args.quiet) as progress:
         correspondence, messages = match_collecting_warnings(
-            args.source, args.target, progress=progress, **matcher_options(args)
+            source, target, progress=progress, landmarks=landmarks, **matcher_options(args)
         )
     elapsed = time.perf_counter() - started
-    write_correspondence(output, correspondence, fmt=fmt)
+    write_correspondence(output, correspondence, fmt=fmt, landmarks=len(correspondence.landmarks))
 
     for message in messages:
         warning(message)
@@ -158,11 +168,26 @@ def _run_match(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _with_landmarks(source, target, landmark_file: Path):
+    """(source Mesh, target Mesh, landmark pairs (L, 2)) of mesh files and a landmark file, read and checked
+    before any matching (MeshError / LandmarkFileError, both ValueErrors with one-line messages)."""
+    from matcher import load_mesh
+    from matcher.io.landmarks import read_landmarks
+
+    source_mesh = source if not isinstance(source, (str, Path)) else load_mesh(Path(source))
+    target_mesh = target if not isinstance(target, (str, Path)) else load_mesh(Path(target))
+    pairs = read_landmarks(landmark_file, source_mesh.n_input_vertices, target_mesh.n_input_vertices)
+    return source_mesh, target_mesh, pairs
+
+
 # ----------------------------------------------------------------------------- batch
 
 
-def _read_pairs(pairs_path: Path) -> list[tuple[int, Path, Path]]:
-    """(line number, source path, target path) for each pair line; ValueError naming every bad line."""
+def _read_pairs(pairs_path: Path) -> list[tuple[int, Path, Path, Path | None]]:
+    """(line number, source path, target path, landmark file or None) for each pair line; ValueError naming every
+    bad line (also a landmark file that does not exist or whose lines cannot be read)."""
+    from matcher.io.landmarks import LandmarkError, read_landmarks
+
     folder = pairs_path.parent
     pairs, problems = [], []
     for line_number, line in enumerate(pairs_path.read_text(encoding="utf-8").splitlines(), start=1):
@@ -173,11 +198,19 @@ def _read_pairs(pairs_path: Path) -> list[tuple[int, Path, Path]]:
         except ValueError as error:  # unbalanced quotes
             problems.append(f"line {line_number}: {error}")
             continue
-        if len(fields) != 2:
-            problems.append(f"line {line_number}: expected two mesh paths, found {len(fields)}")
+        if len(fields) not in (2, 3):
+            problems.append(f"line {line_number}: expected two mesh paths and an optional landmark file, found "
+                            f"{len(fields)} fields")
             continue
-        source, target = (folder / Path(field).expanduser() for field in fields)
-        pairs.append((line_number, source, target))
+        source, target, *landmarks = (folder / Path(field).expanduser() for field in fields)
+        landmark_file = landmarks[0] if landmarks else None
+        if landmark_file is not None:
+            try:  # the file's syntax now, its ids against the meshes when the pair is matched
+                read_landmarks(landmark_file, _UNCHECKED, _UNCHECKED)
+            except LandmarkError as error:
+                problems.append(f"line {line_number}: {error}")
+                continue
+        pairs.append((line_number, source, target, landmark_file))
     if problems:
         raise ValueError(f"{pairs_path}: {'; '.join(problems)}")
     if not pairs:
@@ -185,10 +218,13 @@ def _read_pairs(pairs_path: Path) -> list[tuple[int, Path, Path]]:
     return pairs
 
 
+_UNCHECKED = 2**62  # vertex counts that let read_landmarks check a file's syntax before its meshes are loaded
+
+
 def _output_names(pairs, out_dir: Path, fmt: str, pairs_path: Path) -> list[Path]:
     """OUT_DIR/<source stem>__<target stem>.<fmt> per pair; ValueError when two pairs would share a file."""
     outputs, first_line = [], {}
-    for line_number, source, target in pairs:
+    for line_number, source, target, _ in pairs:
         output = out_dir / f"{source.stem}__{target.stem}.{fmt}"
         if output in first_line:
             raise ValueError(
@@ -213,7 +249,7 @@ def _run_batch(args: argparse.Namespace) -> int:
 
     # Each mesh is loaded once (its operators then come from the disk cache) and dropped after its last pair.
     last_use = {}
-    for index, (_, source, target) in enumerate(pairs):
+    for index, (_, source, target, _) in enumerate(pairs):
         last_use[source.resolve()] = last_use[target.resolve()] = index
     loaded: dict[Path, object] = {}
 
@@ -233,7 +269,7 @@ def _run_batch(args: argparse.Namespace) -> int:
     started = time.perf_counter()
     interactive = not args.quiet and sys.stderr.isatty()
     with tqdm(total=len(pairs), file=sys.stderr, unit="pair", disable=not interactive) as bar:
-        for index, ((line_number, source, target), output) in enumerate(zip(pairs, outputs)):
+        for index, ((line_number, source, target, landmark_file), output) in enumerate(zip(pairs, outputs)):
             label = f"{source.name} -> {target.name}"
             if interactive:
                 bar.set_postfix_str(label)
@@ -244,10 +280,13 @@ def _run_batch(args: argparse.Namespace) -> int:
                 bar.write(f"{PROG}: skipped {label}: {output} exists (use --force to overwrite)", file=sys.stderr)
             else:
                 try:
+                    source_mesh, target_mesh, landmarks = mesh_for(source), mesh_for(target), None
+                    if landmark_file is not None:
+                        source_mesh, target_mesh, landmarks = _with_landmarks(source_mesh, target_mesh, landmark_file)
                     correspondence, messages = match_collecting_warnings(
-                        mesh_for(source), mesh_for(target), **options
+                        source_mesh, target_mesh, landmarks=landmarks, **options
                     )
-                    write_correspondence(output, correspondence, fmt=fmt)
+                    write_correspondence(output, correspondence, fmt=fmt, landmarks=len(correspondence.landmarks))
                     written += 1
                     for message in messages:
                         bar.write(f"{PROG}: warning: {label}: {one_line(message)}", file=sys.stderr)

@@ -43,6 +43,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--pairs", type=int, default=None,
                         help="evaluate only N protocol pairs, spread evenly over the protocol's list")
+    parser.add_argument("--landmarks", type=int, default=0, metavar="N",
+                        help="match each pair with N ground-truth landmark pairs, spread over the source by "
+                        "farthest-point sampling (seed 0, the same every run; default 0: none)")
     parser.add_argument("--out", type=Path, default=None, help="output folder (default: runs/evaluate/<dataset>)")
     add_matcher_options(parser)
     parser.set_defaults(func=run_evaluate)
@@ -63,13 +66,17 @@ def run_evaluate(args: argparse.Namespace) -> int:
     if args.pairs is not None and args.pairs < 1:
         error(f"--pairs must be at least 1, got {args.pairs}")
         return EXIT_BAD_INPUT
+    if args.landmarks < 0:
+        error(f"--landmarks must be at least 0, got {args.landmarks}")
+        return EXIT_BAD_INPUT
     options = matcher_options(args)
     out_dir = args.out if args.out is not None else Path("runs") / "evaluate" / spec.name
 
     from matcher.benchmark import evaluation
 
     try:
-        evaluation.evaluate(spec.name, args.data, pairs=args.pairs, out_dir=out_dir, match_options=options)
+        evaluation.evaluate(spec.name, args.data, pairs=args.pairs, out_dir=out_dir, match_options=options,
+                            landmarks=args.landmarks)
     except (ValueError, OSError) as exception:
         error(describe(exception))
         return EXIT_PAIRS_FAILED

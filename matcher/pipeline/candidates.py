@@ -10,6 +10,10 @@ maker runs it.
 Directions: ``p2p_TS`` (n_T,) gives for every target vertex its source vertex, ``p2p_ST`` (n_S,) for every source
 vertex its target vertex (internal numbering); ``C_ST`` (k_T, k_S) maps source functions to target functions,
 ``Q_ST`` (kc_T, kc_S) source tangent fields to target tangent fields.
+
+Landmarks (``Pair.landmarks``, (L, 2) internal ids; :mod:`matcher.spectral.landmarks`) steer a set whose
+``landmark_weight`` is above 0: their kernel-map columns join the features of C and Q, ZoomOut's fits carry their
+rows (``landmark_row_weight``) and every point map made sends each landmark to its partner.
 """
 from __future__ import annotations
 
@@ -27,6 +31,7 @@ from matcher.pipeline.options import MatchOptions
 from matcher.pipeline.trace import CandidateRecord
 from matcher.refine import zoomout as refinement
 from matcher.spectral import descriptors, fmap, map_quality, recovery
+from matcher.spectral import landmarks as landmark_tools
 
 
 @dataclass(frozen=True)
@@ -79,7 +84,9 @@ class CandidateSet:
     """The candidates of one feature source that share one C and Q solve (see the module docstring). ``options``:
     the match options as applied to these maps (k_init, q_weight and refine_k resolved, feature_weight the first
     candidate's, fuse False), what the result reports. ``stage_prefix`` goes before the stage names reported.
-    ``compare_c_only``: also make the C-only map of the set's pick."""
+    ``compare_c_only``: also make the C-only map of the set's pick. ``landmark_weight``: the weight of the landmark
+    columns in C and Q (:func:`matcher.spectral.landmarks.with_landmark_columns`; 0: no landmarks),
+    ``landmark_row_weight`` that of the landmark rows in ZoomOut's fits."""
 
     features: str
     settings: FeatureSettings
@@ -88,6 +95,8 @@ class CandidateSet:
     retry: OrientationRetry | None = None
     stage_prefix: str = ""
     compare_c_only: bool = False
+    landmark_weight: float = 0.0
+    landmark_row_weight: float = 0.0
 
     def retried(self) -> "CandidateSet":
         """This set with its retry rule applied: stronger orientation terms, renamed candidates, no further retry."""
@@ -106,7 +115,9 @@ class CandidateResult:
     the maps' round-trip inconsistency (:class:`matcher.spectral.map_quality.RoundTripScore`), the features ZoomOut
     used (F_S (n_S, d'), F_T (n_T, d'); reduced to ``zoomout_feature_dims`` principal directions where the feature
     source says so) and the set's commutativity weight, for the all-vertex iterations. ``rivals``: the
-    ``(p2p_ST, p2p_TS)`` of the other candidates of the pair not kept, which the fusion uses."""
+    ``(p2p_ST, p2p_TS)`` of the other candidates of the pair not kept, which the fusion uses.
+    ``landmark_row_weight``: None when the landmarks did not steer these maps, else the weight of their rows in
+    ZoomOut's all-vertex iterations (which then keep the landmarks pinned)."""
 
     spec: CandidateSpec
     p2p_TS: np.ndarray
@@ -119,28 +130,44 @@ class CandidateResult:
     features: tuple[np.ndarray, np.ndarray]
     commutativity_weight: float
     rivals: tuple[tuple[np.ndarray, np.ndarray], ...] = ()
+    landmark_row_weight: float | None = None
 
 
 @dataclass
 class Pair:
     """What every stage needs of the pair, made once per match: the operators, the round-trip scorer of candidate
     maps (its samples and their embedding computed once) and the meshes' :class:`matcher.refine.zoomout.SampleCells`
-    (ZoomOut's samples and the regions of its local searches)."""
+    (ZoomOut's samples and the regions of its local searches). ``landmarks``: the landmark pairs (L, 2), internal
+    ids ((0, 2) without), and ``check`` the :class:`matcher.spectral.landmarks.LandmarkCheck` that scores candidate
+    maps by them (None without landmarks)."""
 
     ops_source: SpectralOperators
     ops_target: SpectralOperators
     score: map_quality.RoundTripScore
     cells_source: refinement.SampleCells
     cells_target: refinement.SampleCells
+    landmarks: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 2), dtype=np.int64))
+    check: landmark_tools.LandmarkCheck | None = None
 
     @classmethod
-    def of(cls, source_mesh: Mesh, ops_source: SpectralOperators, target_mesh: Mesh, ops_target: SpectralOperators):
+    def of(cls, source_mesh: Mesh, ops_source: SpectralOperators, target_mesh: Mesh, ops_target: SpectralOperators,
+           landmarks: np.ndarray | None = None, landmark_tolerance: float = landmark_tools.KEEPS_LANDMARKS_BELOW):
         score = map_quality.RoundTripScore(
             ops_source, ops_target, vertices_source=source_mesh.vertices, vertices_target=target_mesh.vertices
         )
-        return cls(ops_source, ops_target, score,
+        pair = cls(ops_source, ops_target, score,
                    refinement.SampleCells(source_mesh.vertices, refinement.ZOOMOUT_SAMPLES),
                    refinement.SampleCells(target_mesh.vertices, refinement.ZOOMOUT_SAMPLES))
+        if landmarks is not None and len(landmarks):
+            pair.landmarks = np.asarray(landmarks, dtype=np.int64).reshape(-1, 2)
+            pair.check = landmark_tools.LandmarkCheck(pair.landmarks, source_mesh.vertices, source_mesh.faces,
+                                                      target_mesh.vertices, target_mesh.faces,
+                                                      tolerance=landmark_tolerance)
+        return pair
+
+    def landmark_score(self, result: "CandidateResult") -> float:
+        """How far ``result``'s maps land from the landmarks' partners (:class:`LandmarkCheck`; 0 without)."""
+        return 0.0 if self.check is None else self.check(result.p2p_ST, result.p2p_TS)
 
     def orientation(self, p2p_TS: np.ndarray) -> float:
         """The orientation agreement of a target -> source map (:func:`map_quality.orientation_agreement`)."""
@@ -177,16 +204,24 @@ class CandidateMaker:
         ops_source, ops_target = pair.ops_source, pair.ops_target
         features_source, features_target = self.features_of(cset.features)
         started = ctx.stage(cset.stage_prefix + "functional maps", lo)
-        C_ST, C_TS = _functional_maps(features_source, features_target, ops_source, ops_target, opts.k_init, settings)
-        Q_ST, Q_TS = _complex_functional_maps(features_source, features_target, ops_source, ops_target, opts.k_conn,
+        landmarks = pair.landmarks if cset.landmark_weight > 0 and len(pair.landmarks) else None
+        solved_source, solved_target = features_source, features_target
+        if landmarks is not None:
+            solved_source, solved_target = landmark_tools.with_landmark_columns(
+                features_source, features_target, ops_source, ops_target, landmarks, weight=cset.landmark_weight)
+        C_ST, C_TS = _functional_maps(solved_source, solved_target, ops_source, ops_target, opts.k_init, settings,
+                                      operator_columns=features_source.shape[1])
+        Q_ST, Q_TS = _complex_functional_maps(solved_source, solved_target, ops_source, ops_target, opts.k_conn,
                                               settings)
         ctx.add_time("functional maps", started)
         features = reduced(features_source, features_target, settings.zoomout_feature_dims)
 
         if not opts.refine:
             started = ctx.stage(cset.stage_prefix + "point map", lo + 0.05 * (hi - lo))
-            p2p_TS, p2p_ST = _recover(opts.recovery, C_ST, C_TS, Q_ST, Q_TS, ops_source, ops_target, opts.q_weight)
-            c_only = (_recover("c", C_ST, C_TS, Q_ST, Q_TS, ops_source, ops_target, opts.q_weight)[1]
+            p2p_TS, p2p_ST = refinement.pin_maps(
+                *_recover(opts.recovery, C_ST, C_TS, Q_ST, Q_TS, ops_source, ops_target, opts.q_weight), landmarks)
+            c_only = (refinement.pin_maps(*_recover("c", C_ST, C_TS, Q_ST, Q_TS, ops_source, ops_target,
+                                                    opts.q_weight), landmarks)[1]
                       if cset.compare_c_only else None)
             ctx.add_time("point map", started)
             spec = cset.candidates[0]
@@ -206,7 +241,7 @@ class CandidateMaker:
                 q_weight=opts.q_weight,
             )
         refiner = _Refiner(pair, C_ST, C_TS, features, settings.commutativity_weight, opts.refine_k, zoomout_step,
-                           cset.stage_prefix, ctx)
+                           cset.stage_prefix, ctx, landmarks, cset.landmark_row_weight)
         # candidates are compared before ZoomOut's all-vertex iterations, which then run once, for the one kept
         runs = len(cset.candidates) + cset.compare_c_only
         refiner.bounds = np.linspace(start_refine, hi, runs + 1)
@@ -217,7 +252,8 @@ class CandidateMaker:
                                               spec.feature_weight, spec.soft_maps, full_iterations=0)
             result = CandidateResult(spec, p2p_TS, p2p_ST, C_final, Q_ST, None,
                                      dataclasses.replace(opts, feature_weight=spec.feature_weight),
-                                     pair.score(p2p_ST, p2p_TS), features, settings.commutativity_weight)
+                                     pair.score(p2p_ST, p2p_TS), features, settings.commutativity_weight,
+                                     landmark_row_weight=cset.landmark_row_weight if landmarks is not None else None)
             self._record(ctx, result)
             results.append(result)
         ctx.add_time("refinement", started)
@@ -236,11 +272,14 @@ class CandidateMaker:
         if not maps.options.refine:
             return maps
         pair = self.pair
+        steering = {}
+        if maps.landmark_row_weight is not None:
+            steering = dict(landmarks=pair.landmarks, landmark_weight=maps.landmark_row_weight)
         p2p_TS, p2p_ST, C_ST = refinement.refine_on_all_vertices(
             maps.p2p_TS, maps.p2p_ST, maps.C, pair.ops_source, pair.ops_target, cells_source=pair.cells_source,
             cells_target=pair.cells_target, iterations=iterations, features=maps.features,
             feature_weight=maps.options.feature_weight, commutativity_weight=maps.commutativity_weight,
-            should_stop=None if ctx is None else ctx.should_stop,
+            should_stop=None if ctx is None else ctx.should_stop, **steering,
         )
         return dataclasses.replace(maps, p2p_TS=p2p_TS, p2p_ST=p2p_ST, C=C_ST, inconsistency=pair.score(p2p_ST, p2p_TS))
 
@@ -262,10 +301,13 @@ class _Refiner:
     """ZoomOut from one set's C_ST (k, k) and C_TS (k, k) (:func:`matcher.refine.zoomout.zoomout`), for each of its
     candidates; progress reported under the set's 'refinement' stage."""
 
-    def __init__(self, pair, C_ST, C_TS, features, commutativity_weight, refine_k, step, stage_prefix, ctx):
+    def __init__(self, pair, C_ST, C_TS, features, commutativity_weight, refine_k, step, stage_prefix, ctx,
+                 landmarks=None, landmark_row_weight=0.0):
         self.pair, self.C_ST, self.C_TS, self.features = pair, C_ST, C_TS, features
         self.commutativity_weight, self.refine_k, self.step = commutativity_weight, refine_k, step
         self.stage_prefix, self.ctx = stage_prefix, ctx
+        # only a steered set passes landmarks on, so that ZoomOut without them runs its plain code
+        self.steering = {} if landmarks is None else dict(landmarks=landmarks, landmark_weight=landmark_row_weight)
         self.bounds = None
         self.c_only_iterations = 0
 
@@ -276,7 +318,7 @@ class _Refiner:
             cells_target=pair.cells_target, k_end=self.refine_k, step=self.step, should_stop=ctx.should_stop,
             progress=lambda f: ctx.report(self.stage_prefix + "refinement", a + (b - a) * f),
             full_iterations=full_iterations, features=self.features, feature_weight=feature_weight,
-            commutativity_weight=self.commutativity_weight, soft_maps=soft_maps, **fields,
+            commutativity_weight=self.commutativity_weight, soft_maps=soft_maps, **fields, **self.steering,
         )
 
 
@@ -290,9 +332,10 @@ def reduced(features_source, features_target, dims):
     return features_source @ basis, features_target @ basis
 
 
-def _functional_maps(features_source, features_target, ops_source, ops_target, k, settings):
+def _functional_maps(features_source, features_target, ops_source, ops_target, k, settings, operator_columns=None):
     """C_ST (k, k) and C_TS (k, k) from the features' spectral coefficients (plus, when
-    ``settings.operator_terms``, commutativity with the descriptors' multiplication and orientation operators)."""
+    ``settings.operator_terms``, commutativity with the descriptors' multiplication and orientation operators, made
+    from the first ``operator_columns`` columns: the descriptors without the landmark columns; None: all)."""
     coeffs_source = ops_source.spectral_coefficients(features_source, k)
     coeffs_target = ops_target.spectral_coefficients(features_target, k)
     evals_source, evals_target = ops_source.evals[:k], ops_target.evals[:k]
@@ -300,7 +343,8 @@ def _functional_maps(features_source, features_target, ops_source, ops_target, k
         solve = functools.partial(fmap.solve_functional_map, mu=settings.mu_c, ridge=settings.ridge)
         return (solve(coeffs_source, coeffs_target, evals_source, evals_target),
                 solve(coeffs_target, coeffs_source, evals_target, evals_source))
-    columns = np.unique(np.linspace(0, features_source.shape[1] - 1, settings.operator_count).round().astype(int))
+    width = features_source.shape[1] if operator_columns is None else operator_columns
+    columns = np.unique(np.linspace(0, width - 1, settings.operator_count).round().astype(int))
     operators = []
     for ops, features in ((ops_source, features_source), (ops_target, features_target)):
         chosen = features[:, columns]

@@ -3,7 +3,10 @@
 :func:`plan_match` is pure (no mesh, no array): it applies the fast preset, the per-feature-source defaults (learned
 features or WKS descriptors, with the options' overrides) and the large-mesh rules, and declares the candidate sets
 (:class:`matcher.pipeline.candidates.CandidateSet`): the feature source's own candidates, then, with learned features
-and ``wks_check``, the WKS check's. :mod:`matcher.pipeline.selection` runs a plan.
+and ``wks_check``, the WKS check's. With landmarks every set is steered by them (``CandidateSet.landmark_weight``),
+and with learned features the WKS check always runs (also in the fast preset and on large meshes): its WKS candidate
+with the landmark columns is the one that follows a landmark when the learned map resists (docs/benchmarks.md#landmarks).
+:mod:`matcher.pipeline.selection` runs a plan.
 """
 from __future__ import annotations
 
@@ -33,7 +36,7 @@ class Plan:
     large). ``fuse``: the WKS check fuses the candidates (with its safeguard). ``all_vertex_iterations``: ZoomOut's
     all-vertex iterations on the kept maps; ``zoomout_step``: ZoomOut's size step. ``fast_fallback_above``: with the
     fast preset and learned features, the round-trip inconsistency above which the maps are made again with the
-    default settings (None: no fallback)."""
+    default settings (None: no fallback). ``landmarks``: how many landmark pairs steer the sets (0: none)."""
 
     options: MatchOptions
     feature_source: str
@@ -44,6 +47,7 @@ class Plan:
     zoomout_step: int
     fast_fallback_above: float | None
     wks_check_skipped: str | None = None
+    landmarks: int = 0
 
     @property
     def candidate_sets(self) -> tuple[CandidateSet, ...]:
@@ -103,20 +107,26 @@ def plan_match(
     k_target: int | None = None,
     network_config: dict | None = None,
     tuning: Tuning = TUNING,
+    landmarks: int = 0,
 ) -> Plan:
     """The plan of a match with ``options`` between meshes of ``n_source`` and ``n_target`` (internal) vertices with
     ``k_source`` / ``k_target`` eigenpairs computed (None: ``options.k``), on ``feature_source`` features
-    ('learned': ``network_config`` is the network's config, see :func:`learned_settings`)."""
+    ('learned': ``network_config`` is the network's config, see :func:`learned_settings`), steered by ``landmarks``
+    landmark pairs (0: none)."""
     if feature_source not in ("learned", "descriptors"):
         raise ValueError(f"feature_source must be 'learned' or 'descriptors', not {feature_source!r}")
     if feature_source == "learned" and network_config is None:
         raise ValueError("learned features need the network's config (network_config)")
+    if landmarks < 0:
+        raise ValueError(f"landmarks must be a count >= 0, not {landmarks}")
     opts = with_preset(options, tuning)
     k_available = min(opts.k if k_source is None else k_source, opts.k if k_target is None else k_target)
     large = max(n_source, n_target) > tuning.large_mesh_vertices
     check = feature_source == "learned" and opts.wks_check
     skipped = None
-    if check and large:
+    if landmarks and feature_source == "learned":
+        check = True  # the WKS candidate with the landmark columns follows a landmark the learned map resists
+    elif check and large:
         skipped = (f"WKS check skipped: meshes over {tuning.large_mesh_vertices} vertices keep the learned map "
                    "(round-trip inconsistency in the result)")
         check = False
@@ -134,16 +144,20 @@ def plan_match(
         wks_check = _candidate_set(opts, "descriptors", descriptor_settings(tuning), tuning.descriptor_feature_weights,
                                    False, descriptor_retry, k_available, apply_user_overrides=False,
                                    stage_prefix="WKS check: ")
+    if landmarks:
+        steering = dict(landmark_weight=tuning.landmark_column_weight, landmark_row_weight=tuning.landmark_row_weight)
+        primary = dataclasses.replace(primary, **steering)
+        wks_check = None if wks_check is None else dataclasses.replace(wks_check, **steering)
     if opts.all_vertex_iterations is not None:
         iterations = opts.all_vertex_iterations
     else:
         iterations = 1 if large else tuning.all_vertex_iterations
     return Plan(
         options=opts, feature_source=feature_source, primary=primary, wks_check=wks_check,
-        fuse=check and opts.refine and opts.fuse, all_vertex_iterations=iterations,
+        fuse=check and opts.refine and opts.fuse and not opts.fast, all_vertex_iterations=iterations,
         zoomout_step=opts.zoomout_step or tuning.zoomout_step,
         fast_fallback_above=tuning.fast_fallback_above if opts.fast and feature_source == "learned" else None,
-        wks_check_skipped=skipped,
+        wks_check_skipped=skipped, landmarks=int(landmarks),
     )
 
 

@@ -16,6 +16,7 @@ import scipy.linalg
 from matcher.geometry.operators import SpectralOperators
 from matcher.progress import StopCallback, check_cancelled
 from matcher.spectral import fmap
+from matcher.spectral import landmarks as landmark_tools
 from matcher.spectral.nearest import knn, rows_normalised, sinkhorn_soft_map, swapped_features, unit_mean_norm
 from matcher.spectral.recovery import fmap_from_pointmap, pullback_rows, spectral_embeddings
 
@@ -67,6 +68,8 @@ def zoomout(
     feature_weight: float = 0.0,
     commutativity_weight: float = 0.0,
     soft_maps: bool = False,
+    landmarks: np.ndarray | None = None,
+    landmark_weight: float = 0.0,
     should_stop: StopCallback | None = None,
     progress: Callable[[float], None] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -97,7 +100,7 @@ def zoomout(
     The spectral embedding of C is smooth; the features add local detail. Weight 2 on 24 FAUST_r / 24 SMAL_r
     training pairs: learned features 2.57 -> 2.39 / 4.84 -> 4.24, WKS 16.35 -> 12.27 / 36.0 -> 33.78. The pipeline
     uses weight 2 for WKS; for learned features, which misled it on shapes unlike their training shapes, it runs
-    weights 0 and 2 and keeps the more consistent maps (README).
+    weights 0 and 2 and keeps the more consistent maps (docs/benchmarks.md#ablation).
     ``soft_maps``: at every size C is fitted to a soft map instead of nearest neighbours: one Sinkhorn-balanced
     soft map of the target samples onto the source samples (:func:`sinkhorn_soft_map`, of the same queries), each
     target sample's image the weighted mean of its source rows, and its transpose (rows normalised) for the other
@@ -105,6 +108,11 @@ def zoomout(
     onto a few, which otherwise drags C (and the final map) away from the true one: started from the ground truth's
     C of size 20, hard ZoomOut ended at 1.80 on 6 FAUST_r test pairs, soft 1.52 (the ground truth's own C of size
     128 recovers 0.97). The final maps of the sampled stage stay nearest neighbours.
+    ``landmarks`` (L, 2) (internal ids, column 0 the source vertex) with ``landmark_weight`` > 0: every fit of C
+    also carries the landmark rows (:func:`matcher.spectral.landmarks.landmark_fit_rows`, weighted by
+    :func:`matcher.spectral.landmarks.fit_with_landmark_rows`), the extended maps send each landmark to its partner
+    (pinned), and the all-vertex iterations keep both (:func:`refine_on_all_vertices`). None or no rows: the
+    plain ZoomOut, unchanged.
     """
     k_start = C_ST.shape[0]
     k_end = int(min(k_end, ops_source.k, ops_target.k))
@@ -113,6 +121,8 @@ def zoomout(
     basis_source = ops_source.evecs[samples_source]
     basis_target = ops_target.evecs[samples_target]
     fit_target, fit_source = _LeadingColumnsLeastSquares(basis_target), _LeadingColumnsLeastSquares(basis_source)
+    steered = landmarks is not None and len(landmarks) > 0
+    rows_weight = landmark_weight if steered else 0.0
 
     # the features of the samples, (query rows, database rows) for each direction, scaled once
     sample_features_TS = sample_features_ST = None
@@ -152,8 +162,12 @@ def zoomout(
     for index, k in enumerate(sizes):
         check_cancelled(should_stop, "refinement")
         # C_ST fitted to the target->source samples,  Phi_T[sT] C = Phi_S[map(sT)],  and to the other direction
-        from_ts = fit_target.solve(k, images_source[:, :k])
-        from_st = fit_source.solve(k, images_target[:, :k])
+        if rows_weight > 0:
+            from_ts, from_st = _fits_with_landmark_rows(basis_target, basis_source, images_source, images_target, k,
+                                                        ops_source, ops_target, landmarks, rows_weight)
+        else:
+            from_ts = fit_target.solve(k, images_source[:, :k])
+            from_st = fit_source.solve(k, images_target[:, :k])
         C_ST = 0.5 * (from_ts + from_st.T)
         if index + 1 < len(sizes):
             weight = q_weight * (1.0 - (index + 1) / (len(sizes) - 1))
@@ -169,10 +183,35 @@ def zoomout(
                                 features=swapped_features(features), feature_weight=feature_weight)
     p2p_ST = extend_sampled_map(C_ST.T, ops_source, ops_target, cells_source, cells_target, position_target,
                                 features=features, feature_weight=feature_weight)
+    if not steered:
+        return refine_on_all_vertices(p2p_TS, p2p_ST, C_ST, ops_source, ops_target, cells_source=cells_source,
+                                      cells_target=cells_target, iterations=full_iterations, features=features,
+                                      feature_weight=feature_weight, commutativity_weight=commutativity_weight,
+                                      should_stop=should_stop)
     return refine_on_all_vertices(p2p_TS, p2p_ST, C_ST, ops_source, ops_target, cells_source=cells_source,
                                   cells_target=cells_target, iterations=full_iterations, features=features,
                                   feature_weight=feature_weight, commutativity_weight=commutativity_weight,
-                                  should_stop=should_stop)
+                                  landmarks=landmarks, landmark_weight=landmark_weight, should_stop=should_stop)
+
+
+def _fits_with_landmark_rows(basis_target, basis_source, images_source, images_target, k, ops_source, ops_target,
+                             landmarks, weight):
+    """ZoomOut's two fits of one size k with the landmark rows: (C_ST from the target samples (k, k), C_TS from
+    the source samples (k, k))."""
+    rows_target, rows_source = landmark_tools.landmark_fit_rows(ops_source, ops_target, landmarks, k, k)
+    from_ts = landmark_tools.fit_with_landmark_rows(basis_target[:, :k], images_source[:, :k], rows_target,
+                                                    rows_source, weight)
+    rows_source, rows_target = landmark_tools.landmark_fit_rows(ops_target, ops_source, landmarks[:, ::-1], k, k)
+    from_st = landmark_tools.fit_with_landmark_rows(basis_source[:, :k], images_target[:, :k], rows_source,
+                                                    rows_target, weight)
+    return from_ts, from_st
+
+
+def pin_maps(p2p_TS: np.ndarray, p2p_ST: np.ndarray, landmarks: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """Both point maps with every landmark (L, 2) sent to its partner (the maps themselves when there are none)."""
+    if landmarks is None or len(landmarks) == 0:
+        return p2p_TS, p2p_ST
+    return landmark_tools.pin(p2p_TS, landmarks), landmark_tools.pin_source_to_target(p2p_ST, landmarks)
 
 
 def refine_on_all_vertices(
@@ -188,6 +227,8 @@ def refine_on_all_vertices(
     features: tuple[np.ndarray, np.ndarray] | None = None,
     feature_weight: float = 0.0,
     commutativity_weight: float = 0.0,
+    landmarks: np.ndarray | None = None,
+    landmark_weight: float = 0.0,
     should_stop: StopCallback | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """ZoomOut's all-vertex iterations at the size k of C_ST (k, k) (the last stage of :func:`zoomout`): C_ST from
@@ -199,8 +240,15 @@ def refine_on_all_vertices(
     sets) from 2.19 / 3.79 to 2.08 / 3.72 (learned matcher) and from 10.88 / 28.80 to 10.43 / 28.81 (WKS); half of
     it (the mean of C_ST and its projection) gave 2.09 / 3.72, and projecting the sampled stage's last C too 2.12 /
     4.31. Returns ``(p2p_TS, p2p_ST, C_ST)``, unchanged when ``iterations`` is 0. ``features`` (F_S (n_S, d),
-    F_T (n_T, d)) with ``feature_weight`` > 0 join the nearest-neighbour queries (:func:`join_features`)."""
+    F_T (n_T, d)) with ``feature_weight`` > 0 join the nearest-neighbour queries (:func:`join_features`).
+    ``landmarks`` (L, 2) (internal ids): the maps are pinned (each landmark sent to its partner) before the first
+    and after every iteration, and with ``landmark_weight`` > 0 the pullback projection carries the landmark rows
+    (:func:`matcher.spectral.landmarks.fmap_from_pointmap_with_landmarks`)."""
     k = C_ST.shape[0]
+    if landmarks is not None and len(landmarks):
+        return _refine_with_landmarks(p2p_TS, p2p_ST, C_ST, ops_source, ops_target, cells_source, cells_target,
+                                      iterations, features, feature_weight, commutativity_weight, landmarks,
+                                      landmark_weight, should_stop)
     for _ in range(iterations):
         check_cancelled(should_stop, "refinement")
         C_ST = 0.5 * (fmap_from_pointmap(p2p_TS, ops_source, ops_target, k, k)
@@ -211,6 +259,26 @@ def refine_on_all_vertices(
             _local_pointmap(C_ST, ops_target, ops_source, cells_source, p2p_TS, swapped_features(features), feature_weight),
             _local_pointmap(C_ST.T, ops_source, ops_target, cells_target, p2p_ST, features, feature_weight),
         )
+    return p2p_TS, p2p_ST, C_ST
+
+
+def _refine_with_landmarks(p2p_TS, p2p_ST, C_ST, ops_source, ops_target, cells_source, cells_target, iterations,
+                           features, feature_weight, commutativity_weight, landmarks, landmark_weight, should_stop):
+    """:func:`refine_on_all_vertices` with landmarks (pinned maps, the landmark rows in the projection)."""
+    k = C_ST.shape[0]
+    p2p_TS, p2p_ST = pin_maps(p2p_TS, p2p_ST, landmarks)
+    for _ in range(iterations):
+        check_cancelled(should_stop, "refinement")
+        C_ST = 0.5 * (landmark_tools.fmap_from_pointmap_with_landmarks(p2p_TS, ops_source, ops_target, k, k, landmarks,
+                                                                       weight=landmark_weight)
+                      + landmark_tools.fmap_from_pointmap_with_landmarks(p2p_ST, ops_target, ops_source, k, k,
+                                                                         landmarks[:, ::-1], weight=landmark_weight).T)
+        C_ST = fmap.commutativity_filtered(C_ST, ops_source.evals, ops_target.evals, commutativity_weight)
+        C_ST = nearest_orthogonal(C_ST)
+        p2p_TS, p2p_ST = pin_maps(
+            _local_pointmap(C_ST, ops_target, ops_source, cells_source, p2p_TS, swapped_features(features), feature_weight),
+            _local_pointmap(C_ST.T, ops_source, ops_target, cells_target, p2p_ST, features, feature_weight),
+            landmarks)
     return p2p_TS, p2p_ST, C_ST
 
 
