@@ -27,6 +27,8 @@ MAP_FILTERS = {
 OPEN_MAP_FILTER = "Correspondences (*.txt *.npy *.mat *.map);;All files (*)"
 VTS_FILTER = "Ground truth (*.vts);;All files (*)"
 LANDMARKS_FILTER = "CSV (*.csv);;Text, source_vertex target_vertex (*.txt)"
+OPEN_LANDMARKS_FILTER = "Landmark pairs (*.txt *.csv);;All files (*)"
+SAVE_LANDMARKS_FILTER = "Landmark pairs, source_vertex target_vertex (*.txt)"
 
 
 class FileDialogs:

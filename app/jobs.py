@@ -116,3 +116,15 @@ class TaskJob(QtCore.QObject):
     def _on_failed(self, message: str) -> None:
         self.worker = None
         self.failed.emit(message)
+
+
+def landmarks_supported() -> bool:
+    """Whether the installed matcher takes ``match(..., landmarks=[(i_S, j_T), ...])`` (imports the matcher)."""
+    import dataclasses
+    import inspect
+
+    from matcher.pipeline import MatchOptions, match
+
+    if "landmarks" in inspect.signature(match).parameters:
+        return True
+    return "landmarks" in {field.name for field in dataclasses.fields(MatchOptions)}

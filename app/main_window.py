@@ -2,8 +2,9 @@
 
 The window is a thin layer over `app.state.PairState`: user actions change the state, state changes redraw
 the views. Its parts live in their own modules: the match options dock (`app.options_dock`), the picks panel
-(`app.picks_panel`), the recent files (`app.recent_files`), the background match and geodesic jobs
-(`app.jobs`) and the file and export dialogs (`app.dialogs`). Every handler is wrapped (`app.errors.guarded`) so
+(`app.picks_panel`), the landmarks panel with Rematch and the map history (`app.landmarks_panel`, over the model
+`app.landmarks`), the recent files (`app.recent_files`), the background match and geodesic jobs (`app.jobs`) and
+the file and export dialogs (`app.dialogs`). Every handler is wrapped (`app.errors.guarded`) so
 that a bad file or a failing action becomes a message (status bar + non-blocking dialog) instead of an
 exception; `install_excepthook` catches whatever slips through.
 """
@@ -19,10 +20,19 @@ import numpy as np
 from PySide6 import QtCore, QtGui, QtWidgets
 
 from app import export
-from app.dialogs import MESH_FILTER, OPEN_MAP_FILTER, VTS_FILTER, Exports, FileDialogs
+from app.dialogs import (
+    MESH_FILTER,
+    OPEN_LANDMARKS_FILTER,
+    OPEN_MAP_FILTER,
+    SAVE_LANDMARKS_FILTER,
+    VTS_FILTER,
+    Exports,
+    FileDialogs,
+)
 from app.errors import guarded, one_line
-from app.jobs import MatchJob, TaskJob
-from app.modes import pair_style
+from app.jobs import MatchJob, TaskJob, landmarks_supported
+from app.landmarks_panel import LandmarksPanel
+from app.modes import confidence_badge, pair_style
 from app.options_dock import OptionsDock
 from app.picks_panel import PicksPanel
 from app.recent_files import RecentFiles
@@ -32,6 +42,7 @@ from app.worker import MatchWorker
 
 APPLICATION_NAME = "CorrView"
 STATUS_MESSAGE_MS = 8000
+BADGE_STYLE = "QLabel { background: #c62828; color: white; font-weight: bold; padding: 2px 8px; border-radius: 3px; }"
 
 
 class MainWindow(QtWidgets.QMainWindow):
@@ -91,7 +102,11 @@ class MainWindow(QtWidgets.QMainWindow):
             action.setShortcut(QtGui.QKeySequence(shortcut))
         action.setStatusTip(tip or text.replace("&", "").rstrip("."))
         action.setCheckable(checkable)
-        action.triggered.connect(slot)
+        # explicit arguments: Qt would otherwise guess them from the signature of the guarded wrapper
+        if checkable:
+            action.triggered.connect(lambda checked=False: slot(checked))
+        else:
+            action.triggered.connect(lambda _checked=False: slot())
         return action
 
     def _build_actions(self) -> None:
@@ -123,8 +138,35 @@ class MainWindow(QtWidgets.QMainWindow):
                                         "Move both views together", checkable=True)
         self.reset_view_action = self._action("&Reset View", self.reset_view, "Ctrl+R", "Fit both meshes")
         self.reset_view_action.setIcon(style.standardIcon(icon.SP_BrowserReload))
-        self.undo_pick_action = self._action("&Undo Pick", self.undo_pick, QtGui.QKeySequence.StandardKey.Undo)
+        self.undo_pick_action = self._action("&Undo Pick", self.undo_edit, QtGui.QKeySequence.StandardKey.Undo,
+                                             "Undo the last pick (in landmark mode: the last landmark edit)")
         self.clear_picks_action = self._action("C&lear Picks", self.clear_picks)
+
+        self.landmark_mode_action = self._action("&Landmark Mode", self.set_landmark_mode, "L",
+                                                 "Clicks place landmark pairs: a vertex on one mesh, then its partner "
+                                                 "on the other", checkable=True)
+        self.rematch_action = self._action("&Rematch with Landmarks", self.rematch, "Ctrl+Shift+M",
+                                           "Match again, held by the landmark pairs (the previous map stays in the "
+                                           "history)")
+        self.rematch_action.setIcon(style.standardIcon(icon.SP_BrowserReload))
+        self.undo_map_action = self._action("Undo Re&match", self.undo_map, "Ctrl+Alt+Z",
+                                            "Show the previous map of this pair again")
+        self.redo_map_action = self._action("Redo Rematc&h", self.redo_map, "Ctrl+Alt+Shift+Z",
+                                            "Show the next map of this pair again")
+        self.move_landmark_action = self._action("&Move", self.move_landmark, None,
+                                                 "The next click moves the selected landmark's end on that mesh")
+        self.delete_landmark_action = self._action("&Delete", self.delete_landmark, "Del",
+                                                   "Delete the selected landmark")
+        self.undo_landmark_action = self._action("Undo", self.undo_landmark, None, "Undo the last landmark edit")
+        self.redo_landmark_action = self._action("Redo", self.redo_landmark, None, "Redo the landmark edit undone")
+        self.clear_landmarks_action = self._action("Clear Landmarks", self.clear_landmarks)
+        self.load_landmarks_action = self._action("&Open Landmarks...", self.open_landmarks_dialog, None,
+                                                  "Open a landmark file (.txt: source_vertex target_vertex per line)")
+        self.save_landmarks_action = self._action("&Save Landmarks...", self.save_landmarks_dialog, None,
+                                                  "Save the landmark pairs (.txt)")
+        self.fix_flip_action = self._action("&Fix Mirrored Map...", self.fix_mirrored_map, None,
+                                            "A mirrored map is fixed by one landmark pair on a side-specific point "
+                                            "and Rematch")
 
     def _build_menus_and_toolbar(self) -> None:
         menu_bar = self.menuBar()
@@ -149,6 +191,15 @@ class MainWindow(QtWidgets.QMainWindow):
         self.picks_menu.addAction(self.undo_pick_action)
         self.picks_menu.addAction(self.clear_picks_action)
         self.picks_menu.addAction(self.export_landmarks_action)
+        self.landmarks_menu = menu_bar.addMenu("&Landmarks")
+        for action in (self.landmark_mode_action, self.rematch_action, self.fix_flip_action, None,
+                       self.move_landmark_action, self.delete_landmark_action, self.undo_landmark_action,
+                       self.redo_landmark_action, self.clear_landmarks_action, None, self.undo_map_action,
+                       self.redo_map_action, None, self.load_landmarks_action, self.save_landmarks_action):
+            if action is None:
+                self.landmarks_menu.addSeparator()
+            else:
+                self.landmarks_menu.addAction(action)
 
         toolbar = self.addToolBar("Main")
         toolbar.setObjectName("main_toolbar")
@@ -157,6 +208,8 @@ class MainWindow(QtWidgets.QMainWindow):
             toolbar.addAction(action)
         toolbar.addSeparator()
         toolbar.addAction(self.match_action)
+        toolbar.addAction(self.landmark_mode_action)
+        toolbar.addAction(self.rematch_action)
         toolbar.addSeparator()
         toolbar.addWidget(QtWidgets.QLabel(" Show: "))
         self.mode_box = QtWidgets.QComboBox()
@@ -178,7 +231,17 @@ class MainWindow(QtWidgets.QMainWindow):
         self.picks_dock.undo_requested.connect(self.undo_pick)
         self.picks_dock.clear_requested.connect(self.clear_picks)
         self.picks_dock.export_requested.connect(self.exports.landmarks_dialog)
-        for dock in (self.options_dock, self.picks_dock):
+        self.picks_dock.accept_requested.connect(self.accept_pick)
+        self.picks_dock.partner_requested.connect(self.set_partner_of_pick)
+        self.landmarks_dock = LandmarksPanel({
+            "mode": self.landmark_mode_action, "rematch": self.rematch_action, "move": self.move_landmark_action,
+            "delete": self.delete_landmark_action, "undo": self.undo_landmark_action,
+            "redo": self.redo_landmark_action, "load": self.load_landmarks_action,
+            "save": self.save_landmarks_action, "undo_map": self.undo_map_action, "redo_map": self.redo_map_action,
+        }, self)
+        self.landmarks_dock.landmark_selected.connect(self.select_landmark)
+        self.landmarks_dock.map_chosen.connect(self.restore_map)
+        for dock in (self.options_dock, self.picks_dock, self.landmarks_dock):
             self.addDockWidget(QtCore.Qt.DockWidgetArea.LeftDockWidgetArea, dock)
             self.view_menu.addAction(dock.toggleViewAction())
         # the widgets the tests and scripts drive, under their long-standing names
@@ -192,6 +255,11 @@ class MainWindow(QtWidgets.QMainWindow):
 
     def _build_status_bar(self) -> None:
         bar = self.statusBar()
+        self.confidence_badge = QtWidgets.QLabel("")
+        self.confidence_badge.setObjectName("confidence_badge")
+        self.confidence_badge.setStyleSheet(BADGE_STYLE)
+        self.confidence_badge.hide()
+        bar.addPermanentWidget(self.confidence_badge)
         self.metrics_label = QtWidgets.QLabel("")
         self.metrics_label.setObjectName("metrics_label")
         self.progress_bar = QtWidgets.QProgressBar()
@@ -240,6 +308,8 @@ class MainWindow(QtWidgets.QMainWindow):
             self.open_map(path)
         elif role == "sym_gt":
             self.open_symmetric_ground_truth(path)
+        elif role == "landmarks":
+            self.open_landmarks(path)
         else:
             self.open_vts(Side.SOURCE if role == "source_gt" else Side.TARGET, path)
 
@@ -359,6 +429,8 @@ class MainWindow(QtWidgets.QMainWindow):
         """Open any supported file dropped on (or meant for) a side: mesh -> that side, map -> the pair,
         .vts -> that side's ground truth, .sym.vts -> the source's mirrored ground truth."""
         kind = file_kind(path)
+        if kind == "map" and _is_landmark_file(path):
+            return self.open_landmarks(path)
         if kind == "mesh":
             return self.open_mesh(side, path)
         if kind == "map":
@@ -432,14 +504,18 @@ class MainWindow(QtWidgets.QMainWindow):
             self._end_match("discarded")
             self.report("The meshes changed while matching: result discarded")
             return
+        landmarks = self.match_job.options.get("landmarks")
+        count = 0 if landmarks is None else len(landmarks)
+        label = f"Rematch with {count} landmark{'s' * (count != 1)}" if count else None
         try:
-            self.state.set_correspondence(correspondence)
+            self.state.set_correspondence(correspondence, label=label, landmarks=landmarks)
         finally:
             self._end_match("finished")
         warnings = correspondence.warnings
         notes = f"; {len(warnings)} warning{'s' * (len(warnings) > 1)} (hover here)" if warnings else ""
         self.statusBar().setToolTip("\n".join(warnings))
-        self.report(f"Matched in {elapsed:.1f} s with {correspondence.describe()}{notes}")
+        verb = f"Rematched with {count} landmark{'s' * (count != 1)}" if count else "Matched"
+        self.report(f"{verb} in {elapsed:.1f} s with {correspondence.describe()}{notes}")
         self.match_completed.emit(correspondence)
 
     def _on_match_failed(self, message: str) -> None:
@@ -488,12 +564,17 @@ class MainWindow(QtWidgets.QMainWindow):
             self.views[Side(what)].set_mesh(self.state.mesh(what))
             self._refresh_styles()
             self._refresh_picks()
+            self._refresh_landmarks()
         elif what in ("map", "ground_truth", "mode"):
             self._refresh_styles()
             if what != "mode":
                 self._refresh_picks()
+            if what == "map":
+                self._refresh_landmarks()
         elif what == "picks":
             self._refresh_picks()
+        elif what == "landmarks":
+            self._refresh_landmarks()
         if what in ("target", "ground_truth"):
             self._start_geodesics_if_needed()
         self._update_actions()
@@ -505,6 +586,7 @@ class MainWindow(QtWidgets.QMainWindow):
                 view.set_mesh(self.state.mesh(side))
         self._refresh_styles()
         self._refresh_picks()
+        self._refresh_landmarks()
         self._update_actions()
         self._render_views()
 
@@ -512,13 +594,29 @@ class MainWindow(QtWidgets.QMainWindow):
         self._refresh_mode_box()
         if not self.state.has_pair:
             self.metrics_label.setText("")
+            self._refresh_badge()
             self._update_title()
             return
         style = pair_style(self.state)
         self.views[Side.SOURCE].show_style(style.source)
         self.views[Side.TARGET].show_style(style.target)
         self.metrics_label.setText(style.summary)
+        self._refresh_badge()
         self._update_title()
+
+    def _refresh_badge(self) -> None:
+        badge = confidence_badge(self.state) if self.state.has_pair else None
+        self.confidence_badge.setVisible(badge is not None)
+        self.confidence_badge.setText(badge.text if badge else "")
+        self.confidence_badge.setToolTip(badge.details if badge else "")
+        self.fix_flip_action.setEnabled(badge is not None and badge.mirrored)
+
+    def _refresh_landmarks(self) -> None:
+        landmarks = self.state.landmarks
+        for side, view in self.views.items():
+            view.set_landmarks(*landmarks.markers(side))
+        self.landmarks_dock.show_state(self.state)
+        self.landmark_mode_action.setChecked(landmarks.active)
 
     def _update_title(self) -> None:
         names = [mesh.name for mesh in (self.state.source, self.state.target) if mesh is not None]
@@ -565,17 +663,176 @@ class MainWindow(QtWidgets.QMainWindow):
         self.export_screenshot_action.setEnabled(pair)
         self.export_landmarks_action.setEnabled(bool(self.state.picks))
         self.open_map_action.setEnabled(pair)
+        landmarks = self.state.landmarks
+        self.landmark_mode_action.setEnabled(pair)
+        self.rematch_action.setEnabled(pair and len(landmarks) > 0 and not self.is_matching)
+        self.undo_map_action.setEnabled(self.state.can_undo_map and not self.is_matching)
+        self.redo_map_action.setEnabled(self.state.can_redo_map and not self.is_matching)
+        self.move_landmark_action.setEnabled(landmarks.selected is not None)
+        self.delete_landmark_action.setEnabled(landmarks.selected is not None)
+        self.undo_landmark_action.setEnabled(landmarks.can_undo)
+        self.redo_landmark_action.setEnabled(landmarks.can_redo)
+        self.clear_landmarks_action.setEnabled(len(landmarks) > 0 or landmarks.pending is not None)
+        self.load_landmarks_action.setEnabled(pair)
+        self.save_landmarks_action.setEnabled(len(landmarks) > 0)
+        self.undo_pick_action.setText("&Undo Landmark Edit" if landmarks.active else "&Undo Pick")
 
     # ================================================================== picking
 
     @guarded
     def _on_view_pick(self, side: Side, vertex: int) -> None:
-        self.state.add_pick(side, vertex)
+        if self.state.landmarks.active:
+            self.report(self.state.landmarks.click(side, vertex))
+        else:
+            self.state.add_pick(side, vertex)
 
     @guarded
     def undo_pick(self, _checked: bool = False) -> None:
         if self.state.undo_pick() is None:
             self.report("No pick to undo")
+
+    @guarded
+    def undo_edit(self, _checked: bool = False) -> None:
+        """Ctrl+Z: the last landmark edit in landmark mode, else the last pick."""
+        if self.state.landmarks.active:
+            self.undo_landmark()
+        else:
+            self.undo_pick()
+
+    def _selected_pick(self, row: int):
+        picks = self.state.picks
+        if not picks:
+            raise ValueError("no pick: click a vertex first (landmark mode off)")
+        return picks[row] if 0 <= row < len(picks) else picks[-1]
+
+    @guarded
+    def accept_pick(self, row: int = -1) -> None:
+        """The pick of list row `row` (default: the last) and its mapped partner become a landmark."""
+        landmark = self.state.landmarks.accept_pick(self._selected_pick(row))
+        self.report(f"Landmark {landmark.number}: source {landmark.source_vertex} <-> target "
+                    f"{landmark.target_vertex}")
+
+    @guarded
+    def set_partner_of_pick(self, row: int = -1) -> None:
+        """The pick of list row `row` (default: the last) is wrong: its vertex waits for a partner clicked on the
+        other mesh (landmark mode turns on)."""
+        pending = self.state.landmarks.set_partner_of_pick(self._selected_pick(row))
+        other = "target" if pending.side is Side.SOURCE else "source"
+        self.report(f"Click the right partner of {pending.side.value} vertex {pending.vertex} on the {other}")
+
+    # ================================================================== landmarks
+
+    @guarded
+    def set_landmark_mode(self, active: bool) -> None:
+        """Landmark mode on (clicks place landmark pairs) or off (clicks pick)."""
+        if active and not self.state.has_pair:
+            self.landmark_mode_action.setChecked(False)
+            raise ValueError("open both meshes before placing landmarks")
+        self.state.landmarks.set_active(active)
+        if active:
+            self.landmarks_dock.show()
+            self.landmarks_dock.raise_()
+            self.report("Landmark mode: click a vertex on one mesh, then its partner on the other (L to leave)")
+        else:
+            self.report("Landmark mode off: clicks pick vertices")
+
+    @guarded
+    def select_landmark(self, number) -> None:
+        self.state.landmarks.select(number)
+
+    @guarded
+    def move_landmark(self, _checked: bool = False) -> None:
+        landmark = self.state.landmarks.start_move()
+        if not self.state.landmarks.active:
+            self.state.landmarks.set_active(True)
+        self.report(f"Click the new position of landmark {landmark.number} on either mesh")
+
+    @guarded
+    def delete_landmark(self, _checked: bool = False) -> None:
+        landmark = self.state.landmarks.delete()
+        self.report(f"Landmark {landmark.number} deleted (Undo brings it back)")
+
+    @guarded
+    def undo_landmark(self, _checked: bool = False) -> None:
+        if not self.state.landmarks.undo():
+            self.report("No landmark edit to undo")
+
+    @guarded
+    def redo_landmark(self, _checked: bool = False) -> None:
+        if not self.state.landmarks.redo():
+            self.report("No landmark edit to redo")
+
+    @guarded
+    def clear_landmarks(self, _checked: bool = False) -> None:
+        self.state.landmarks.clear()
+
+    @guarded
+    def open_landmarks_dialog(self, _checked: bool = False) -> None:
+        path = self.dialogs.ask_open("Open landmarks", OPEN_LANDMARKS_FILTER)
+        if path:
+            self.open_landmarks(path)
+
+    @guarded
+    def open_landmarks(self, path) -> bool:
+        """Replace the landmarks by a landmark file's (`matcher.io.landmarks.read_landmarks`)."""
+        count = self.state.landmarks.load(path)
+        self.recent.remember("landmarks", path)
+        self.report(f"Opened {count} landmark{'s' * (count != 1)} from {Path(path).name}")
+        return True
+
+    @guarded
+    def save_landmarks_dialog(self, _checked: bool = False) -> None:
+        if not len(self.state.landmarks):
+            raise ValueError("no landmarks to save: place some first (landmark mode, L)")
+        path, _ = self.dialogs.ask_save("Save landmarks", f"{self.exports.default_stem()}_landmarks.txt",
+                                        SAVE_LANDMARKS_FILTER)
+        if path:
+            self.save_landmarks(path if Path(path).suffix else path + ".txt")
+
+    @guarded
+    def save_landmarks(self, path) -> Path:
+        written = self.state.landmarks.save(path)
+        self.recent.remember("landmarks", written)
+        self.report(f"{len(self.state.landmarks)} landmarks written to {written}")
+        return written
+
+    @guarded
+    def rematch(self, _checked: bool = False) -> MatchWorker | None:
+        """Match again in the worker with the landmark pairs (and the dock's options); the map it gives joins the
+        pair's history, so Undo Rematch shows the previous one again."""
+        pairs = self.state.landmarks.pairs()
+        if not len(pairs):
+            raise ValueError("place at least one landmark pair before Rematch (landmark mode: L)")
+        if not landmarks_supported():
+            raise ValueError("this version of the matcher takes no landmarks (matcher.match has no 'landmarks')")
+        return self.start_match(extra_options={"landmarks": [tuple(pair) for pair in pairs.tolist()]})
+
+    @guarded
+    def undo_map(self, _checked: bool = False) -> None:
+        entry = self.state.undo_map()
+        self.report(f"Showing map {self.state.map_index + 1}: {entry.label}" if entry else "No earlier map")
+
+    @guarded
+    def redo_map(self, _checked: bool = False) -> None:
+        entry = self.state.redo_map()
+        self.report(f"Showing map {self.state.map_index + 1}: {entry.label}" if entry else "No later map")
+
+    @guarded
+    def restore_map(self, index: int) -> None:
+        if index != self.state.map_index:
+            entry = self.state.restore_map(index)
+            self.report(f"Showing map {index + 1}: {entry.label}")
+
+    @guarded
+    def fix_mirrored_map(self, _checked: bool = False) -> None:
+        """The flip fix: landmark mode on, and the two clicks it takes said; Rematch then re-orients the map."""
+        if not self.state.has_map:
+            raise ValueError("no map to fix: run Match or open a map first")
+        self.state.landmarks.set_active(True)
+        self.landmarks_dock.show()
+        self.landmarks_dock.raise_()
+        self.report("Flip fix: click a point that only one side has (e.g. the left front foot) on the source, the "
+                    "same point on the target, then Rematch (Ctrl+Shift+M)")
 
     @guarded
     def clear_picks(self, _checked: bool = False) -> None:
@@ -631,6 +888,15 @@ class MainWindow(QtWidgets.QMainWindow):
     @guarded
     def export_obj(self, path) -> tuple[Path, ...]:
         return self.exports.write_obj(path)
+
+
+def _is_landmark_file(path) -> bool:
+    """Whether a text file starts like a landmark file ('# corrview landmarks')."""
+    try:
+        with open(path, encoding="utf-8", errors="replace") as handle:
+            return handle.readline().lstrip("\ufeff").startswith("# corrview landmarks")
+    except OSError:
+        return False
 
 
 def _as_bool(value) -> bool:

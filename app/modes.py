@@ -184,3 +184,54 @@ def summary_text(metrics: dict[str, float], separator: str = " | ") -> str:
     if "mean_disagreement" in metrics:
         parts.append(f"C vs C+Q mean distance {100 * metrics['mean_disagreement']:.2f} (x100)")
     return separator.join(parts)
+
+
+MIRRORED_FLIPPED_FRACTION = 0.5
+"""A map whose orientation-reversed share of the source area is above this looks mirrored (the flip view)."""
+UNRELIABLE_TEXT = "⚠ This map is probably wrong in places: place a few landmarks and Rematch"
+MIRRORED_TEXT = ("⚠ This map looks mirrored (left and right swapped): place one landmark pair on a side-specific "
+                 "point and Rematch")
+
+
+@dataclass(frozen=True)
+class Badge:
+    """The warning shown beside a map: `text` (one line), `details` (tooltip), `mirrored` (a flip fix applies)."""
+
+    text: str
+    details: str
+    mirrored: bool
+
+
+def looks_mirrored(state: PairState) -> bool:
+    """Whether the current map looks mirror-flipped: the matcher's orientation agreement is negative, or more than
+    MIRRORED_FLIPPED_FRACTION of the source area is orientation-reversed (the flip view)."""
+    if not state.has_map:
+        return False
+    orientation = getattr(state.confidence, "orientation", getattr(state.correspondence, "orientation", None))
+    if orientation is not None and np.isfinite(orientation) and orientation < 0:
+        return True
+    return state.flips().flipped_fraction > MIRRORED_FLIPPED_FRACTION
+
+
+def confidence_badge(state: PairState) -> Badge | None:
+    """The warning for the current map, or None when nothing speaks against it: mirrored (`looks_mirrored`), or
+    flagged unreliable by the matcher (``correspondence.confidence.reliable`` False; details: its reasons and
+    summary)."""
+    if not state.has_map:
+        return None
+    confidence = state.confidence
+    lines = []
+    if confidence is not None:
+        lines.append(confidence.summary())
+        lines += [f"- {reason}" for reason in confidence.reasons]
+    if looks_mirrored(state):
+        flipped = state.flips().flipped_fraction
+        lines.append(f"orientation-reversed area {100 * flipped:.0f}% of the source (Show: Orientation flips)")
+        lines.append("Fix: landmark mode (L), click a point that only one side has (the left front foot) on the "
+                     "source, then the same point on the target, then Rematch (Ctrl+Shift+M).")
+        return Badge(MIRRORED_TEXT, "\n".join(lines), True)
+    if confidence is not None and not confidence.reliable:
+        lines.append("Place landmark pairs where the map is wrong (Show: Local confidence marks where the round "
+                     "trip lands far), then Rematch (Ctrl+Shift+M).")
+        return Badge(UNRELIABLE_TEXT, "\n".join(lines), False)
+    return None

@@ -1,4 +1,5 @@
-"""The "Picks" dock: the picked vertex pairs as a list, the last one described, and Undo / Clear / Export."""
+"""The "Picks" dock: the picked vertex pairs as a list, the last one described, Undo / Clear / Export, and the
+selected pick turned into a landmark ("Accept as landmark") or the start of one ("Wrong: set partner")."""
 from __future__ import annotations
 
 from PySide6 import QtCore, QtGui, QtWidgets
@@ -18,11 +19,14 @@ def pick_line(state: PairState, pick) -> str:
 
 
 class PicksPanel(QtWidgets.QDockWidget):
-    """Signals: ``undo_requested()``, ``clear_requested()``, ``export_requested()`` (its buttons)."""
+    """Signals: ``undo_requested()``, ``clear_requested()``, ``export_requested()``, ``accept_requested(row)``,
+    ``partner_requested(row)`` (its buttons; row: the selected pick, -1 for none)."""
 
     undo_requested = QtCore.Signal()
     clear_requested = QtCore.Signal()
     export_requested = QtCore.Signal()
+    accept_requested = QtCore.Signal(int)
+    partner_requested = QtCore.Signal(int)
 
     def __init__(self, parent: QtWidgets.QWidget | None = None) -> None:
         super().__init__("Picks", parent)
@@ -40,10 +44,21 @@ class PicksPanel(QtWidgets.QDockWidget):
             button = QtWidgets.QPushButton(text)
             button.clicked.connect(lambda _checked=False, signal=signal: signal.emit())
             self.buttons.addWidget(button)
+        self.landmark_buttons = QtWidgets.QHBoxLayout()
+        self.accept_button = QtWidgets.QPushButton("Accept as landmark")
+        self.accept_button.setToolTip("The selected pick and its mapped partner become a landmark pair")
+        self.accept_button.clicked.connect(lambda _checked=False: self.accept_requested.emit(self.pick_list.currentRow()))
+        self.partner_button = QtWidgets.QPushButton("Wrong: set partner")
+        self.partner_button.setToolTip("Keep the vertex clicked; the next click on the other mesh sets its partner")
+        self.partner_button.clicked.connect(
+            lambda _checked=False: self.partner_requested.emit(self.pick_list.currentRow()))
+        self.landmark_buttons.addWidget(self.accept_button)
+        self.landmark_buttons.addWidget(self.partner_button)
         layout = QtWidgets.QVBoxLayout()
         layout.addWidget(self.info_label)
         layout.addWidget(self.pick_list, stretch=1)
         layout.addLayout(self.buttons)
+        layout.addLayout(self.landmark_buttons)
         holder = QtWidgets.QWidget()
         holder.setLayout(layout)
         self.setWidget(holder)
@@ -57,3 +72,5 @@ class PicksPanel(QtWidgets.QDockWidget):
         if picks:
             self.pick_list.setCurrentRow(len(picks) - 1)
         self.info_label.setText(state.pick_description(picks[-1]) if picks else NO_PICK_TEXT)
+        self.accept_button.setEnabled(bool(picks))
+        self.partner_button.setEnabled(bool(picks))

@@ -15,6 +15,7 @@ RECENT_ROLES = {
     "source_gt": "Source ground truth",
     "target_gt": "Target ground truth",
     "sym_gt": "Mirrored ground truth",
+    "landmarks": "Landmarks",
 }
 """What a recent file was opened as -> the label of its menu entry."""
 SETTINGS_KEY = "recent_files"

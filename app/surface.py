@@ -144,6 +144,62 @@ class PickMarkers:
         self._actors.clear()
 
 
+LANDMARK_POINT_SIZE = 16
+
+
+class LandmarkMarkers:
+    """The landmark markers of one plotter: a dot in each landmark's colour with its label ('L3'), not pickable.
+    As for `PickMarkers`, the actors are made once and their data replaced in place; nothing here renders."""
+
+    def __init__(self, plotter) -> None:
+        self.plotter = plotter
+        self.data = pv.PolyData(np.zeros((1, 3)))
+        self.data.point_data["rgb"] = np.zeros((1, 3), dtype=np.uint8)
+        self.data.point_data["label"] = np.array([" "])
+        self._actors: dict[str, object] = {}
+
+    def _create_actors(self) -> None:
+        self._actors["landmarks"] = self.plotter.add_mesh(
+            self.data, name="landmarks", scalars="rgb", rgb=True, point_size=LANDMARK_POINT_SIZE,
+            render_points_as_spheres=True, pickable=False, reset_camera=False, render=False, lighting=False,
+            show_scalar_bar=False)
+        self._actors["landmark_labels"] = self.plotter.add_point_labels(
+            self.data, "label", name="landmark_labels", font_size=13, point_size=1, show_points=False,
+            shape_opacity=0.75, always_visible=True, justification_horizontal="right",
+            justification_vertical="top", pickable=False, reset_camera=False, render=False, text_color="black",
+            shape_color="white")
+
+    def update(self, points: np.ndarray, labels: list[str], colors: list[tuple[int, int, int]]) -> None:
+        """Landmarks at points (k,3) with labels (k,) and RGB colours (k,) 0-255."""
+        if not self._actors:
+            self._create_actors()
+        if len(points):
+            replacement = pv.PolyData(np.asarray(points, dtype=np.float64))
+            replacement.point_data["rgb"] = np.asarray(colors, dtype=np.uint8).reshape(-1, 3)
+            replacement.point_data["label"] = np.array([f"{label} " for label in labels])
+            self.data.copy_from(replacement)
+            self.data.set_active_scalars("rgb")
+        for actor in self._actors.values():
+            actor.SetVisibility(bool(len(points)))
+
+    def points(self) -> np.ndarray:
+        """Shown landmark points (k,3) (empty when hidden)."""
+        actor = self._actors.get("landmarks")
+        if actor is None or not actor.GetVisibility():
+            return np.zeros((0, 3))
+        return np.asarray(self.data.points, dtype=np.float64)
+
+    def colors(self) -> np.ndarray:
+        """RGB colours (k,3) uint8 of the shown landmarks."""
+        return np.asarray(self.data.point_data["rgb"], dtype=np.uint8) if len(self.points()) else \
+            np.zeros((0, 3), np.uint8)
+
+    def remove(self) -> None:
+        for name in self._actors:
+            self.plotter.remove_actor(name, render=False)
+        self._actors.clear()
+
+
 VIEW_AZIMUTH_DEGREES = 35.0
 VIEW_ELEVATION = 0.35
 

@@ -62,6 +62,7 @@ class MeshView(QtWidgets.QFrame):
         layout.addWidget(self.plotter.interactor, stretch=1)
         surface.prepare_plotter(self.plotter)
         self.markers = surface.PickMarkers(self.plotter)
+        self.landmark_markers = surface.LandmarkMarkers(self.plotter)
         self.title = ""
         self._set_title(EMPTY_TITLE.format(side=self.side.value.capitalize()))
         self._geometry = None
@@ -92,6 +93,7 @@ class MeshView(QtWidgets.QFrame):
         """Show a new mesh (neutral color) and fit the camera; None empties the view. Call `render()` after."""
         self.plotter.remove_actor(surface.SURFACE_ACTOR, render=False)
         self.markers.remove()
+        self.landmark_markers.remove()
         surface.remove_scalar_bars(self.plotter)
         side = self.side.value.capitalize()
         if mesh is None:
@@ -146,6 +148,17 @@ class MeshView(QtWidgets.QFrame):
         points = self._geometry.points[[vertices[i] for i in keep]] if keep else np.zeros((0, 3))
         current_point = None if current is None or current < 0 else self.vertex_position(current)
         self.markers.update(points, [labels[i] for i in keep], current_point)
+
+    def set_landmarks(self, vertices: list[int], labels: list[str], colors: list[tuple[int, int, int]]) -> None:
+        """Mark landmark vertices (user ids) with their labels and colours. Call `render()` after."""
+        if self._geometry is None:
+            return
+        points = self._geometry.points[list(vertices)] if vertices else np.zeros((0, 3))
+        self.landmark_markers.update(points, labels, colors)
+
+    def landmark_points(self) -> np.ndarray:
+        """Points (k,3) of the landmark markers shown (empty when none)."""
+        return self.landmark_markers.points()
 
     def marker_points(self, name: str = "current_pick") -> np.ndarray:
         """Points (k,3) shown by a marker ('current_pick' or 'picks'); empty when none is shown."""

@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from app import coloring
 from app.state import Side, ViewMode
 from matcher.io.correspondence_io import read_correspondence
 
@@ -15,22 +14,7 @@ pytest.importorskip("pytestqt")
 from PySide6 import QtCore, QtGui  # noqa: E402
 from PySide6.QtTest import QTest  # noqa: E402
 
-
-def facing_vertex(view) -> int:
-    """A vertex facing the camera, drawn as close as possible to the middle of the view."""
-    points = view.display_points
-    normals = coloring.vertex_normals(points, view.faces)
-    to_camera = np.asarray(view.plotter.camera.position) - points
-    to_camera /= np.linalg.norm(to_camera, axis=1, keepdims=True)
-    facing = np.flatnonzero(np.einsum("ij,ij->i", normals, to_camera) > 0.85)
-    centre = np.array([view.plotter.interactor.width(), view.plotter.interactor.height()]) / 2
-    screen = np.array([[view.screen_position(v).x(), view.screen_position(v).y()] for v in facing])
-    return int(facing[np.argmin(np.linalg.norm(screen - centre, axis=1))])
-
-
-def click(view, vertex: int) -> None:
-    QTest.mouseClick(view.plotter.interactor, QtCore.Qt.MouseButton.LeftButton, QtCore.Qt.KeyboardModifier.NoModifier,
-                     view.screen_position(vertex))
+from tests.gui.clicking import click, facing_vertex  # noqa: E402
 
 
 def test_open_files_and_match_in_worker(window, torus_files, torus_correspondence, qtbot):
@@ -125,7 +109,7 @@ def test_every_mode_draws(matched_window):
         assert window.mode_box.currentData() == mode
         image = source_view.screenshot()
         assert image.reshape(-1, 3).std(axis=0).max() > 10, mode
-        has_bar = mode in (ViewMode.ERROR, ViewMode.FLIPS, ViewMode.DISAGREEMENT)
+        has_bar = mode in (ViewMode.ERROR, ViewMode.FLIPS, ViewMode.DISAGREEMENT, ViewMode.CONFIDENCE)
         assert len(source_view.plotter.scalar_bars) == int(has_bar), mode
     assert "flipped area" in window.metrics_label.text()
     window.state.set_ground_truth(window.state.source_vts, window.state.target_vts, window.state.source_vts)
