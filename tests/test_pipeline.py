@@ -301,7 +301,7 @@ class _FakeMaker:
     that ``finished_score`` assigns them."""
 
     def __init__(self, finished_score):
-        self.pair = SimpleNamespace(ops_source=None, ops_target=None)
+        self.pair = SimpleNamespace(ops_source=None, ops_target=None, check=None)  # no landmarks
         self.finished_score = finished_score
         self.calls = []
 
