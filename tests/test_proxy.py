@@ -1,0 +1,124 @@
+"""Tests of matcher.pipeline.proxy: closest points on a surface, proxies (simplified copies tied to the full mesh),
+maps carried from proxies to full meshes, and matcher.match through proxies above Tuning.proxy_above."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from matcher.geometry.mesh import mesh_from_arrays
+from matcher.pipeline.proxy import (
+    ProxyMaps,
+    _closest_on_triangles,
+    closest_points_on_surface,
+    make_proxy,
+    match_through_proxy,
+)
+
+
+@pytest.fixture(autouse=True)
+def private_cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("CORRVIEW_CACHE", str(tmp_path / "cache"))
+
+
+def bumpy_sphere(subdivisions: int = 4) -> tuple[np.ndarray, np.ndarray]:
+    """An icosphere (2562 vertices for 4) pushed out by a few bumps, so that no two regions look alike."""
+    sphere = trimesh.creation.icosphere(subdivisions=subdivisions)
+    vertices = np.asarray(sphere.vertices, dtype=np.float64)
+    bumps = np.array([[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0], [-0.6, -0.6, 0.5]])
+    heights = np.array([0.5, 0.3, 0.2, 0.4])
+    lift = (heights * np.exp(-((vertices[:, None, :] - bumps) ** 2).sum(axis=2) / 0.15)).sum(axis=1)
+    return vertices * (1 + lift)[:, None] * [1.3, 1.0, 0.8], np.asarray(sphere.faces, dtype=np.int64)
+
+
+def test_closest_point_on_triangles_matches_trimesh():
+    rng = np.random.default_rng(0)
+    triangles = rng.normal(size=(5000, 3, 3))
+    points = 2 * rng.normal(size=(5000, 3))
+    weights = _closest_on_triangles(points, triangles[:, 0], triangles[:, 1], triangles[:, 2])
+    assert np.all(weights >= -1e-12) and np.allclose(weights.sum(axis=1), 1.0)
+    closest = np.einsum("pk,pkd->pd", weights, triangles)
+    np.testing.assert_allclose(closest, trimesh.triangles.closest_point(triangles, points), atol=1e-9)
+
+
+def test_closest_points_on_surface_finds_the_closest_face():
+    vertices, faces = bumpy_sphere(2)
+    points = np.random.default_rng(1).normal(size=(400, 3))
+    face, weights = closest_points_on_surface(vertices, faces, points)
+    found = np.linalg.norm(np.einsum("pk,pkd->pd", weights, vertices[faces[face]]) - points, axis=1)
+    every = _closest_on_triangles(points[:, None], *(vertices[faces][None, :, k] for k in range(3)))
+    best = np.linalg.norm(np.einsum("pfk,fkd->pfd", every, vertices[faces]) - points[:, None], axis=2).min(axis=1)
+    np.testing.assert_allclose(found, best, atol=1e-12)
+
+
+def test_small_mesh_is_its_own_proxy():
+    mesh = mesh_from_arrays(*bumpy_sphere(2), name="small")
+    proxy = make_proxy(mesh, 1000)
+    assert proxy.mesh is mesh and not proxy.simplified
+    values = np.random.default_rng(2).normal(size=(mesh.n_vertices, 4))
+    np.testing.assert_array_equal(proxy.interpolate(values), values)
+
+
+def test_proxy_is_simplified_and_tied_to_the_full_surface():
+    mesh = mesh_from_arrays(*bumpy_sphere(4), name="full")
+    proxy = make_proxy(mesh, 500)
+    assert proxy.simplified and 450 <= proxy.mesh.n_vertices <= 550
+    assert proxy.mesh.name == "full (proxy)"
+    assert proxy.corners.shape == (mesh.n_vertices, 3) and proxy.corners.max() < proxy.mesh.n_vertices
+    assert np.all(proxy.weights >= 0) and np.allclose(proxy.weights.sum(axis=1), 1.0)
+    tied = proxy.interpolate(proxy.positions_in_full())
+    edge = np.linalg.norm(np.diff(proxy.mesh.vertices[proxy.mesh.faces[:, :2]], axis=1), axis=2).mean()
+    edge /= proxy.mesh.scale  # in the full mesh's internal units
+    assert np.linalg.norm(tied - mesh.vertices, axis=1).max() < 0.5 * edge
+
+
+def _same_surface_pair():
+    """A full mesh and a renumbered copy of it (the truth: vertex i of the source is vertex order_inverse[i])."""
+    vertices, faces = bumpy_sphere(4)
+    order = np.random.default_rng(3).permutation(len(vertices))
+    new_id = np.empty_like(order)
+    new_id[order] = np.arange(len(order))
+    source = mesh_from_arrays(vertices, faces, name="source")
+    target = mesh_from_arrays(vertices[order], new_id[faces], name="target")
+    return source, target, new_id
+
+
+def _true_proxy_maps(proxy_source, proxy_target) -> ProxyMaps:
+    """The proxies' map of the same surface: nearest vertex in 3D (both in their meshes' common frame)."""
+    from scipy.spatial import cKDTree
+
+    a = proxy_source.input_vertices[proxy_source.input_ids]
+    b = proxy_target.input_vertices[proxy_target.input_ids]
+    return ProxyMaps(cKDTree(b).query(a)[1], cKDTree(a).query(b)[1])
+
+
+def test_carried_map_is_finer_than_the_proxies():
+    source, target, truth = _same_surface_pair()
+    seen = []
+
+    def match_proxies(proxy_source, proxy_target):
+        seen.append((proxy_source.n_vertices, proxy_target.n_vertices))
+        return _true_proxy_maps(proxy_source, proxy_target)
+
+    carried = match_through_proxy(source, target, match_proxies, proxy_vertices=400)
+    assert len(seen) == 1 and all(350 <= n <= 450 for n in seen[0])
+    assert carried.p2p_ST.shape == (source.n_vertices,) and carried.p2p_TS.shape == (target.n_vertices,)
+    assert set(carried.timings) == {"proxy", "proxy match", "carry"}
+    error_ST = np.linalg.norm(target.vertices[carried.p2p_ST] - source.vertices, axis=1)
+    error_TS = np.linalg.norm(source.vertices[carried.p2p_TS] - target.vertices, axis=1)
+    # Sending each full vertex to the full vertex nearest the image of its heaviest proxy corner is off by ~1/3 of a
+    # proxy edge and exact for ~15 % of the vertices; the barycentric transfer makes nearly all exact.
+    proxy_edge = np.sqrt(4.0 / (np.sqrt(3) * 400))  # unit area, 400 vertices, ~800 equilateral faces
+    full_edge = np.sqrt(4.0 / (np.sqrt(3) * source.n_vertices))
+    for error in (error_ST, error_TS):
+        assert error.mean() < 0.05 * proxy_edge
+        assert np.mean(error < full_edge) > 0.95
+    assert np.mean(carried.p2p_ST == truth) > 0.9
+    assert np.mean(carried.p2p_TS == np.argsort(truth)) > 0.9
+
+
+def test_match_proxies_returning_wrong_sizes_is_refused():
+    source, target, _ = _same_surface_pair()
+    with pytest.raises(ValueError, match="match_proxies returned maps of shapes"):
+        match_through_proxy(source, target, lambda s, t: ProxyMaps(np.zeros(3, int), np.zeros(3, int)),
+                            proxy_vertices=400)
