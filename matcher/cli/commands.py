@@ -199,8 +199,8 @@ def _read_pairs(pairs_path: Path) -> list[tuple[int, Path, Path, Path | None]]:
             problems.append(f"line {line_number}: {error}")
             continue
         if len(fields) not in (2, 3):
-            problems.append(f"line {line_number}: expected two mesh paths and an optional landmark file, found "
-                            f"{len(fields)} fields")
+            problems.append(f"line {line_number}: expected two mesh paths, found {len(fields)} (a third column may "
+                            "name the pair's landmark file)")
             continue
         source, target, *landmarks = (folder / Path(field).expanduser() for field in fields)
         landmark_file = landmarks[0] if landmarks else None
