@@ -53,9 +53,11 @@ class Correspondence:
     def describe(self) -> str:
         """How the maps were made, for summary lines: e.g. 'learned features, fused with the other candidate maps
         (round-trip inconsistency 0.014, orientation agreement +0.97)' ('..., fast preset (...)' for maps of the fast
-        preset; maps it made again with the default settings do not say it)."""
+        preset; maps it made again with the default settings do not say it; ', 3 landmark pairs' with landmarks)."""
         fused = ", fused with the other candidate maps" if self.options.fuse else ""
         preset = ", fast preset" if self.options.fast else ""
+        count = len(self.landmarks)
+        preset += f", {count} landmark pair{'s' if count != 1 else ''}" if count else ""
         return (f"{self.feature_source} features{fused}{preset} (round-trip inconsistency {self.inconsistency:.3f}, "
                 f"orientation agreement {self.orientation:+.2f})")
 
