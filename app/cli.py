@@ -15,7 +15,7 @@ from matcher.cli.options import MATCH_OPTIONS, add_matcher_options, matcher_opti
 
 SAMPLES = Path(__file__).resolve().parents[1] / "resources" / "samples"
 SAMPLE_PAIR = ("creature_a.off", "creature_b.off")
-RENDER_MODES = ("color", "texture", "error", "flips", "mirror", "disagreement")
+RENDER_MODES = ("color", "texture", "error", "flips", "mirror", "disagreement", "confidence")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -33,7 +33,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     _add_pair_arguments(render)
     render.add_argument("--mode", choices=RENDER_MODES, default="color",
                         help="what to paint: color/texture transfer, error vs --gt, orientation flips, "
-                        "mirrored gt (--sym), C vs C+Q disagreement (default: color)")
+                        "mirrored gt (--sym), C vs C+Q disagreement, local confidence (round-trip distance; "
+                        "default: color)")
     render.add_argument("--size", type=_window_size, default=(1600, 800), metavar="WxH",
                         help="image size in pixels (default 1600x800)")
     render.add_argument("-o", "--output", required=True, metavar="FIG.png", help="output PNG file")

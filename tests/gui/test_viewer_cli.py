@@ -50,7 +50,7 @@ def identity_map(torus_files, tmp_path_factory) -> Path:
     return path
 
 
-@pytest.mark.parametrize("mode", ["color", "error", "flips"])
+@pytest.mark.parametrize("mode", ["color", "error", "flips", "confidence"])
 def test_render_without_display_or_qt(torus_files, identity_map, tmp_path, mode):
     output = tmp_path / f"{mode}.png"
     result = run_render(torus_files["source"], torus_files["target"], "--map", identity_map, "--gt",
