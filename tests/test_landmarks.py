@@ -528,3 +528,28 @@ def test_cli_batch_takes_a_landmark_file_per_pair(sample_pair, tmp_path, capsys)
     (source_vertex, target_vertex), = sample_pair.true
     assert steered.header["landmarks"] == "1" and steered.point_map[source_vertex] == target_vertex
     assert "landmarks" not in read_correspondence(out / "creature_b__creature_a.txt").header
+
+
+def test_the_landmarks_decide_between_candidates_before_the_round_trip():
+    from matcher import MatchOptions
+    from matcher.pipeline.candidates import CandidateResult, CandidateSpec
+    from matcher.pipeline.selection import more_consistent, most_consistent
+
+    maps = np.zeros(3, dtype=np.int64)
+
+    def result(name, inconsistency):
+        return CandidateResult(CandidateSpec(name, "learned", 0.0), maps, maps, np.eye(2), np.eye(2), None,
+                               MatchOptions(), inconsistency, (np.zeros((3, 1)), np.zeros((3, 1))), 0.0)
+
+    # name: (round-trip inconsistency, landmark agreement); below 0.05 keeps the landmarks
+    table = {"breaks": (0.01, 0.30), "keeps": (0.05, 0.01), "keeps, consistent": (0.02, 0.02),
+             "breaks less": (0.50, 0.20)}
+    results = {name: result(name, inconsistency) for name, (inconsistency, _) in table.items()}
+    pair = SimpleNamespace(check=SimpleNamespace(tolerance=0.05),
+                           landmark_score=lambda candidate: table[candidate.spec.name][1])
+    assert more_consistent(results["breaks"], results["keeps"]).spec.name == "breaks"  # no landmarks
+    assert more_consistent(results["breaks"], results["keeps"], pair).spec.name == "keeps"
+    assert most_consistent(list(results.values()), pair).spec.name == "keeps, consistent"
+    assert more_consistent(results["breaks"], results["breaks less"], pair).spec.name == "breaks less"
+    kept = most_consistent([results["breaks"], results["keeps"]], pair)
+    assert len(kept.rivals) == 1  # the loser's maps stay available to the fusion
