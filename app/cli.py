@@ -48,6 +48,9 @@ def _add_pair_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--map", metavar="FILE", help="correspondence file (.txt .npy .mat .map)")
     parser.add_argument("--gt", nargs=2, metavar=("A.vts", "B.vts"), help="ground truth of source and target")
     parser.add_argument("--sym", metavar="A.sym.vts", help="mirrored ground truth of the source")
+    parser.add_argument("--landmarks", metavar="FILE",
+                        help="landmark pairs ('source_vertex target_vertex' per line, 0-based); without --map the "
+                        "pair is matched with them")
 
 
 def _window_size(text: str) -> tuple[int, int]:
@@ -74,6 +77,8 @@ def _load_pair_state(args: argparse.Namespace):
         state.load_ground_truth(*args.gt)
     if args.sym:
         state.load_symmetric_ground_truth(args.sym)
+    if args.landmarks:
+        state.landmarks.load(args.landmarks)
     return state
 
 
@@ -106,15 +111,19 @@ def _run_render(args: argparse.Namespace) -> int:
     if args.map and options:
         given = ", ".join(option.flag for option in MATCH_OPTIONS if option.field in options)
         raise ValueError(f"{given}: match options apply only when the pair is matched, not with --map")
+    if args.map and args.landmarks:
+        raise ValueError("--landmarks: landmarks apply only when the pair is matched, not with --map")
     state = _load_pair_state(args)
     if not state.has_map:
         from matcher import match
 
         options["compare_c_only"] = mode is ViewMode.DISAGREEMENT
+        if len(state.landmarks):
+            options["landmarks"] = state.landmarks.pairs()
         correspondence = match(state.source, state.target, progress=_StageLines(), **options)
         for message in correspondence.warnings:
             warning(message)
-        state.set_correspondence(correspondence)
+        state.set_correspondence(correspondence, landmarks=options.get("landmarks"))
     if mode not in state.available_modes():
         needs = {ViewMode.ERROR: "--gt A.vts B.vts", ViewMode.MIRROR: "--gt A.vts B.vts and --sym A.sym.vts"}
         raise ValueError(f"--mode {mode.value} needs {needs.get(mode, 'a correspondence')}")
@@ -146,8 +155,12 @@ def _open_from_args(window, args: argparse.Namespace) -> None:
         window.open_vts(Side.TARGET, args.gt[1])
     if args.sym:
         window.open_symmetric_ground_truth(args.sym)
+    landmarks = bool(args.landmarks) and window.open_landmarks(args.landmarks)
     if not window.state.has_map and window.state.has_pair:
-        window.start_match()
+        if landmarks:
+            window.rematch()
+        else:
+            window.start_match()
 
 
 def open_samples(window) -> None:

@@ -107,3 +107,22 @@ def test_render_takes_the_match_options_but_not_beside_a_map(torus_files, identi
     assert error.count("\n") == 1
     assert "--k, --no-wks-check: match options apply only when the pair is matched, not with --map" in error
     assert not (tmp_path / "x.png").exists()
+
+
+def test_render_matches_with_landmarks(torus_files, identity_map, tmp_path, capsys):
+    landmarks = tmp_path / "torus_landmarks.txt"
+    landmarks.write_text("# corrview landmarks\n0 0\n700 700\n")
+    pair = [str(torus_files["source"]), str(torus_files["target"])]
+    args = parser().parse_args(["render", *pair, "--landmarks", str(landmarks), "--map", str(identity_map),
+                                "-o", str(tmp_path / "x.png")])
+    assert args.func(args) == 2
+    assert "--landmarks: landmarks apply only when the pair is matched" in capsys.readouterr().err
+    bad = tmp_path / "bad_landmarks.txt"
+    bad.write_text("0 0\n5 99999\n")
+    args = parser().parse_args(["render", *pair, "--landmarks", str(bad), "-o", str(tmp_path / "x.png")])
+    assert args.func(args) == 2
+    error = capsys.readouterr().err
+    assert error.count("\n") == 1 and "bad_landmarks.txt: line 2: target vertex 99999 is out of range" in error
+    args = parser().parse_args(["render", *pair, "--landmarks", str(landmarks), "--features", "descriptors",
+                                "--no-refine", "--mode", "confidence", "-o", str(tmp_path / "matched.png")])
+    assert args.func(args) == 0 and (tmp_path / "matched.png").is_file()
