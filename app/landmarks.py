@@ -284,11 +284,15 @@ class LandmarkSet:
 
     def set_partner_of_pick(self, pick) -> PendingLandmark:
         """The pick's partner is wrong: keep the vertex clicked, turn on landmark mode and wait for the partner."""
-        vertex = pick.source_vertex if Side(pick.side) is Side.SOURCE else pick.target_vertex
-        vertex = self._check_vertex(pick.side, vertex)
-        self._check_free(pick.side, vertex)
+        return self.start_at(pick.side, pick.source_vertex if Side(pick.side) is Side.SOURCE else pick.target_vertex)
+
+    def start_at(self, side: Side, vertex: int) -> PendingLandmark:
+        """Turn on landmark mode with a pending half at `vertex` of `side`: the next click on the other mesh gives
+        its partner."""
+        vertex = self._check_vertex(side, vertex)
+        self._check_free(side, vertex)
         self.active, self.moving = True, False
-        self.pending = PendingLandmark(Side(pick.side), vertex)
+        self.pending = PendingLandmark(Side(side), vertex)
         self._changed()
         return self.pending
 

@@ -1,7 +1,7 @@
 """The "Landmarks" dock: landmark mode, the landmark pairs, Rematch, and the pair's map history.
 
-The buttons show the window's actions (landmark mode, move, delete, undo, redo, load, save, rematch, undo rematch,
-redo rematch), so their shortcuts and enabled states are the window's. Choosing a row of a list is reported through
+The buttons show the window's actions (landmark mode, suggest, move, delete, undo, redo, load, save, rematch, undo
+rematch, redo rematch), so their shortcuts and enabled states are the window's. Choosing a row of a list is reported through
 ``landmark_selected(number or None)`` and ``map_chosen(index)``.
 """
 from __future__ import annotations
@@ -37,7 +37,7 @@ class LandmarksPanel(QtWidgets.QDockWidget):
         self.buttons: dict[str, QtWidgets.QToolButton] = {}
 
         layout = QtWidgets.QVBoxLayout()
-        layout.addLayout(self._button_row(actions, ("mode", "rematch")))
+        layout.addLayout(self._button_row(actions, ("mode", "suggest", "rematch")))
         layout.addWidget(self.hint_label)
         layout.addWidget(self.landmark_list, stretch=2)
         layout.addLayout(self._button_row(actions, ("move", "delete", "undo", "redo")))

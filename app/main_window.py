@@ -164,6 +164,9 @@ class MainWindow(QtWidgets.QMainWindow):
                                                   "Open a landmark file (.txt: source_vertex target_vertex per line)")
         self.save_landmarks_action = self._action("&Save Landmarks...", self.save_landmarks_dialog, None,
                                                   "Save the landmark pairs (.txt)")
+        self.suggest_landmark_action = self._action(
+            "Su&ggest Next Landmark", self.suggest_landmark, "Shift+L",
+            "Start a landmark where the map is least trustworthy (the round trip lands farthest); click its partner")
         self.fix_flip_action = self._action("&Fix Mirrored Map...", self.fix_mirrored_map, None,
                                             "A mirrored map is fixed by one landmark pair on a side-specific point "
                                             "and Rematch")
@@ -192,7 +195,8 @@ class MainWindow(QtWidgets.QMainWindow):
         self.picks_menu.addAction(self.clear_picks_action)
         self.picks_menu.addAction(self.export_landmarks_action)
         self.landmarks_menu = menu_bar.addMenu("&Landmarks")
-        for action in (self.landmark_mode_action, self.rematch_action, self.fix_flip_action, None,
+        for action in (self.landmark_mode_action, self.suggest_landmark_action, self.rematch_action,
+                       self.fix_flip_action, None,
                        self.move_landmark_action, self.delete_landmark_action, self.undo_landmark_action,
                        self.redo_landmark_action, self.clear_landmarks_action, None, self.undo_map_action,
                        self.redo_map_action, None, self.load_landmarks_action, self.save_landmarks_action):
@@ -234,7 +238,8 @@ class MainWindow(QtWidgets.QMainWindow):
         self.picks_dock.accept_requested.connect(self.accept_pick)
         self.picks_dock.partner_requested.connect(self.set_partner_of_pick)
         self.landmarks_dock = LandmarksPanel({
-            "mode": self.landmark_mode_action, "rematch": self.rematch_action, "move": self.move_landmark_action,
+            "mode": self.landmark_mode_action, "suggest": self.suggest_landmark_action,
+            "rematch": self.rematch_action, "move": self.move_landmark_action,
             "delete": self.delete_landmark_action, "undo": self.undo_landmark_action,
             "redo": self.redo_landmark_action, "load": self.load_landmarks_action,
             "save": self.save_landmarks_action, "undo_map": self.undo_map_action, "redo_map": self.redo_map_action,
@@ -665,6 +670,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.open_map_action.setEnabled(pair)
         landmarks = self.state.landmarks
         self.landmark_mode_action.setEnabled(pair)
+        self.suggest_landmark_action.setEnabled(has_map)
         self.rematch_action.setEnabled(pair and len(landmarks) > 0 and not self.is_matching)
         self.undo_map_action.setEnabled(self.state.can_undo_map and not self.is_matching)
         self.redo_map_action.setEnabled(self.state.can_redo_map and not self.is_matching)
@@ -822,6 +828,25 @@ class MainWindow(QtWidgets.QMainWindow):
         if index != self.state.map_index:
             entry = self.state.restore_map(index)
             self.report(f"Showing map {index + 1}: {entry.label}")
+
+    @guarded
+    def suggest_landmark(self, _checked: bool = False) -> int | None:
+        """Start a landmark on the source where the map is least trustworthy (`PairState.suggest_landmark`); the
+        user clicks its partner on the target. Returns the source vertex (None when nothing is suggested)."""
+        if not self.state.has_map:
+            raise ValueError("no map: run Match or open a map first")
+        if self.state.landmarks.pending is not None:
+            self.state.landmarks.undo()   # a new suggestion replaces the unanswered one
+        vertex = self.state.suggest_landmark()
+        if vertex is None:
+            self.report("Every round trip comes back: no region to suggest")
+            return None
+        self.state.landmarks.start_at(Side.SOURCE, vertex)
+        self.landmarks_dock.show()
+        self.landmarks_dock.raise_()
+        self.report(f"Suggested landmark {self.state.landmarks.next_number} at source vertex {vertex}, where the round "
+                    "trip lands farthest: click its partner on the target")
+        return vertex
 
     @guarded
     def fix_mirrored_map(self, _checked: bool = False) -> None:

@@ -175,3 +175,22 @@ def test_landmark_set_without_meshes():
     landmarks = LandmarkSet()
     with pytest.raises(ValueError, match="open both meshes"):
         landmarks.click(Side.SOURCE, 0)
+
+
+def test_suggested_landmark_lies_where_the_round_trip_fails(state, mesh):
+    n = len(mesh.input_vertices)
+    identity = np.arange(n)
+    assert state.suggest_landmark() is None
+    state.set_point_map(source_to_target=identity, target_to_source=identity)
+    assert state.suggest_landmark() is None, "every round trip comes back"
+    points = state.source_points
+    region = np.flatnonzero(points[:, 0] > 0.8 * points[:, 0].max())   # one tip of the ellipsoid
+    far_away = int(np.argmin(points[:, 0]))
+    broken = identity.copy()
+    broken[region] = far_away          # the target -> source map sends the tip to the other end
+    state.set_point_map(source_to_target=identity, target_to_source=broken)
+    suggested = state.suggest_landmark()
+    assert suggested in set(region.tolist())
+    state.landmarks.add(suggested, suggested)
+    second = state.suggest_landmark()
+    assert second is None or np.linalg.norm(points[second] - points[suggested]) >= 0.1, "away from the landmarks"

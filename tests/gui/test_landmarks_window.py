@@ -251,3 +251,16 @@ def test_flip_fix_on_the_sample_pair_two_clicks_and_rematch(window, qtbot, tmp_p
     assert window.confidence_badge.text() != MIRRORED_TEXT
     window.undo_map()
     assert state.mirror().pair_flipped, "Undo Rematch brings the mirrored map back"
+
+
+def test_suggested_landmark_then_its_partner_clicked(matched_window, qtbot):
+    window = matched_window
+    source_view, target_view = window.views[Side.SOURCE], window.views[Side.TARGET]
+    vertex = window.suggest_landmark()
+    assert vertex is not None and window.state.landmarks.active
+    assert window.state.landmarks.pending.vertex == vertex and len(source_view.landmark_points()) == 1
+    assert "click its partner on the target" in window.last_message
+    partner = facing_vertex(target_view)
+    click(target_view, partner)
+    qtbot.waitUntil(lambda: len(window.state.landmarks) == 1, timeout=3000)
+    assert window.state.landmarks.pairs().tolist() == [[vertex, partner]]
