@@ -68,6 +68,8 @@ class MainWindow(QtWidgets.QMainWindow):
             self.splitter.addWidget(view)
             view.picked.connect(functools.partial(self._on_view_pick, side))
             view.files_dropped.connect(functools.partial(self._on_files_dropped, side))
+            view.handle_clicked.connect(functools.partial(self._on_landmark_clicked, side))
+            view.handle_dragged.connect(functools.partial(self._on_landmark_dragged, side))
         self.splitter.setChildrenCollapsible(False)
         self.setCentralWidget(self.splitter)
 
@@ -620,6 +622,7 @@ class MainWindow(QtWidgets.QMainWindow):
         landmarks = self.state.landmarks
         for side, view in self.views.items():
             view.set_landmarks(*landmarks.markers(side))
+            view.set_drag_handles([lm.vertex(side) for lm in landmarks] if landmarks.active else [])
         self.landmarks_dock.show_state(self.state)
         self.landmark_mode_action.setChecked(landmarks.active)
 
@@ -741,6 +744,23 @@ class MainWindow(QtWidgets.QMainWindow):
             self.report("Landmark mode: click a vertex on one mesh, then its partner on the other (L to leave)")
         else:
             self.report("Landmark mode off: clicks pick vertices")
+
+    def _landmark_at(self, side: Side, vertex: int):
+        return next((lm for lm in self.state.landmarks if lm.vertex(side) == vertex), None)
+
+    @guarded
+    def _on_landmark_clicked(self, side: Side, vertex: int) -> None:
+        landmark = self._landmark_at(side, vertex)
+        if landmark is not None:
+            self.state.landmarks.select(landmark.number)
+            self.report(f"Landmark {landmark.number} selected: drag it, or Move then click, or Del")
+
+    @guarded
+    def _on_landmark_dragged(self, side: Side, vertex: int, new_vertex: int) -> None:
+        landmark = self._landmark_at(side, vertex)
+        if landmark is not None:
+            moved = self.state.landmarks.move(landmark.number, side, new_vertex)
+            self.report(f"Landmark {moved.number} moved: {Side(side).value} vertex {new_vertex}")
 
     @guarded
     def select_landmark(self, number) -> None:

@@ -15,6 +15,8 @@ from app.state import Side, user_faces
 
 # A left click picks when the mouse moved at most this many pixels between press and release (else it rotated).
 CLICK_SLOP_PIXELS = 3
+# A left press this close (pixels) to a drag handle (a landmark in landmark mode) grabs it instead of rotating.
+HANDLE_RADIUS_PIXELS = 8
 EMPTY_TITLE = "{side}: drop a mesh here or use File > Open"
 
 
@@ -43,11 +45,15 @@ class MeshView(QtWidgets.QFrame):
     """3D view of one side of the pair, titled in the view (so screenshots carry the title).
 
     Signals: ``picked(int)`` user vertex id clicked (left click without drag, right click or 'p');
-    ``files_dropped(list[str])`` local files dropped on the view.
+    ``files_dropped(list[str])`` local files dropped on the view; ``handle_clicked(int)`` a drag handle's vertex
+    clicked; ``handle_dragged(int, int)`` a handle dragged from its vertex to the vertex under the release
+    (`set_drag_handles`).
     """
 
     picked = QtCore.Signal(int)
     files_dropped = QtCore.Signal(list)
+    handle_clicked = QtCore.Signal(int)
+    handle_dragged = QtCore.Signal(int, int)
 
     def __init__(self, side: Side, parent: QtWidgets.QWidget | None = None) -> None:
         super().__init__(parent)
@@ -76,7 +82,10 @@ class MeshView(QtWidgets.QFrame):
         # While a button is down the style holds the interactor's event focus, so the release is observed on the
         # style, around pyvista's own handler (priority 0): the click is picked before the style ends its
         # rotation with a synchronous render of this view, and that render is not repeated (see `render`).
-        self.plotter.iren.interactor.AddObserver("LeftButtonPressEvent", self._on_left_press, 1.0)
+        self._drag_handles: list[int] = []
+        self._own_picker = None
+        self._dragging: int | None = None
+        self._press_tag = self.plotter.iren.interactor.AddObserver("LeftButtonPressEvent", self._on_left_press, 1.0)
         style = self.plotter.iren.interactor.GetInteractorStyle()
         style.AddObserver("LeftButtonReleaseEvent", self._on_left_release, 1.0)
         style.AddObserver("LeftButtonReleaseEvent", self._after_left_release, -1.0)
@@ -191,12 +200,43 @@ class MeshView(QtWidgets.QFrame):
 
     # ------------------------------------------------------------------ picking
 
-    def _on_left_press(self, _caller, _event) -> None:
+    def set_drag_handles(self, vertices: list[int]) -> None:
+        """User vertices that a left press grabs (within HANDLE_RADIUS_PIXELS) instead of rotating the view: a
+        release elsewhere reports ``handle_dragged(vertex, new_vertex)``, one in place ``handle_clicked(vertex)``."""
+        self._drag_handles = [int(vertex) for vertex in vertices if vertex >= 0]
+
+    def _handle_at(self, x: int, y: int) -> int | None:
+        """The drag handle drawn nearest to the VTK display position (x, y), if within HANDLE_RADIUS_PIXELS."""
+        if not self._drag_handles or self._geometry is None:
+            return None
+        ratio = self.plotter.interactor.devicePixelRatioF()
+        height = self.plotter.ren_win.GetSize()[1]
+        best, best_distance = None, HANDLE_RADIUS_PIXELS * ratio
+        for vertex in self._drag_handles:
+            position = self.screen_position(vertex)
+            distance = np.hypot(position.x() * ratio - x, (height - 1 - position.y() * ratio) - y)
+            if distance <= best_distance:
+                best, best_distance = vertex, distance
+        return best
+
+    def _on_left_press(self, caller, _event) -> None:
         self._press_position = tuple(self.plotter.iren.interactor.GetEventPosition())
+        self._dragging = self._handle_at(*self._press_position)
+        if self._dragging is not None:   # the style does not see this press: no rotation starts
+            caller.GetCommand(self._press_tag).SetAbortFlag(1)
 
     def _on_left_release(self, _caller, _event) -> None:
         start, self._press_position = self._press_position, None
         x, y = self.plotter.iren.interactor.GetEventPosition()
+        handle, self._dragging = self._dragging, None
+        if handle is not None and start is not None:
+            if max(abs(x - start[0]), abs(y - start[1])) <= CLICK_SLOP_PIXELS:
+                self.handle_clicked.emit(handle)
+                return
+            vertex = self.vertex_at(x, y)
+            if vertex >= 0 and vertex != handle:
+                self.handle_dragged.emit(handle, vertex)
+            return
         if start is None or max(abs(x - start[0]), abs(y - start[1])) > CLICK_SLOP_PIXELS:
             return
         # a style still rotating/panning renders this view synchronously once the release reaches it
@@ -210,6 +250,17 @@ class MeshView(QtWidgets.QFrame):
         vertex = self._vertex_from_picker(picker)
         if vertex >= 0:
             self.picked.emit(vertex)
+
+    def vertex_at(self, x: float, y: float) -> int:
+        """The user vertex drawn at VTK display position (x, y) (origin bottom-left, device pixels), -1 for none;
+        a picker of its own, so nothing is reported through ``picked``."""
+        from vtkmodules.vtkRenderingCore import vtkCellPicker
+
+        if self._own_picker is None:
+            self._own_picker = vtkCellPicker()
+            self._own_picker.SetTolerance(0.005)
+        self._own_picker.Pick(x, y, 0, self.plotter.renderer)
+        return self._vertex_from_picker(self._own_picker)
 
     def _vertex_from_picker(self, picker) -> int:
         """The corner of the picked triangle nearest to the pick position, or -1 when nothing was hit."""

@@ -32,9 +32,7 @@ def hit_by_click(view, vertex: int) -> int:
     position = view.screen_position(vertex)
     ratio = view.plotter.interactor.devicePixelRatioF()
     height = view.plotter.ren_win.GetSize()[1]
-    picker = view.plotter.iren.picker
-    picker.Pick(position.x() * ratio, height - 1 - position.y() * ratio, 0, view.plotter.renderer)
-    return view._vertex_from_picker(picker)
+    return view.vertex_at(position.x() * ratio, height - 1 - position.y() * ratio)
 
 
 def activate(window, qtbot) -> None:

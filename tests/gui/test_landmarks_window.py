@@ -16,6 +16,7 @@ from matcher.io.landmarks import read_landmarks
 
 pytest.importorskip("pytestqt")
 from PySide6 import QtCore  # noqa: E402
+from PySide6.QtTest import QTest  # noqa: E402
 
 from tests.gui.clicking import activate, click, facing_vertex, facing_vertices, hit_by_click, press  # noqa: E402
 
@@ -264,3 +265,26 @@ def test_suggested_landmark_then_its_partner_clicked(matched_window, qtbot):
     click(target_view, partner)
     qtbot.waitUntil(lambda: len(window.state.landmarks) == 1, timeout=3000)
     assert window.state.landmarks.pairs().tolist() == [[vertex, partner]]
+
+
+def test_drag_a_landmark_to_move_it(matched_window, qtbot):
+    window = matched_window
+    target_view = window.views[Side.TARGET]
+    start, goal = facing_vertex(target_view, (0.45, 0.5)), facing_vertex(target_view, (0.6, 0.6))
+    window.set_landmark_mode(True)
+    window.state.landmarks.add(5, start)
+    window.state.landmarks.select(None)
+    camera = tuple(target_view.plotter.camera.position)
+    interactor = target_view.plotter.interactor
+    buttons, none = QtCore.Qt.MouseButton.LeftButton, QtCore.Qt.KeyboardModifier.NoModifier
+    QTest.mouseClick(interactor, buttons, none, target_view.screen_position(start))   # a click on it selects it
+    qtbot.waitUntil(lambda: window.state.landmarks.selected == 1, timeout=3000)
+    assert window.state.landmarks.pending is None
+    QTest.mousePress(interactor, buttons, none, target_view.screen_position(start))
+    QTest.mouseMove(interactor, (target_view.screen_position(start) + target_view.screen_position(goal)) / 2)
+    QTest.mouseRelease(interactor, buttons, none, target_view.screen_position(goal))
+    qtbot.waitUntil(lambda: window.state.landmarks.get(1).target_vertex == goal, timeout=3000)
+    assert tuple(target_view.plotter.camera.position) == camera, "dragging a landmark does not rotate the view"
+    np.testing.assert_allclose(target_view.landmark_points()[0], target_view.display_points[goal])
+    window.undo_landmark()
+    assert window.state.landmarks.get(1).target_vertex == start
