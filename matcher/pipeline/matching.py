@@ -17,6 +17,7 @@ from threadpoolctl import threadpool_limits
 
 from matcher.geometry.mesh import Mesh, load_mesh
 from matcher.io.landmarks import landmarks_to_internal, validate_landmarks
+from matcher.pipeline import plan as planning
 from matcher.pipeline import selection
 from matcher.pipeline.candidates import CandidateMaker, Pair
 from matcher.pipeline.context import RunContext
@@ -32,6 +33,7 @@ from matcher.pipeline.trace import (
     LANDMARKS,
     LANDMARKS_BROKEN_NOTE,
     ORIENTATION,
+    SECOND_OPINION,
     UNRELIABLE_NOTE,
     Decision,
 )
@@ -116,6 +118,10 @@ def _match(source, target, ctx: RunContext, tuning: Tuning, options: dict, landm
         maps = selection.select(plan, maker, ctx, fusion_margin=tuning.fusion_margin)
 
     orientation = pair.orientation(maps.p2p_TS)
+    verdict = _verdict(maps, orientation, source_mesh, target_mesh, pair, tuning)
+    if not verdict.reliable and plan.second_opinion is not None:
+        maps, orientation, verdict = _second_opinion(maps, orientation, verdict, plan, maker, ctx, source_mesh,
+                                                     target_mesh, tuning)
     if orientation < 0:
         note = (f"{FLIP_NOTE}, left and right swapped: its orientation agreement is "
                 f"{orientation:+.2f} (+1 keeps orientation, -1 is a mirror image)")
@@ -125,7 +131,7 @@ def _match(source, target, ctx: RunContext, tuning: Tuning, options: dict, landm
         ctx.trace.decisions.append(Decision(ORIENTATION, "ok", f"orientation agreement {orientation:+.2f}"))
     if pair.check is not None:
         _landmark_verdict(pair, maps, ctx)
-    verdict = _confidence(maps, orientation, source_mesh, ops_source, target_mesh, ops_target, ctx, tuning)
+    _record_confidence(verdict, ctx)
     ctx.report("done", 1.0)
     ctx.timings["total"] = sum(ctx.timings.values())
     return Correspondence(
@@ -162,7 +168,8 @@ def _checked_landmarks(landmarks, source_mesh: Mesh, target_mesh: Mesh) -> tuple
 def _landmark_verdict(pair: Pair, maps, ctx: RunContext) -> None:
     """Whether the returned maps keep the landmarks, in the trace; a note when they break them."""
     score = pair.landmark_score(maps)
-    reason = (f"landmark agreement {score:.3f} of the returned maps ({len(pair.landmarks)} landmark pairs; "
+    count = len(pair.landmarks)
+    reason = (f"landmark agreement {score:.3f} of the returned maps ({count} landmark pair{'s' if count != 1 else ''}; "
               f"kept below {pair.check.tolerance:g})")
     if score < pair.check.tolerance:
         ctx.trace.decisions.append(Decision(LANDMARKS, "kept", reason))
@@ -173,17 +180,43 @@ def _landmark_verdict(pair: Pair, maps, ctx: RunContext) -> None:
     ctx.trace.decisions.append(Decision(LANDMARKS, "broken", reason, note))
 
 
-def _confidence(maps, orientation, source_mesh, ops_source, target_mesh, ops_target, ctx: RunContext,
-                tuning: Tuning) -> confidence.MapConfidence:
-    """The confidence verdict of the returned maps (:mod:`matcher.spectral.confidence`, limits from ``tuning``), in
-    the trace, and a note in the warnings when the maps are unreliable."""
+def _verdict(maps, orientation: float, source_mesh: Mesh, target_mesh: Mesh, pair: Pair,
+             tuning: Tuning) -> confidence.MapConfidence:
+    """The confidence verdict of ``maps`` (:mod:`matcher.spectral.confidence`, limits from ``tuning``)."""
     limits = confidence.ConfidenceLimits(inconsistency=tuning.confidence_max_inconsistency,
                                          orientation=tuning.confidence_min_orientation,
                                          coverage=tuning.confidence_min_coverage)
-    verdict = confidence.assess_maps(
+    return confidence.assess_maps(
         maps.p2p_ST, maps.p2p_TS, faces_source=source_mesh.faces, faces_target=target_mesh.faces,
-        areas_source=ops_source.mass, areas_target=ops_target.mass, inconsistency=maps.inconsistency,
+        areas_source=pair.ops_source.mass, areas_target=pair.ops_target.mass, inconsistency=maps.inconsistency,
         orientation=orientation, limits=limits)
+
+
+def _second_opinion(maps, orientation, verdict, plan, maker: CandidateMaker, ctx: RunContext, source_mesh: Mesh,
+                    target_mesh: Mesh, tuning: Tuning):
+    """An unreliable learned map against the learned candidates with ZoomOut stopped early (``plan.second_opinion``:
+    the high frequencies of a large ZoomOut assume a near-isometry, which pairs unlike the training shapes are not).
+    The maps whose verdict fails fewer criteria are kept, the lower round-trip inconsistency breaking ties. Returns
+    ``(maps, orientation, verdict)`` of the maps kept."""
+    started = ctx.stage("second opinion", planning.FINISH_BEGINS)
+    other = selection.set_pick(plan.second_opinion, plan, maker, ctx.untimed(),
+                               span=(planning.FINISH_BEGINS, planning.MAPS_END), finish=True)
+    other_orientation = maker.pair.orientation(other.p2p_TS)
+    other_verdict = _verdict(other, other_orientation, source_mesh, target_mesh, maker.pair, tuning)
+    better = (len(other_verdict.reasons), other.inconsistency) < (len(verdict.reasons), maps.inconsistency)
+    ctx.trace.decisions.append(Decision(
+        SECOND_OPINION, other.spec.name if better else maps.spec.name,
+        f"criteria failed: kept maps {len(verdict.reasons)} ({verdict.criteria()}), second opinion "
+        f"{len(other_verdict.reasons)} ({other_verdict.criteria()})"))
+    ctx.set_time("second opinion", started)
+    if better:
+        ctx.trace.kept = other.spec.name
+        return other, other_orientation, other_verdict
+    return maps, orientation, verdict
+
+
+def _record_confidence(verdict: confidence.MapConfidence, ctx: RunContext) -> None:
+    """The verdict in the trace, and a note in the warnings when the maps are unreliable."""
     note = None
     if not verdict.reliable:
         note = (f"{UNRELIABLE_NOTE}: {'; '.join(verdict.reasons)}. Place a few landmark pairs on matching points "
@@ -191,7 +224,3 @@ def _confidence(maps, orientation, source_mesh, ops_source, target_mesh, ops_tar
         ctx.notes.append(note)
     ctx.trace.decisions.append(Decision(CONFIDENCE, "reliable" if verdict.reliable else "unreliable",
                                         verdict.criteria(), note))
-    return verdict
-
-
-

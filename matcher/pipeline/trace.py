@@ -26,6 +26,7 @@ FUSION = "fusion"  # the vertex-by-vertex fusion of the candidates, kept only wh
 FAST_FALLBACK = "fast fallback"  # the fast preset's map checked for self-consistency
 ORIENTATION = "orientation"  # the returned maps' orientation agreement checked
 CONFIDENCE = "confidence"  # the returned maps' confidence verdict (matcher.spectral.confidence)
+SECOND_OPINION = "second opinion"  # an unreliable map against the learned maps with ZoomOut stopped early
 LANDMARKS = "landmarks"  # a choice between candidates by the landmark pairs, or the returned maps checked against them
 
 

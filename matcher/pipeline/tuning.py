@@ -126,6 +126,11 @@ class Tuning:
         "each landmark's one-ring, / sqrt(area)) breaks them and loses to one that keeps them: a mirror-flipped map "
         "scores ~0.3, one that follows the landmarks ~0.02", _LANDMARKS)
 
+    second_opinion_refine_k: int = _knob(
+        60, "an unreliable learned map gets a second opinion with ZoomOut stopped at this size (high frequencies "
+        "assume near-isometry), kept when its verdict is better: stretched-training-pair proxies 18.1 -> see docs",
+        _CONFIDENCE)
+
     @classmethod
     def reason(cls, name: str) -> str:
         """Why the field ``name`` has its value (one line)."""
