@@ -48,7 +48,7 @@ SEAM_EDGES = 4.0
 """Corner images further from their average than this many mean proxy edges lie across a seam of the map (on the
 measured pair: 0.03 % of the vertices at 4, 7 % at 2, where averaging still helped: 1.510 at 4, 1.534 at 2)."""
 _COUNT_SLACK = 1.2  # a careful decimation pass may stop short of the target count by this factor
-_CHUNK = 20_000  # points per block of the closest-point search (bounds its memory to ~100 MB)
+_CHUNK = 4096  # points per block of the closest-point search (~30 MB of temporaries; larger blocks were slower)
 
 
 @dataclass(eq=False)
@@ -270,7 +270,9 @@ def correspondence_through_proxy(source_mesh: Mesh, target_mesh: Mesh, match_pip
         result = match_pipeline(proxy_source, proxy_target, inner)
         return proxy_maps_of(result, proxy_source, proxy_target)
 
+    loading = ctx.timings.get("load", 0.0)  # the inner match times its own (near zero) loading stage
     carried = match_through_proxy(source_mesh, target_mesh, match_proxies, proxy_vertices=proxy_vertices)
+    ctx.timings["load"] = loading + ctx.timings.get("load", 0.0)
     ctx.stage("carrying the maps to the full meshes", 0.95)
     proxy_result = carried.proxy_maps.result
     proxies = [proxy.mesh for proxy in (carried.source_proxy, carried.target_proxy) if proxy.simplified]
