@@ -273,3 +273,27 @@ def test_the_library_does_not_import_its_command_line():
                             capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip() == "[]"
+
+
+def test_batch_lists_the_maps_the_confidence_verdict_calls_unreliable(meshes, tmp_path, capsys, monkeypatch):
+    import dataclasses
+
+    from matcher.cli import commands
+    from matcher.spectral.confidence import assess
+
+    real = commands.match_collecting_warnings
+
+    def with_a_doubtful_second_pair(source, target, **kwargs):
+        correspondence, messages = real(source, target, **kwargs)
+        # the second pair as if its round trips had landed far from their start, the first as a good map
+        doubtful = source.name.startswith("bumpy")
+        verdict = assess(0.5, 1.0, 1.0) if doubtful else assess(0.0, 1.0, 1.0)
+        return dataclasses.replace(correspondence, confidence=verdict), messages
+
+    monkeypatch.setattr(commands, "match_collecting_warnings", with_a_doubtful_second_pair)
+    pairs = meshes["sphere"].parent / "pairs_confidence.txt"
+    pairs.write_text("sphere.off 'bumpy shape.off'\n'bumpy shape.off' sphere.off\n")
+    assert run_cli("batch", pairs, "-o", tmp_path / "maps", "--quiet", *FAST) == 0
+    out = capsys.readouterr().out
+    assert "1 map(s) probably wrong in places" in out and "bumpy shape.off -> sphere.off" in out
+    assert "sphere.off -> bumpy shape.off" not in out

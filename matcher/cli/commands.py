@@ -266,6 +266,7 @@ def _run_batch(args: argparse.Namespace) -> int:
 
     written = skipped = 0
     failures: list[str] = []
+    unreliable: list[str] = []  # pairs whose maps the confidence verdict calls probably wrong in places
     started = time.perf_counter()
     interactive = not args.quiet and sys.stderr.isatty()
     with tqdm(total=len(pairs), file=sys.stderr, unit="pair", disable=not interactive) as bar:
@@ -288,6 +289,8 @@ def _run_batch(args: argparse.Namespace) -> int:
                     )
                     write_correspondence(output, correspondence, fmt=fmt, landmarks=len(correspondence.landmarks))
                     written += 1
+                    if correspondence.confidence is not None and not correspondence.confidence.reliable:
+                        unreliable.append(label)
                     for message in messages:
                         bar.write(f"{PROG}: warning: {label}: {one_line(message)}", file=sys.stderr)
                 except KeyboardInterrupt:
@@ -310,6 +313,9 @@ def _run_batch(args: argparse.Namespace) -> int:
             f"batch: {written} written, {skipped} skipped, {len(failures)} failed "
             f"of {len(pairs)} pairs in {time.perf_counter() - started:.1f} s; outputs in {out_dir}"
         )
+    if unreliable:  # said even with --quiet: these maps need a look
+        print(f"batch: {len(unreliable)} map(s) probably wrong in places (place landmarks and rematch): "
+              + ", ".join(unreliable))
     return EXIT_PAIRS_FAILED if failures else EXIT_OK
 
 
