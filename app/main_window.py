@@ -36,12 +36,12 @@ from app.modes import confidence_badge, pair_style
 from app.options_dock import OptionsDock
 from app.picks_panel import PicksPanel
 from app.recent_files import RecentFiles
+from app.result_panel import ResultPanel, result_lines
 from app.state import PairState, Side, ViewMode, compute_target_geodesics, file_kind, find_ground_truth_files
 from app.views import CameraLink, MeshView
 from app.worker import MatchWorker
 
 APPLICATION_NAME = "CorrView"
-STATUS_MESSAGE_MS = 8000
 BADGE_STYLE = "QLabel { background: #c62828; color: white; font-weight: bold; padding: 2px 8px; border-radius: 3px; }"
 
 
@@ -59,6 +59,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.thread_pool = QtCore.QThreadPool.globalInstance()
         self.last_message: str = ""
         self.message_box: QtWidgets.QMessageBox | None = None
+        self._match_seconds: dict[int, tuple[object, float]] = {}   # id -> (Correspondence, seconds its match took)
         self._updating_mode_box = False
 
         self.setWindowTitle(APPLICATION_NAME)
@@ -248,7 +249,8 @@ class MainWindow(QtWidgets.QMainWindow):
         }, self)
         self.landmarks_dock.landmark_selected.connect(self.select_landmark)
         self.landmarks_dock.map_chosen.connect(self.restore_map)
-        for dock in (self.options_dock, self.picks_dock, self.landmarks_dock):
+        self.result_dock = ResultPanel(self)
+        for dock in (self.options_dock, self.picks_dock, self.landmarks_dock, self.result_dock):
             self.addDockWidget(QtCore.Qt.DockWidgetArea.LeftDockWidgetArea, dock)
             self.view_menu.addAction(dock.toggleViewAction())
         # the widgets the tests and scripts drive, under their long-standing names
@@ -262,6 +264,11 @@ class MainWindow(QtWidgets.QMainWindow):
 
     def _build_status_bar(self) -> None:
         bar = self.statusBar()
+        # the status stays until the state changes (no timeout); hover texts cover it only while hovering
+        self.status_label = QtWidgets.QLabel("")
+        self.status_label.setObjectName("status_label")
+        self.status_label.setSizePolicy(QtWidgets.QSizePolicy.Policy.Ignored, QtWidgets.QSizePolicy.Policy.Preferred)
+        bar.addWidget(self.status_label, 1)
         self.confidence_badge = QtWidgets.QLabel("")
         self.confidence_badge.setObjectName("confidence_badge")
         self.confidence_badge.setStyleSheet(BADGE_STYLE)
@@ -333,8 +340,7 @@ class MainWindow(QtWidgets.QMainWindow):
 
     def report_error(self, message: str) -> None:
         """Show a failure: status bar + a non-blocking warning dialog (the last one is `message_box`)."""
-        self.last_message = message
-        self.statusBar().showMessage(message, STATUS_MESSAGE_MS)
+        self._show_status(message)
         if self.message_box is not None:
             self.message_box.close()
         box = QtWidgets.QMessageBox(QtWidgets.QMessageBox.Icon.Warning, APPLICATION_NAME, message,
@@ -346,9 +352,14 @@ class MainWindow(QtWidgets.QMainWindow):
         box.open()
 
     def report(self, message: str) -> None:
-        """An informational status-bar message."""
+        """An informational status-bar message; it stays until the next one."""
+        self._show_status(message)
+
+    def _show_status(self, message: str) -> None:
         self.last_message = message
-        self.statusBar().showMessage(message, STATUS_MESSAGE_MS)
+        self.statusBar().clearMessage()
+        self.status_label.setText(message)
+        self.status_label.setToolTip(message)
 
     # ================================================================== opening files
 
@@ -497,7 +508,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.progress_bar.setValue(round(1000 * max(0.0, min(1.0, fraction))))
         self.progress_bar.setFormat(f"{stage} %p%")
         if not self.match_job.cancel_requested:
-            self.statusBar().showMessage(f"Matching: {stage}")
+            self._show_status(f"Matching: {stage}")
 
     def _end_match(self, outcome: str) -> None:
         self.progress_bar.hide()
@@ -514,12 +525,13 @@ class MainWindow(QtWidgets.QMainWindow):
         landmarks = self.match_job.options.get("landmarks")
         count = 0 if landmarks is None else len(landmarks)
         label = f"Rematch with {count} landmark{'s' * (count != 1)}" if count else None
+        self._match_seconds[id(correspondence)] = (correspondence, elapsed)
         try:
             self.state.set_correspondence(correspondence, label=label, landmarks=landmarks)
         finally:
             self._end_match("finished")
         warnings = correspondence.warnings
-        notes = f"; {len(warnings)} warning{'s' * (len(warnings) > 1)} (hover here)" if warnings else ""
+        notes = f"; {len(warnings)} warning{'s' * (len(warnings) > 1)} (Result panel)" if warnings else ""
         self.statusBar().setToolTip("\n".join(warnings))
         verb = f"Rematched with {count} landmark{'s' * (count != 1)}" if count else "Matched"
         self.report(f"{verb} in {elapsed:.1f} s with {correspondence.describe()}{notes}")
@@ -602,6 +614,7 @@ class MainWindow(QtWidgets.QMainWindow):
         if not self.state.has_pair:
             self.metrics_label.setText("")
             self._refresh_badge()
+            self._refresh_result({})
             self._update_title()
             return
         style = pair_style(self.state)
@@ -609,7 +622,17 @@ class MainWindow(QtWidgets.QMainWindow):
         self.views[Side.TARGET].show_style(style.target)
         self.metrics_label.setText(style.summary)
         self._refresh_badge()
+        self._refresh_result(style.metrics)
         self._update_title()
+
+    def _refresh_result(self, metrics: dict) -> None:
+        entry = self.state.current_map_entry
+        correspondence = entry.correspondence if entry is not None and self.state.has_map else None
+        kept = {id(item.correspondence) for item in self.state.map_history}
+        self._match_seconds = {key: value for key, value in self._match_seconds.items() if key in kept}
+        made, elapsed = self._match_seconds.get(id(correspondence), (None, None))
+        elapsed = elapsed if made is correspondence and correspondence is not None else None
+        self.result_dock.show_lines(result_lines(self.state, elapsed, metrics))
 
     def _refresh_badge(self) -> None:
         badge = confidence_badge(self.state) if self.state.has_pair else None
