@@ -75,7 +75,7 @@ def test_proxy_deformations_keep_the_vertex_order(creature):
 def test_match_reports_a_reliable_verdict_on_the_sample_pair_and_an_unreliable_one_past_the_limits(tmp_path,
                                                                                                monkeypatch):
     from matcher import match
-    from matcher.pipeline.trace import CONFIDENCE, UNRELIABLE_NOTE
+    from matcher.pipeline.trace import CONFIDENCE, SECOND_OPINION, UNRELIABLE_NOTE
     from matcher.pipeline.tuning import TUNING
 
     monkeypatch.setenv("CORRVIEW_CACHE", str(tmp_path / "cache"))
@@ -89,4 +89,9 @@ def test_match_reports_a_reliable_verdict_on_the_sample_pair_and_an_unreliable_o
     assert not flagged.confidence.reliable
     assert flagged.trace.decision(CONFIDENCE).outcome == "unreliable"
     assert any(note.startswith(UNRELIABLE_NOTE) and "landmark" in note for note in flagged.warnings)
-    np.testing.assert_array_equal(flagged.source_to_target, result.source_to_target)  # the verdict changes no map
+    # an unreliable verdict asks for a second opinion (ZoomOut stopped early); a reliable one does not
+    assert result.trace.decision(SECOND_OPINION) is None
+    second = flagged.trace.decision(SECOND_OPINION)
+    assert second is not None and "ZoomOut to k 60" in second.reason
+    if "ZoomOut to k" not in flagged.trace.kept:  # the first maps kept: unchanged by the verdict
+        np.testing.assert_array_equal(flagged.source_to_target, result.source_to_target)

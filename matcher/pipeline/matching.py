@@ -110,6 +110,7 @@ def _match(source, target, ctx: RunContext, tuning: Tuning, options: dict, landm
                           network_config=network_config, tuning=tuning, landmarks=len(internal_landmarks))
 
     plan = planned(opts)
+    selection_notes = len(ctx.notes)  # the notes from here on are about the maps chosen
     maps = selection.select(plan, maker, ctx, fusion_margin=tuning.fusion_margin)
     if selection.needs_fallback(plan, maps, ctx):
         # (progress goes back to where the maps began, under a stage name that says why)
@@ -119,9 +120,10 @@ def _match(source, target, ctx: RunContext, tuning: Tuning, options: dict, landm
 
     orientation = pair.orientation(maps.p2p_TS)
     verdict = _verdict(maps, orientation, source_mesh, target_mesh, pair, tuning)
-    if not verdict.reliable and plan.second_opinion is not None:
-        maps, orientation, verdict = _second_opinion(maps, orientation, verdict, plan, maker, ctx, source_mesh,
-                                                     target_mesh, tuning)
+    if not verdict.reliable and plan.second_opinion_refine_k is not None:
+        second = planned(dataclasses.replace(plan.options, refine_k=plan.second_opinion_refine_k))
+        maps, orientation, verdict = _second_opinion(maps, orientation, verdict, second, maker, ctx, selection_notes,
+                                                     source_mesh, target_mesh, tuning)
     if orientation < 0:
         note = (f"{FLIP_NOTE}, left and right swapped: its orientation agreement is "
                 f"{orientation:+.2f} (+1 keeps orientation, -1 is a mirror image)")
@@ -192,25 +194,29 @@ def _verdict(maps, orientation: float, source_mesh: Mesh, target_mesh: Mesh, pai
         orientation=orientation, limits=limits)
 
 
-def _second_opinion(maps, orientation, verdict, plan, maker: CandidateMaker, ctx: RunContext, source_mesh: Mesh,
-                    target_mesh: Mesh, tuning: Tuning):
-    """An unreliable learned map against the learned candidates with ZoomOut stopped early (``plan.second_opinion``:
-    the high frequencies of a large ZoomOut assume a near-isometry, which pairs unlike the training shapes are not).
-    The maps whose verdict fails fewer criteria are kept, the lower round-trip inconsistency breaking ties. Returns
-    ``(maps, orientation, verdict)`` of the maps kept."""
+def _second_opinion(maps, orientation, verdict, plan, maker: CandidateMaker, ctx: RunContext, selection_notes: int,
+                    source_mesh: Mesh, target_mesh: Mesh, tuning: Tuning):
+    """An unreliable learned map against a second opinion: the selection of ``plan`` (the same match with ZoomOut
+    stopped early: the high frequencies of a large ZoomOut assume a near-isometry, which pairs unlike the training
+    shapes are not). The maps whose verdict fails fewer criteria are kept, the lower round-trip inconsistency breaking
+    ties; their selection's notes replace the first one's (``ctx.notes[selection_notes:]``). Returns ``(maps,
+    orientation, verdict)`` of the maps kept."""
     started = ctx.stage("second opinion", planning.FINISH_BEGINS)
-    other = selection.set_pick(plan.second_opinion, plan, maker, ctx.untimed(),
-                               span=(planning.FINISH_BEGINS, planning.MAPS_END), finish=True)
+    kept_name = ctx.trace.kept
+    inner = RunContext(ctx.progress, ctx.should_stop, {}, [], ctx.trace)
+    other = selection.select(plan, maker, inner, fusion_margin=tuning.fusion_margin)
+    other_name = f"{ctx.trace.kept} (ZoomOut to k {plan.options.refine_k})"
     other_orientation = maker.pair.orientation(other.p2p_TS)
     other_verdict = _verdict(other, other_orientation, source_mesh, target_mesh, maker.pair, tuning)
     better = (len(other_verdict.reasons), other.inconsistency) < (len(verdict.reasons), maps.inconsistency)
+    ctx.trace.kept = other_name if better else kept_name
     ctx.trace.decisions.append(Decision(
-        SECOND_OPINION, other.spec.name if better else maps.spec.name,
-        f"criteria failed: kept maps {len(verdict.reasons)} ({verdict.criteria()}), second opinion "
-        f"{len(other_verdict.reasons)} ({other_verdict.criteria()})"))
+        SECOND_OPINION, ctx.trace.kept,
+        f"criteria failed: first maps {len(verdict.reasons)} ({verdict.criteria()}), second opinion (ZoomOut to k "
+        f"{plan.options.refine_k}) {len(other_verdict.reasons)} ({other_verdict.criteria()})"))
     ctx.set_time("second opinion", started)
     if better:
-        ctx.trace.kept = other.spec.name
+        ctx.notes[selection_notes:] = inner.notes
         return other, other_orientation, other_verdict
     return maps, orientation, verdict
 

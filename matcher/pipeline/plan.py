@@ -37,9 +37,9 @@ class Plan:
     all-vertex iterations on the kept maps; ``zoomout_step``: ZoomOut's size step. ``fast_fallback_above``: with the
     fast preset and learned features, the round-trip inconsistency above which the maps are made again with the
     default settings (None: no fallback). ``landmarks``: how many landmark pairs steer the sets (0: none).
-    ``second_opinion``: the learned candidates with ZoomOut stopped at ``Tuning.second_opinion_refine_k``, made only
-    when the maps' confidence verdict is unreliable (:func:`matcher.pipeline.selection.second_opinion`; None when it
-    does not apply: other features, no refinement, a ``refine_k`` of the user's, landmarks)."""
+    ``second_opinion_refine_k``: when the maps' confidence verdict is unreliable, the match is made again with
+    ZoomOut stopped at this size and the better verdict kept (``matcher.pipeline.matching``; None where it does not
+    apply: other features, no refinement, a ``refine_k`` of the user's, landmarks)."""
 
     options: MatchOptions
     feature_source: str
@@ -50,7 +50,7 @@ class Plan:
     zoomout_step: int
     fast_fallback_above: float | None
     wks_check_skipped: str | None = None
-    second_opinion: CandidateSet | None = None
+    second_opinion_refine_k: int | None = None
     landmarks: int = 0
 
     @property
@@ -154,13 +154,7 @@ def plan_match(
         wks_check = None if wks_check is None else dataclasses.replace(wks_check, **steering)
     second_opinion = None
     if feature_source == "learned" and opts.refine and opts.refine_k is None and not landmarks:
-        second_opinion = _candidate_set(dataclasses.replace(opts, refine_k=tuning.second_opinion_refine_k), "learned",
-                                        learned_settings(network_config, tuning), tuning.learned_feature_weights,
-                                        tuning.learned_soft_maps, None, k_available, apply_user_overrides=True,
-                                        stage_prefix="second opinion: ")
-        second_opinion = dataclasses.replace(second_opinion, candidates=tuple(
-            dataclasses.replace(spec, name=f"{spec.name} k={tuning.second_opinion_refine_k}")
-            for spec in second_opinion.candidates))
+        second_opinion = tuning.second_opinion_refine_k
     if opts.all_vertex_iterations is not None:
         iterations = opts.all_vertex_iterations
     else:
@@ -170,7 +164,7 @@ def plan_match(
         fuse=check and opts.refine and opts.fuse and not opts.fast, all_vertex_iterations=iterations,
         zoomout_step=opts.zoomout_step or tuning.zoomout_step,
         fast_fallback_above=tuning.fast_fallback_above if opts.fast and feature_source == "learned" else None,
-        wks_check_skipped=skipped, landmarks=int(landmarks), second_opinion=second_opinion,
+        wks_check_skipped=skipped, landmarks=int(landmarks), second_opinion_refine_k=second_opinion,
     )
 
 
