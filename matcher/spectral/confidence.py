@@ -69,9 +69,9 @@ class ConfidenceLimits:
     limit: round-trip inconsistency above ``inconsistency``, orientation agreement below ``orientation``, or
     coverage (the smaller of the two directions) below ``coverage``."""
 
-    inconsistency: float = 0.1
-    orientation: float = 0.5
-    coverage: float = 0.8
+    inconsistency: float = 0.12
+    orientation: float = 0.9
+    coverage: float = 0.75
 
 
 LIMITS = ConfidenceLimits()
