@@ -17,17 +17,19 @@ spectral embedding (the proxy's first 40 eigenfunctions interpolated to the full
 the images' embeddings) 1.517 / 1.519, or the embedding ``Phi_T C`` with C re-estimated from the proxies' map and
 the image of the heaviest corner as the centre of 32 candidates 1.899 (that corner's image alone: 1.711).
 
-Decimation: ``agg=1`` (fast-simplification's aggressiveness, default 7): lower values keep the shape better at
-some cost in time. Proxies of the same pair by agg 0 / 1 / 2 / 7 / 10 gave 1.287 / 1.336 / 1.348 / 1.510 / 1.494
-(the 5k originals: 1.305) and took 6.8 / 3.2 / - / 2.6 / - s on a 320k-vertex mesh (busy 2-core machine); agg 0 and
-1 stop short of the target count (~6.0k and ~5.8k vertices for 5k asked; further passes follow where a pass stops
-more than 20 % short, as on smooth surfaces).
+Decimation: ``agg=2`` (fast-simplification's aggressiveness, default 7): lower values keep the shape better at
+some cost in time. On that pair (5k originals: 1.305, the full 80k pair matched at full resolution: 1.327), proxies
+by agg 1 / 2 gave 1.370 / 1.348 (~5.9k / ~5.0k vertices: agg 1 stops short of the 5k asked; further passes follow
+where a pass stops more than 20 % short, as on smooth surfaces); with the pipeline of a few days earlier agg 0 / 1 /
+2 / 7 / 10 gave 1.287 / 1.336 / 1.348 / 1.510 / 1.494. Decimating a 320k-vertex mesh took 6.8 / 3.2 / 2.6 s with agg
+0 / 1 / 7 (busy 2-core machine).
 
 Every step is a k-d tree query or a fixed amount of work per vertex: linear-logarithmic in the full vertex counts,
 nothing quadratic.
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -42,7 +44,7 @@ __all__ = ["PROXY_VERTICES", "SEAM_EDGES", "Proxy", "ProxyMaps", "CarriedMaps", 
 
 PROXY_VERTICES = 5000
 """Vertices of a proxy: the size the pipeline is tuned and benchmarked at (FAUST_r, SMAL_r: ~5k)."""
-DECIMATION_AGGRESSIVENESS = 1
+DECIMATION_AGGRESSIVENESS = 2
 """fast-simplification's ``agg`` (see the module docstring for the measurements)."""
 SEAM_EDGES = 4.0
 """Corner images further from their average than this many mean proxy edges lie across a seam of the map (on the
@@ -117,12 +119,13 @@ def make_proxy(mesh: Mesh, vertices: int = PROXY_VERTICES) -> Proxy:
 
     points, faces = mesh.vertices, mesh.faces
     # a careful pass first; where it stops well short of the target (smooth parts), more passes, the last one a
-    # default (aggressive) one
+    # default (aggressive) one. Single-precision coordinates: with double ones fast-simplification 0.2.0 left 400
+    # degenerate faces and 76 non-manifold vertices in the proxy of a FAUST_r shape subdivided twice (none in single).
     for aggressiveness in (DECIMATION_AGGRESSIVENESS, DECIMATION_AGGRESSIVENESS, 7.0):
         if len(points) <= _COUNT_SLACK * vertices:
             break
         points, faces = fast_simplification.simplify(
-            np.ascontiguousarray(points, dtype=np.float64), np.ascontiguousarray(faces, dtype=np.int32),
+            np.ascontiguousarray(points, dtype=np.float32), np.ascontiguousarray(faces, dtype=np.int32),
             target_count=min(2 * vertices, len(faces) - 1), agg=aggressiveness)
     try:
         proxy = mesh_from_arrays(np.asarray(points, dtype=np.float64), np.asarray(faces, dtype=np.int64),
@@ -198,16 +201,18 @@ def match_through_proxy(
     match_proxies: Callable[[Mesh, Mesh], ProxyMaps],
     *,
     proxy_vertices: int = PROXY_VERTICES,
+    proxies: tuple[Proxy, Proxy] | None = None,
 ) -> CarriedMaps:
     """Match two meshes through their proxies (see the module docstring).
 
     ``match_proxies(proxy_source, proxy_target)`` matches the proxies (:class:`Mesh` objects, the meshes themselves
     where they have at most ``proxy_vertices`` vertices) and returns a :class:`ProxyMaps` in their internal
-    numbering.
+    numbering. ``proxies``: the two proxies when already made (by :func:`make_proxy`).
     """
     started = time.perf_counter()
-    source_proxy = make_proxy(source_mesh, proxy_vertices)
-    target_proxy = make_proxy(target_mesh, proxy_vertices)
+    if proxies is None:
+        proxies = make_proxy(source_mesh, proxy_vertices), make_proxy(target_mesh, proxy_vertices)
+    source_proxy, target_proxy = proxies
     timings = {"proxy": time.perf_counter() - started}
 
     started = time.perf_counter()
@@ -254,24 +259,34 @@ PROXY_NOTE = "matched through simplified copies (proxies)"
 
 
 def correspondence_through_proxy(source_mesh: Mesh, target_mesh: Mesh, match_pipeline, ctx, *,
-                                 proxy_vertices: int = PROXY_VERTICES):
+                                 proxy_vertices: int = PROXY_VERTICES, landmarks: np.ndarray | None = None):
     """:func:`matcher.match` for meshes above ``Tuning.proxy_above``: the :class:`Correspondence` of the full meshes,
-    maps carried from the proxies' (``match_pipeline(proxy_source, proxy_target, inner_ctx)`` runs the pipeline on
-    them with a :class:`~matcher.pipeline.context.RunContext` whose progress is scaled into this one's).
+    maps carried from the proxies'. ``match_pipeline(proxy_source, proxy_target, inner_ctx, proxy_landmarks)`` runs
+    the pipeline on the proxies, with a :class:`~matcher.pipeline.context.RunContext` whose progress is scaled into
+    this one's and the landmark pairs (checked, user ids (L, 2), or None) moved to the proxies' vertices nearest them.
     ``C``, ``Q``, ``inconsistency``, ``orientation``, ``trace`` and ``confidence`` are the proxies' (a note says so)."""
     from matcher.pipeline.context import RunContext
-    from matcher.pipeline.result import Correspondence, to_user_numbering
+    from matcher.pipeline.result import to_user_numbering
 
     inner = RunContext(lambda stage, fraction: ctx.report(stage, 0.05 + 0.85 * fraction), ctx.should_stop,
                        ctx.timings, ctx.notes, ctx.trace)
     ctx.stage("simplifying the meshes (proxies)", 0.01)
 
     def match_proxies(proxy_source: Mesh, proxy_target: Mesh) -> ProxyMaps:
-        result = match_pipeline(proxy_source, proxy_target, inner)
+        moved = None
+        if landmarks is not None and len(landmarks):
+            moved = np.stack([_on_proxy(source_proxy, landmarks[:, 0]), _on_proxy(target_proxy, landmarks[:, 1])],
+                             axis=1)
+        result = match_pipeline(proxy_source, proxy_target, inner, moved)
         return proxy_maps_of(result, proxy_source, proxy_target)
 
+    started = time.perf_counter()
+    source_proxy = make_proxy(source_mesh, proxy_vertices)
+    target_proxy = make_proxy(target_mesh, proxy_vertices)
+    simplifying = time.perf_counter() - started
     loading = ctx.timings.get("load", 0.0)  # the inner match times its own (near zero) loading stage
-    carried = match_through_proxy(source_mesh, target_mesh, match_proxies, proxy_vertices=proxy_vertices)
+    carried = match_through_proxy(source_mesh, target_mesh, match_proxies, proxy_vertices=proxy_vertices,
+                                  proxies=(source_proxy, target_proxy))
     ctx.timings["load"] = loading + ctx.timings.get("load", 0.0)
     ctx.stage("carrying the maps to the full meshes", 0.95)
     proxy_result = carried.proxy_maps.result
@@ -284,16 +299,19 @@ def correspondence_through_proxy(source_mesh: Mesh, target_mesh: Mesh, match_pip
         "orientation agreement and the confidence verdict are the proxies'"
     )
     ctx.notes[:] = notes
-    timings = proxy_result.timings
-    timings.update(carried.timings)
+    timings = ctx.timings
+    timings.update(carried.timings, proxy=simplifying)
     timings["total"] = sum(value for name, value in timings.items() if name not in ("total", "proxy match"))
     ctx.report("done", 1.0)
-    return Correspondence(
-        source=source_mesh, target=target_mesh,
+    return dataclasses.replace(
+        proxy_result, source=source_mesh, target=target_mesh,
         source_to_target=to_user_numbering(carried.p2p_ST, source_mesh, target_mesh),
         target_to_source=to_user_numbering(carried.p2p_TS, target_mesh, source_mesh),
-        c_only_source_to_target=None, C=proxy_result.C, Q=proxy_result.Q, options=proxy_result.options,
-        inconsistency=proxy_result.inconsistency, orientation=proxy_result.orientation, timings=timings,
-        warnings=ctx.notes, feature_source=proxy_result.feature_source, trace=proxy_result.trace,
-        confidence=proxy_result.confidence,
+        c_only_source_to_target=None, timings=timings, warnings=ctx.notes,
+        landmarks=np.zeros((0, 2), dtype=np.int64) if landmarks is None else np.asarray(landmarks, dtype=np.int64),
     )
+
+
+def _on_proxy(proxy: Proxy, user_vertices: np.ndarray) -> np.ndarray:
+    """The proxy's user vertex standing for each of the full mesh's user vertices (its heaviest corner)."""
+    return proxy.mesh.input_ids[proxy.heaviest_corner()[proxy.full.to_internal[user_vertices]]]
