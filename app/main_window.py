@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 from PySide6 import QtCore, QtGui, QtWidgets
 
-from app import export
+from app import export, help_menu
 from app.dialogs import (
     MESH_FILTER,
     OPEN_LANDMARKS_FILTER,
@@ -59,6 +59,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.thread_pool = QtCore.QThreadPool.globalInstance()
         self.last_message: str = ""
         self.message_box: QtWidgets.QMessageBox | None = None
+        self.help_window = None
         self._match_seconds: dict[int, tuple[object, float]] = {}   # id -> (Correspondence, seconds its match took)
         self._updating_mode_box = False
 
@@ -170,6 +171,12 @@ class MainWindow(QtWidgets.QMainWindow):
         self.suggest_landmark_action = self._action(
             "Su&ggest Next Landmark", self.suggest_landmark, "Shift+L",
             "Start a landmark where the map is least trustworthy (the round trip lands farthest); click its partner")
+        self.help_action = self._action("CorrView &Help", self.show_help, "F1",
+                                        "What to do, the view modes and the mouse (F1)")
+        self.shortcuts_action = self._action("&Keyboard Shortcuts", self.show_shortcuts, None,
+                                             "Every key of the window's actions")
+        self.about_action = self._action("&About CorrView", self.show_about, None,
+                                         "Version, model weights checksum, license")
         self.fix_flip_action = self._action("&Fix Mirrored Map...", self.fix_mirrored_map, None,
                                             "A mirrored map is fixed by one landmark pair on a side-specific point "
                                             "and Rematch")
@@ -207,6 +214,10 @@ class MainWindow(QtWidgets.QMainWindow):
                 self.landmarks_menu.addSeparator()
             else:
                 self.landmarks_menu.addAction(action)
+        self.help_menu = menu_bar.addMenu("&Help")
+        for action in (self.help_action, self.shortcuts_action, self.about_action):
+            self.help_menu.addAction(action)
+        self.addAction(self.help_action)   # F1 from anywhere in the window, the menu closed
 
         toolbar = self.addToolBar("Main")
         toolbar.setObjectName("main_toolbar")
@@ -934,6 +945,27 @@ class MainWindow(QtWidgets.QMainWindow):
                 if self.cameras_linked:
                     break
         self._render_views()
+
+    # ================================================================== help (texts: app.help)
+
+    @guarded
+    def show_help(self, _checked: bool = False) -> help_menu.TextWindow:
+        self.help_window = help_menu.show_window(help_menu.TextWindow("CorrView Help", "help_window", self)
+                                            .with_text(help_menu.help_html()))
+        return self.help_window
+
+    @guarded
+    def show_shortcuts(self, _checked: bool = False) -> help_menu.TextWindow:
+        rows = help_menu.shortcut_rows(self)
+        self.help_window = help_menu.show_window(help_menu.TextWindow("Keyboard Shortcuts", "shortcuts_window", self)
+                                            .with_table(rows, ("Action", "Keys", "What it does")))
+        return self.help_window
+
+    @guarded
+    def show_about(self, _checked: bool = False) -> help_menu.TextWindow:
+        self.help_window = help_menu.show_window(help_menu.TextWindow("About CorrView", "about_window", self)
+                                            .with_text(help_menu.about_html()))
+        return self.help_window
 
     # ================================================================== exports (dialogs: app.dialogs.Exports)
 

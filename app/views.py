@@ -18,6 +18,7 @@ CLICK_SLOP_PIXELS = 3
 # A left press this close (pixels) to a drag handle (a landmark in landmark mode) grabs it instead of rotating.
 HANDLE_RADIUS_PIXELS = 8
 EMPTY_TITLE = "{side}: drop a mesh here or use File > Open"
+FIRST_RUN_HINT = "Open two meshes or drag them here, then Match"
 
 
 class _DropInteractor(QtInteractor):
@@ -71,6 +72,10 @@ class MeshView(QtWidgets.QFrame):
         self.landmark_markers = surface.LandmarkMarkers(self.plotter)
         self.title = ""
         self._set_title(EMPTY_TITLE.format(side=self.side.value.capitalize()))
+        self._hint = self.plotter.add_text(FIRST_RUN_HINT, position=(0.5, 0.5), viewport=True, font_size=12,
+                                           color="#505050", name="first_run_hint", render=False)
+        self._hint.GetTextProperty().SetJustificationToCentered()
+        self._hint.GetTextProperty().SetVerticalJustificationToCentered()
         self._geometry = None
         self._faces: np.ndarray | None = None
         self._press_position: tuple[int, int] | None = None
@@ -105,6 +110,7 @@ class MeshView(QtWidgets.QFrame):
         self.landmark_markers.remove()
         surface.remove_scalar_bars(self.plotter)
         side = self.side.value.capitalize()
+        self._hint.SetVisibility(mesh is None)
         if mesh is None:
             self._geometry = self._faces = None
             self._set_title(EMPTY_TITLE.format(side=side))
@@ -114,6 +120,11 @@ class MeshView(QtWidgets.QFrame):
         self._set_title(f"{side}: {mesh.name}  ({len(mesh.input_vertices)} vertices)")
         self.show_style(SurfaceStyle())
         surface.three_quarter_view(self.plotter)
+
+    @property
+    def hint_visible(self) -> bool:
+        """Whether the first-run hint (`FIRST_RUN_HINT`, centred in an empty view) is shown."""
+        return bool(self._hint.GetVisibility())
 
     @property
     def has_mesh(self) -> bool:
