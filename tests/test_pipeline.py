@@ -416,7 +416,8 @@ def test_learned_maps_keep_the_more_consistent_feature_weight(meshes, monkeypatc
     np.testing.assert_array_equal(chosen.source_to_target, singles[best].source_to_target)
     named = match(*meshes, wks_check=False, feature_weight=1.5)
     assert named.options.feature_weight == 1.5 and named.trace.decision(trace.FEATURE_WEIGHT) is None
-    assert [record.name for record in named.trace.candidates] == ["learned w=1.5 soft", "learned w=1.5 soft, finished"]
+    # (the first selection's records; a second opinion may follow with the noise features)
+    assert [record.name for record in named.trace.candidates[:2]] == ["learned w=1.5 soft", "learned w=1.5 soft, finished"]
     hard = match(*meshes, wks_check=False, soft_maps=False)
     assert not any(record.soft_maps for record in hard.trace.candidates)
     # other weights through the tuning: three candidates, the most consistent kept
@@ -437,7 +438,8 @@ def test_fast_preset_is_one_candidate_without_the_wks_check(meshes, monkeypatch)
     stages = []
     fast = match(*meshes, fast=True, progress=lambda stage, fraction: stages.append(stage), tuning=no_fallback)
     assert not any(stage.startswith("WKS check") for stage in stages) and "WKS check" not in fast.timings
-    assert [record.name for record in fast.trace.candidates] == ["learned w=2 soft", "learned w=2 soft, finished"]
+    # (the first selection's records; a second opinion may follow with the noise features)
+    assert [record.name for record in fast.trace.candidates[:2]] == ["learned w=2 soft", "learned w=2 soft, finished"]
     assert fast.trace.decision(trace.FAST_FALLBACK).outcome == "kept" and not fast.trace.fell_back
     assert (fast.options.fast, fast.options.wks_check, fast.options.fuse) == (True, False, False)
     assert fast.options.feature_weight == TUNING.fast_feature_weight
