@@ -18,6 +18,7 @@ from matcher.geometry import geodesics
 from matcher.geometry.geodesics import SourceDistances, geodesic_distances, ground_truth_distances, surface_area
 from matcher.pipeline import FLIP_NOTE, WKS_KEPT_NOTE, Decision, Trace
 from matcher.pipeline.trace import FAST_FALLBACK, FUSION, ORIENTATION, WKS_CHECK
+from matcher.spectral.confidence import assess
 from tests.meshfiles import write_off
 
 DATA_ROOT = Path(os.environ.get("CORRVIEW_DATA", Path(__file__).resolve().parents[1].parent / "shared" / "data"))
@@ -251,6 +252,7 @@ def fake_match(mirror):
         return SimpleNamespace(
             source_to_target=source_to_target, feature_source="learned" if flip else "descriptors", warnings=notes,
             inconsistency=0.25 if flip else 0.0, orientation=-0.9 if flip else 1.0, trace=trace,
+            confidence=assess(0.25, -0.9, 1.0) if flip else assess(0.0, 1.0, 1.0),
         )
 
     return matcher
@@ -274,7 +276,8 @@ def test_evaluate_scores_pairs_and_writes_outputs(tiny_tosca, tmp_path, monkeypa
     rows = list(csv.DictReader((out / "per_pair.csv").open()))
     assert [row["flipped"] for row in rows] == ["0", "1"]
     assert set(rows[0]) == {"source", "target", "error_x100", "sym_error_x100", "flipped", "seconds", "features",
-                            "inconsistency", "orientation", "fused", "floor_x100", "fell_back", "landmarks"}
+                            "inconsistency", "orientation", "fused", "floor_x100", "fell_back", "landmarks",
+                            "reliable"}
     assert [row["floor_x100"] for row in rows] == ["0.0000", "0.0000"]   # one template point per vertex
     assert [(row["features"], row["inconsistency"], row["orientation"], row["fused"]) for row in rows] == [
         ("descriptors", "0.0000", "1.0000", "1"), ("learned", "0.2500", "-0.9000", "0")]
@@ -282,6 +285,9 @@ def test_evaluate_scores_pairs_and_writes_outputs(tiny_tosca, tmp_path, monkeypa
     summary = json.loads((out / "summary.json").read_text())
     assert summary["pairs"] == 2 and summary["flipped_pairs"] == 1 and summary["fell_back_pairs"] == 1
     assert summary["landmarks"] == 0 and [row["landmarks"] for row in rows] == ["0", "0"]
+    assert [row["reliable"] for row in rows] == ["1", "0"]  # the flipped map's verdict says so
+    assert summary["unreliable_pairs"] == 1 and summary["unreliable_pairs_with_error_above_10"] == 1
+    assert summary["pairs_with_error_above_10"] == 1
     assert summary["mean_error_x100"] == pytest.approx(100 * result.mean_error)
     assert summary["vertex_map_floor_x100"] == 0.0
     assert summary["match_options"] == {"features": "descriptors"}

@@ -104,6 +104,12 @@ def vertex_map_floor(A_vts: np.ndarray, B_vts: np.ndarray, geodesics_B: SourceDi
     return total / len(A_vts) / np.sqrt(area_B)
 
 
+def _reliable(correspondence) -> bool | None:
+    """The confidence verdict of a result (``Correspondence.confidence.reliable``); None for results without one."""
+    verdict = getattr(correspondence, "confidence", None)
+    return None if verdict is None else bool(verdict.reliable)
+
+
 @dataclass(frozen=True)
 class PairResult:
     """Scores of one pair; errors are protocol values (not x100)."""
@@ -121,6 +127,7 @@ class PairResult:
     floor: float = float("nan")   # vertex_map_floor of the pair: the lowest error a vertex map can have
     fell_back: bool = False   # the fast preset's map was made again with the default settings
     landmarks: int = 0   # ground-truth landmark pairs the pair was matched with
+    reliable: bool | None = None   # the confidence verdict of the map (Correspondence.confidence), None if none
 
 
 @dataclass
@@ -195,6 +202,9 @@ class EvaluationResult:
             "vertex_map_floor_x100": 100 * self.mean_floor,
             "flipped_pairs": self.flipped_pairs,
             "fell_back_pairs": sum(pair.fell_back for pair in self.pairs),
+            "unreliable_pairs": sum(pair.reliable is False for pair in self.pairs),
+            "unreliable_pairs_with_error_above_10": sum(pair.reliable is False and pair.error > 0.1 for pair in self.pairs),
+            "pairs_with_error_above_10": sum(pair.error > 0.1 for pair in self.pairs),
             "seconds_per_pair": self.seconds_per_pair,
             "geodesics": self.geodesic_method,
             "normalisation": "geodesic distance / sqrt(total surface area of the target mesh)",
@@ -214,7 +224,7 @@ class EvaluationResult:
             writer = csv.writer(stream)
             writer.writerow(
                 ["source", "target", "error_x100", "sym_error_x100", "flipped", "seconds", "features", "inconsistency",
-                 "orientation", "fused", "floor_x100", "fell_back", "landmarks"]
+                 "orientation", "fused", "floor_x100", "fell_back", "landmarks", "reliable"]
             )
             for pair in self.pairs:
                 writer.writerow(
@@ -232,6 +242,7 @@ class EvaluationResult:
                         f"{100 * pair.floor:.4f}",
                         int(pair.fell_back),
                         pair.landmarks,
+                        "" if pair.reliable is None else int(pair.reliable),
                     ]
                 )
         (out_dir / "summary.json").write_text(json.dumps(self.summary_dict(), indent=2) + "\n")
@@ -343,7 +354,8 @@ def evaluate(
             PairResult(source_name, target_name, error, symmetric_error, flipped, seconds,
                        correspondence.feature_source, correspondence.inconsistency, correspondence.orientation,
                        trace.fused, vertex_map_floor(source.vts, target.vts, target.geodesics, target.area),
-                       trace.fell_back, int(landmarks))
+                       trace.fell_back, int(landmarks),
+                       _reliable(correspondence))
         )
         if progress:
             symmetric = ""
