@@ -95,3 +95,29 @@ def test_match_reports_a_reliable_verdict_on_the_sample_pair_and_an_unreliable_o
     assert second is not None and "ZoomOut to k 60" in second.reason
     if "ZoomOut to k" not in flagged.trace.kept:  # the first maps kept: unchanged by the verdict
         np.testing.assert_array_equal(flagged.source_to_target, result.source_to_target)
+
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+
+
+@pytest.mark.skipif(not (DATA / "FAUST_r").is_dir() or not (DATA / "SMAL_r").is_dir(),
+                    reason="benchmark data (../shared/data) not present")
+@pytest.mark.parametrize("set_name", ["FAUST_r_train_stretched", "FAUST_r_train_mirrored", "human_animal",
+                                      "FAUST_r_train_partial", "SMAL_r_train_plain"])
+def test_proxy_pairs_are_built_from_training_shapes_with_their_ground_truth(set_name):
+    from matcher.benchmark.proxies import FAUST_TRAIN, proxy_pairs
+
+    pair = next(iter(proxy_pairs(set_name, DATA, count=1)))
+    test_shapes = {f"tr_reg_{index:03d}" for index in range(80, 100)}
+    assert not {pair.source_name, pair.target_name.split("~")[0]} & test_shapes
+    if set_name.startswith("FAUST"):
+        assert pair.source_name in FAUST_TRAIN
+    n_points = len(pair.points_source)
+    assert n_points == len(pair.points_target) and n_points > 0
+    assert pair.points_source.max() < pair.source.n_input_vertices
+    assert pair.points_target.max() < pair.target.n_input_vertices
+    if set_name == "human_animal":
+        assert n_points == 5 and not np.array_equal(pair.points_target, pair.points_target_mirrored)
+    if set_name == "FAUST_r_train_mirrored":
+        # the orientation-preserving truth of a mirrored target is the mirrored ground truth
+        assert pair.points_target_mirrored is not None and np.mean(pair.points_target != pair.points_target_mirrored) > 0.5
