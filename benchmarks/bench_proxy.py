@@ -72,7 +72,8 @@ def _child(case: str, names, subdivisions: int, features: str, out: Path) -> Non
     if case == "proxy":
         with threadpool_limits(limits=1, user_api="blas"):
             result = correspondence_through_proxy(
-                source, target, lambda s, t, inner: matching._match(s, t, inner, TUNING, options), RunContext())
+                source, target, lambda s, t, inner, marks: matching._match(s, t, inner, TUNING, options, marks),
+                RunContext())
     else:
         tuning = TUNING
         if hasattr(TUNING, "proxy_above"):  # the full case: the proxy path switched off
