@@ -145,6 +145,22 @@ def map_errors(p2p_ST: np.ndarray, gt_source: np.ndarray, gt_target: np.ndarray,
     return MapErrors(per_point=per_point, per_vertex=per_vertex, mean=mean)
 
 
+def spread_to_nearest(values: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Values (n,) with NaN where unknown, each NaN replaced by the value of the nearest known vertex (Euclidean,
+    points (n,3)); unchanged when none or all are known."""
+    values = np.asarray(values, dtype=np.float64)
+    known = np.flatnonzero(np.isfinite(values))
+    if known.size == 0 or known.size == values.size:
+        return values.copy()
+    from scipy.spatial import cKDTree
+
+    unknown = np.flatnonzero(~np.isfinite(values))
+    _, nearest = cKDTree(np.asarray(points, dtype=np.float64)[known]).query(points[unknown])
+    spread = values.copy()
+    spread[unknown] = values[known[nearest]]
+    return spread
+
+
 def _scatter_mean(indices: np.ndarray, values: np.ndarray, size: int) -> np.ndarray:
     totals = np.bincount(indices, weights=values, minlength=size)
     counts = np.bincount(indices, minlength=size)

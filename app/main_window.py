@@ -141,6 +141,10 @@ class MainWindow(QtWidgets.QMainWindow):
         self.link_action = self._action("&Link Cameras", self.set_cameras_linked, "Ctrl+K",
                                         "Move both views together", checkable=True)
         self.reset_view_action = self._action("&Reset View", self.reset_view, "Ctrl+R", "Fit both meshes")
+        self.spread_errors_action = self._action(
+            "Spread Sparse Ground-Truth &Errors", self.set_spread_errors, None,
+            "Error view: colour each vertex without ground truth by its nearest ground-truth point's error (else grey)",
+            checkable=True)
         self.reset_view_action.setIcon(style.standardIcon(icon.SP_BrowserReload))
         self.undo_pick_action = self._action("&Undo Pick", self.undo_edit, QtGui.QKeySequence.StandardKey.Undo,
                                              "Undo the last pick (in landmark mode: the last landmark edit)")
@@ -200,6 +204,8 @@ class MainWindow(QtWidgets.QMainWindow):
         self.view_menu = menu_bar.addMenu("&View")
         self.view_menu.addAction(self.link_action)
         self.view_menu.addAction(self.reset_view_action)
+        self.view_menu.addAction(self.spread_errors_action)
+        self.view_menu.addSeparator()
         self.picks_menu = menu_bar.addMenu("&Picks")
         self.picks_menu.addAction(self.undo_pick_action)
         self.picks_menu.addAction(self.clear_picks_action)
@@ -686,6 +692,12 @@ class MainWindow(QtWidgets.QMainWindow):
     def set_view_mode(self, mode: ViewMode) -> None:
         self.state.set_view_mode(mode)
 
+    @guarded
+    def set_spread_errors(self, spread: bool) -> None:
+        """Error view: sparse ground-truth errors spread over the surface (nearest ground-truth point) or grey."""
+        self.state.set_spread_errors(spread)
+        self.spread_errors_action.setChecked(self.state.spread_errors)
+
     def _refresh_picks(self) -> None:
         picks = self.state.picks
         labels = [str(pick.number) for pick in picks]
@@ -705,6 +717,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.export_screenshot_action.setEnabled(pair)
         self.export_landmarks_action.setEnabled(bool(self.state.picks))
         self.open_map_action.setEnabled(pair)
+        self.spread_errors_action.setEnabled(self.state.ground_truth is not None)
         landmarks = self.state.landmarks
         self.landmark_mode_action.setEnabled(pair)
         self.suggest_landmark_action.setEnabled(has_map)

@@ -15,12 +15,16 @@ from app.state import PairState, ViewMode
 
 NEUTRAL_RGB = (205, 205, 200)
 NAN_RGB = (150, 150, 150)
-ERROR_CLIM = (0.0, 0.25)
+UNIT = "x100 of sqrt(area)"   # every distance on screen: d / sqrt(target area) x 100, said once per legend
+ERROR_CLIM = (0.0, 25.0)
 ERROR_CMAP = "YlOrRd"
 DISAGREEMENT_CMAP = "viridis"
 CONFIDENCE_CMAP = "inferno_r"
 CONFIDENCE_MIN_HIGH = 10.0   # x100: the colour scale of the round-trip distances reaches at least this
-CONFIDENCE_TITLE = "Round trip distance x100 of sqrt(area)"
+CONFIDENCE_TITLE = f"Round trip distance, {UNIT}"
+NO_GROUND_TRUTH = "no ground truth"   # the legend entry of the grey vertices of the error and mirrored views
+HEAT_METHOD = "heat-method approximation"   # the geodesic error's distances (they underestimate short ones)
+LEGEND_INTERVALS = 5   # a colorbar's ticks: its range cut into this many equal steps
 CHECKER_SQUARES = 12
 
 
@@ -46,6 +50,7 @@ MIRROR_CATEGORIES = (
 class SurfaceStyle:
     """How to paint one mesh (user vertex numbering, n vertices, m faces).
 
+    ``nan_label``: the legend entry of the NaN (grey) values, shown when set.
     Exactly one of: ``rgb`` (n,3) uint8 vertex colors; ``scalars`` (n,) per vertex or (m,) per face
     (``per_face``) shown through ``cmap``/``clim`` or, when ``categories`` is set, one flat color per
     category value; ``uv`` (n,2) texture coordinates into ``texture`` (h,w,3) uint8. None of them:
@@ -58,6 +63,7 @@ class SurfaceStyle:
     cmap: str = ERROR_CMAP
     clim: tuple[float, float] = ERROR_CLIM
     title: str = ""
+    nan_label: str = ""
     categories: tuple[Category, ...] = ()
     uv: np.ndarray | None = None
     texture: np.ndarray | None = None
@@ -109,6 +115,33 @@ def scalar_rgb(values: np.ndarray, cmap: str, clim: tuple[float, float]) -> np.n
     return rgb
 
 
+def nice_upper(value: float) -> float:
+    """The smallest of 1, 2, 2.5, 5 x 10^k at or above `value` (> 0): a colorbar end whose LEGEND_INTERVALS
+    steps are round numbers."""
+    if not np.isfinite(value) or value <= 0:
+        return 1.0
+    power = 10.0 ** np.floor(np.log10(value))
+    for step in (1.0, 2.0, 2.5, 5.0, 10.0):
+        if step * power >= value * (1 - 1e-9):
+            return float(step * power)
+    return float(10.0 * power)
+
+
+def tick_format(clim: tuple[float, float]) -> str:
+    """printf format of the colorbar ticks of `clim` (LEGEND_INTERVALS steps): as few decimals as the steps need."""
+    step = (clim[1] - clim[0]) / LEGEND_INTERVALS
+    for decimals in range(4):
+        if abs(step * 10 ** decimals - round(step * 10 ** decimals)) < 1e-6:
+            return f"%.{decimals}f"
+    return "%.3g"
+
+
+def _error_title(state: PairState) -> str:
+    kind = f"geodesic, {HEAT_METHOD}" if state.error_is_geodesic else "Euclidean"
+    spread = ", spread from the nearest ground-truth point" if state.spread_errors else ""
+    return f"Error ({kind}{spread}), {UNIT}"
+
+
 def pair_style(state: PairState, mode: ViewMode | None = None) -> PairStyle:
     """Styles of the source and the target for `mode` (default: the state's effective mode)."""
     mode = state.effective_view_mode() if mode is None else ViewMode(mode)
@@ -128,25 +161,28 @@ def pair_style(state: PairState, mode: ViewMode | None = None) -> PairStyle:
                               texture=texture) if state.has_map else neutral
         style = PairStyle(source, SurfaceStyle(uv=target_uv, texture=texture))
     elif mode is ViewMode.ERROR:
-        kind = "geodesic" if state.error_is_geodesic else "Euclidean"
-        style = PairStyle(SurfaceStyle(scalars=state.errors().per_vertex, title=f"Error ({kind} / sqrt(area))"),
-                          neutral)
+        per_vertex = state.spread_error_values() if state.spread_errors else state.errors().per_vertex
+        nan_label = NO_GROUND_TRUTH if np.isnan(per_vertex).any() else ""
+        style = PairStyle(SurfaceStyle(scalars=100.0 * per_vertex, clim=ERROR_CLIM, title=_error_title(state),
+                                       nan_label=nan_label), neutral)
     elif mode is ViewMode.FLIPS:
         style = PairStyle(SurfaceStyle(scalars=state.flips().face_state.astype(np.float64), per_face=True,
                                        categories=FLIP_CATEGORIES, title="Orientation"), neutral)
     elif mode is ViewMode.MIRROR:
-        style = PairStyle(SurfaceStyle(scalars=state.mirror().per_vertex, categories=MIRROR_CATEGORIES,
-                                       title="Closer to"), neutral)
+        per_vertex = state.mirror().per_vertex
+        style = PairStyle(SurfaceStyle(scalars=per_vertex, categories=MIRROR_CATEGORIES, title="Closer to",
+                                       nan_label=NO_GROUND_TRUTH if np.isnan(per_vertex).any() else ""), neutral)
     elif mode is ViewMode.CONFIDENCE:
         distance = 100.0 * state.round_trip()
         high = max(CONFIDENCE_MIN_HIGH, float(np.percentile(distance, 98))) if distance.size else CONFIDENCE_MIN_HIGH
+        high = nice_upper(high)
         style = PairStyle(SurfaceStyle(scalars=distance, cmap=CONFIDENCE_CMAP, clim=(0.0, high),
                                        title=CONFIDENCE_TITLE), neutral)
     else:
-        distance = state.disagreement()
-        high = max(0.05, float(np.percentile(distance, 98))) if distance.size else 0.05
+        distance = 100.0 * state.disagreement()
+        high = nice_upper(max(5.0, float(np.percentile(distance, 98))) if distance.size else 5.0)
         style = PairStyle(SurfaceStyle(scalars=distance, cmap=DISAGREEMENT_CMAP, clim=(0.0, high),
-                                       title="C-only vs C+Q distance"), neutral)
+                                       title=f"C-only vs C+Q distance, {UNIT}"), neutral)
     style.metrics = metrics
     style.summary = summary_text(metrics)
     return style
@@ -175,8 +211,8 @@ def summary_text(metrics: dict[str, float], separator: str = " | ") -> str:
     """The metrics as text, e.g. 'mean error 3.12 (x100, ...) | flipped area 0.8%' (one line by default)."""
     parts = []
     if "mean_error" in metrics:
-        kind = "geodesic" if metrics.get("error_is_geodesic") else "Euclidean"
-        parts.append(f"mean error {100 * metrics['mean_error']:.2f} (x100, {kind} / sqrt(area))")
+        kind = f"geodesic / sqrt(area), {HEAT_METHOD}" if metrics.get("error_is_geodesic") else "Euclidean / sqrt(area)"
+        parts.append(f"mean error {100 * metrics['mean_error']:.2f} (x100, {kind})")
     if "flipped_fraction" in metrics:
         parts.append(f"flipped area {100 * metrics['flipped_fraction']:.1f}%")
     if "mirrored_fraction" in metrics:

@@ -188,6 +188,7 @@ class PairState:
         self.map_index = -1
         self.view_mode = ViewMode.COLOR
         self.use_geodesic_error = False
+        self.spread_errors = False              # error view: each vertex without ground truth takes its nearest's
         self._geodesics: TargetGeodesics | None = None
         self._listeners: list[Callable[[str], None]] = []
         self._cache: dict[str, object] = {}
@@ -484,6 +485,22 @@ class PairState:
         self.use_geodesic_error = bool(use)
         self._drop_derived()
         self._changed("ground_truth")
+
+    def set_spread_errors(self, spread: bool) -> None:
+        """In the error view, colour each source vertex without ground truth by the error of its nearest
+        ground-truth vertex (sparse ground truth spread over the surface), or leave it grey."""
+        if bool(spread) != self.spread_errors:
+            self.spread_errors = bool(spread)
+            self._changed("mode")
+
+    def spread_error_values(self) -> np.ndarray | None:
+        """Per source vertex errors (n_S,) with every vertex without ground truth given the error of its nearest
+        ground-truth vertex (`coloring.spread_to_nearest`), or None without errors."""
+        errors = self.errors()
+        if errors is None:
+            return None
+        return self._cached("measure:spread_errors",
+                            lambda: coloring.spread_to_nearest(errors.per_vertex, self.source_points))
 
     def set_geodesics(self, geodesics: TargetGeodesics) -> None:
         """Adopt distances from `compute_target_geodesics` (ignored when the target or its ground truth changed)."""

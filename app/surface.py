@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pyvista as pv
 
-from app.modes import NAN_RGB, NEUTRAL_RGB, SurfaceStyle
+from app.modes import LEGEND_INTERVALS, NAN_RGB, NEUTRAL_RGB, SurfaceStyle, tick_format
 from app.state import user_faces
 
 SURFACE_ACTOR = "surface"
@@ -43,9 +43,15 @@ def prepare_plotter(plotter, anti_aliasing: str | None = None) -> None:
         plotter.enable_anti_aliasing(anti_aliasing)
 
 
+LEGEND_TITLE_ACTOR = "legend_title"
+LEGEND_BAR = dict(position_x=0.15, position_y=0.075, width=0.7, height=0.085)
+LEGEND_TITLE_Y = LEGEND_BAR["position_y"]   # the legend title in the slot VTK keeps for its own, under the ticks
+
+
 def remove_scalar_bars(plotter) -> None:
     for title in list(plotter.scalar_bars.keys()):
         plotter.remove_scalar_bar(title, render=False)
+    plotter.remove_actor(LEGEND_TITLE_ACTOR, render=False)
 
 
 def draw_surface(plotter, geometry: pv.PolyData, style: SurfaceStyle):
@@ -70,9 +76,9 @@ def draw_surface(plotter, geometry: pv.PolyData, style: SurfaceStyle):
     elif style.scalars is not None:
         data = surface.cell_data if style.per_face else surface.point_data
         data["values"] = np.asarray(style.scalars, dtype=np.float64)
-        bar = dict(title=style.title or " ", vertical=False, position_x=0.2, position_y=0.03,
-                   width=0.6, height=0.07, color="black", title_font_size=13, label_font_size=11,
-                   fmt="%.2f", shadow=False, n_labels=5)
+        bar = dict(title=style.title or " ", vertical=False, **LEGEND_BAR, color="black", title_font_size=13, label_font_size=11,
+                   fmt=tick_format(style.clim), shadow=False, n_labels=LEGEND_INTERVALS + 1,
+                   nan_annotation=bool(style.nan_label))
         options.update(scalars="values", preference="cell" if style.per_face else "point",
                        show_scalar_bar=True, scalar_bar_args=bar)
         if style.categories:
@@ -87,7 +93,15 @@ def draw_surface(plotter, geometry: pv.PolyData, style: SurfaceStyle):
         options.update(color=_rgb_float(NEUTRAL_RGB))
     actor = plotter.add_mesh(surface, **options)
     for bar in plotter.scalar_bars.values():
-        bar.SetTextPositionToPrecedeScalarBar()   # tick labels under the horizontal bar, title above
+        # VTK draws a horizontal bar's title on the side of its tick labels, where they collide: the ticks go
+        # under the bar, the title is a text of its own under them
+        bar.SetTextPositionToPrecedeScalarBar()
+        bar.SetTitle(" ")
+        if style.nan_label:
+            bar.SetNanAnnotation(style.nan_label)
+        title = plotter.add_text(style.title, position=(0.5, LEGEND_TITLE_Y), viewport=True, font_size=7, color="black", name=LEGEND_TITLE_ACTOR, render=False)
+        title.GetTextProperty().SetJustificationToCentered()
+        title.GetTextProperty().SetVerticalJustificationToBottom()
     return actor
 
 

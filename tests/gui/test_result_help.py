@@ -2,6 +2,7 @@
 hint, the legends of grey vertices and units, sparse ground truth spread over the surface."""
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from app.state import Side
@@ -96,3 +97,63 @@ def test_weights_checksum_says_why_it_is_unknown(tmp_path):
 def test_first_run_hint_goes_with_a_mesh(window, torus_correspondence):
     window.state.set_mesh(Side.SOURCE, torus_correspondence.source)
     assert not window.views[Side.SOURCE].hint_visible and window.views[Side.TARGET].hint_visible
+
+
+def test_grey_vertices_have_a_legend_and_sparse_errors_spread(matched_window, torus_correspondence):
+    from scipy.spatial import cKDTree
+
+    from app.modes import NO_GROUND_TRUTH, pair_style
+    from app.state import ViewMode
+
+    window, state = matched_window, matched_window.state
+    n = len(torus_correspondence.source.input_vertices)
+    sparse = np.arange(0, n, 25)
+    wrong = np.roll(sparse, 3)   # errors that differ from one ground-truth point to the next
+    state.set_ground_truth(sparse, wrong)
+    window.set_view_mode(ViewMode.ERROR)
+    style = pair_style(state).source
+    assert style.nan_label == NO_GROUND_TRUTH and np.isnan(style.scalars).sum() == n - len(sparse)
+    bar = next(iter(window.views[Side.SOURCE].plotter.scalar_bars.values()))
+    assert bar.GetDrawNanAnnotation() and bar.GetNanAnnotation() == NO_GROUND_TRUTH
+
+    assert window.spread_errors_action.isEnabled()
+    window.spread_errors_action.trigger()
+    assert state.spread_errors and window.spread_errors_action.isChecked()
+    spread = pair_style(state).source
+    assert spread.nan_label == "" and np.isfinite(spread.scalars).all()
+    assert "spread from the nearest ground-truth point" in spread.title
+    nearest = cKDTree(state.source_points[sparse]).query(state.source_points)[1]
+    per_point = state.errors().per_vertex[sparse]
+    np.testing.assert_allclose(spread.scalars, 100.0 * per_point[nearest])
+    bar = next(iter(window.views[Side.SOURCE].plotter.scalar_bars.values()))
+    assert not bar.GetDrawNanAnnotation()
+
+    state.set_ground_truth(window.state.source_vts, window.state.target_vts, sym_source_ids=wrong)
+    window.set_view_mode(ViewMode.MIRROR)
+    assert pair_style(state).source.nan_label == NO_GROUND_TRUTH
+
+
+def test_one_unit_in_every_legend(matched_window):
+    from types import SimpleNamespace
+
+    from app.modes import ERROR_CLIM, UNIT, _error_title, nice_upper, pair_style, tick_format
+    from app.state import ViewMode
+
+    window, state = matched_window, matched_window.state
+    for mode in (ViewMode.ERROR, ViewMode.DISAGREEMENT, ViewMode.CONFIDENCE):
+        window.set_view_mode(mode)
+        style = pair_style(state).source
+        assert style.title.count(UNIT) == 1 and style.title.count("x100") == 1, style.title
+        assert style.clim[1] == nice_upper(style.clim[1]), "round ends"
+        bar = window.views[Side.SOURCE].plotter.scalar_bars[style.title]
+        assert bar.GetNumberOfLabels() == 6 and bar.GetLabelFormat() == tick_format(style.clim)
+        assert bar.GetTextPosition() == bar.PrecedeScalarBar, "ticks under the bar, the title above"
+    window.set_view_mode(ViewMode.ERROR)
+    style = pair_style(state).source
+    assert style.clim == ERROR_CLIM == (0.0, 25.0)
+    np.testing.assert_allclose(style.scalars, 100.0 * state.errors().per_vertex)
+    assert "x100" in window.metrics_label.text()
+    geodesic = SimpleNamespace(error_is_geodesic=True, spread_errors=False)
+    assert _error_title(geodesic) == f"Error (geodesic, heat-method approximation), {UNIT}"
+    assert [nice_upper(value) for value in (0.3, 7.0, 10.0, 12.0, 23.0, 31.0)] == [0.5, 10.0, 10.0, 20.0, 25.0, 50.0]
+    assert [tick_format(clim) for clim in ((0, 25), (0, 2.5), (0, 0.5), (0, 10))] == ["%.0f", "%.1f", "%.1f", "%.0f"]
