@@ -154,7 +154,7 @@ def test_batch_skips_a_bad_pair_and_writes_the_others(meshes, tmp_path, capsys):
     err = capsys.readouterr().err
     assert "line 4" in err and "missing.off" in err and "Traceback" not in err
     forward, backward = out_dir / "sphere__bumpy shape.txt", out_dir / "bumpy shape__sphere.txt"
-    assert sorted(p.name for p in out_dir.iterdir()) == sorted([forward.name, backward.name])
+    assert sorted(p.name for p in out_dir.iterdir()) == sorted([forward.name, backward.name, "summary.csv"])
     assert len(read_correspondence(forward).source_to_target) == n_vertices(meshes["sphere"])
     assert len(read_correspondence(backward).source_to_target) == n_vertices(meshes["bumpy"])
 
@@ -293,7 +293,8 @@ def test_batch_lists_the_maps_the_confidence_verdict_calls_unreliable(meshes, tm
     monkeypatch.setattr(commands, "match_collecting_warnings", with_a_doubtful_second_pair)
     pairs = meshes["sphere"].parent / "pairs_confidence.txt"
     pairs.write_text("sphere.off 'bumpy shape.off'\n'bumpy shape.off' sphere.off\n")
-    assert run_cli("batch", pairs, "-o", tmp_path / "maps", "--quiet", *FAST) == 0
+    # --workers 1: the pairs in this process, where the patched match runs
+    assert run_cli("batch", pairs, "-o", tmp_path / "maps", "--quiet", "--workers", "1", *FAST) == 0
     out = capsys.readouterr().out
     assert "1 map(s) probably wrong in places" in out and "bumpy shape.off -> sphere.off" in out
     assert "sphere.off -> bumpy shape.off" not in out

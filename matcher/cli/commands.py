@@ -6,7 +6,6 @@ Their handlers import the matcher (and so torch) only when they run.
 from __future__ import annotations
 
 import argparse
-import shlex
 import sys
 import time
 import warnings
@@ -20,6 +19,7 @@ from matcher.cli.common import (
     EXIT_PAIRS_FAILED,
     PROG,
     describe,
+    integer_at_least,
     one_line,
     reports_errors,
     warning,
@@ -51,16 +51,34 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     batch_parser = subparsers.add_parser(
         "batch",
-        help="match every pair listed in a PAIRS file",
-        description="Each non-empty line of PAIRS not starting with '#' names a source and a target mesh "
+        help="match every pair of a PAIRS file, of the meshes of a folder, or of a folder to a template",
+        description="The pairs: each non-empty line of PAIRS not starting with '#' names a source and a target mesh "
         "and, optionally, a third column: a landmark file for that pair (the format of match --landmarks); "
-        "all paths relative to the PAIRS file's folder; quote paths with spaces. Writes "
-        "OUT_DIR/<source stem>__<target stem>.<format>. Failing pairs are reported and skipped; "
-        "existing outputs are skipped unless --force. A landmark file that is missing or unreadable stops the "
-        "batch before any match (exit 2); one whose ids do not fit its meshes fails that pair.",
+        "all paths relative to the PAIRS file's folder; quote paths with spaces. Or --all-pairs DIR: every ordered "
+        "pair of the meshes (.off .obj .ply .stl) in DIR; or --to TEMPLATE DIR: every mesh of DIR to TEMPLATE. "
+        "Writes OUT_DIR/<source stem>__<target stem>.<format> and OUT_DIR/summary.csv (a row per pair as it "
+        "finishes: vertices, seconds, round-trip inconsistency, orientation agreement, confidence verdict, "
+        "candidate kept, warnings). Pairs run in --workers processes, or on a Dask cluster with --scheduler. "
+        "Failing pairs are reported and skipped; existing outputs are skipped unless --force, so a stopped batch "
+        "resumes. A landmark file that is missing or unreadable stops the batch before any match (exit 2); one "
+        "whose ids do not fit its meshes fails that pair.",
     )
-    batch_parser.add_argument("pairs", metavar="PAIRS", help="text file listing one mesh pair per line")
+    batch_parser.add_argument("pairs", metavar="PAIRS|DIR", nargs="?", default=None,
+                              help="text file listing one mesh pair per line (with --to: the folder of meshes)")
     batch_parser.add_argument("-o", "--output", required=True, metavar="OUT_DIR", help="output folder")
+    batch_parser.add_argument("--all-pairs", metavar="DIR", default=None,
+                              help="match every ordered pair of the meshes in DIR instead of a PAIRS file")
+    batch_parser.add_argument("--to", metavar="TEMPLATE", default=None,
+                              help="match every mesh of DIR (the positional argument) to TEMPLATE")
+    batch_parser.add_argument(
+        "--workers", type=integer_at_least(1), default=None, metavar="N",
+        help="pairs matched at once in worker processes, each with its share of the cores' threads (default: the "
+        "number of cores; 1: one after the other in this process; with --scheduler local: the cluster's workers, "
+        "default 2)")
+    batch_parser.add_argument(
+        "--scheduler", metavar="ADDRESS", default=None,
+        help="run the pairs on the Dask distributed cluster at ADDRESS (e.g. tcp://HOST:8786), one task per pair, "
+        "the files written here; 'local': an embedded 2-worker cluster on 127.0.0.1")
     _add_match_options(batch_parser)
     batch_parser.set_defaults(func=_run_batch)
 
@@ -183,135 +201,123 @@ def _with_landmarks(source, target, landmark_file: Path):
 # ----------------------------------------------------------------------------- batch
 
 
-def _read_pairs(pairs_path: Path) -> list[tuple[int, Path, Path, Path | None]]:
-    """(line number, source path, target path, landmark file or None) for each pair line; ValueError naming every
-    bad line (also a landmark file that does not exist or whose lines cannot be read)."""
-    from matcher.io.landmarks import LandmarkError, read_landmarks
+def _batch_pairs(args: argparse.Namespace) -> list:
+    """The pairs of ``batch``: from PAIRS, ``--all-pairs DIR`` or ``--to TEMPLATE DIR`` (exactly one of them)."""
+    from matcher.cli import batch
 
-    folder = pairs_path.parent
-    pairs, problems = [], []
-    for line_number, line in enumerate(pairs_path.read_text(encoding="utf-8").splitlines(), start=1):
-        if not line.strip() or line.lstrip().startswith("#"):
-            continue
-        try:
-            fields = shlex.split(line)
-        except ValueError as error:  # unbalanced quotes
-            problems.append(f"line {line_number}: {error}")
-            continue
-        if len(fields) not in (2, 3):
-            problems.append(f"line {line_number}: expected two mesh paths, found {len(fields)} (a third column may "
-                            "name the pair's landmark file)")
-            continue
-        source, target, *landmarks = (folder / Path(field).expanduser() for field in fields)
-        landmark_file = landmarks[0] if landmarks else None
-        if landmark_file is not None:
-            try:  # the file's syntax now, its ids against the meshes when the pair is matched
-                read_landmarks(landmark_file, _UNCHECKED, _UNCHECKED)
-            except LandmarkError as error:
-                problems.append(f"line {line_number}: {error}")
-                continue
-        pairs.append((line_number, source, target, landmark_file))
-    if problems:
-        raise ValueError(f"{pairs_path}: {'; '.join(problems)}")
-    if not pairs:
-        raise ValueError(f"{pairs_path}: lists no mesh pairs")
-    return pairs
+    given = [name for name, value in (("PAIRS", args.pairs and not args.to), ("--all-pairs", args.all_pairs),
+                                      ("--to", args.to)) if value]
+    if len(given) > 1:
+        raise ValueError(f"batch: {' and '.join(given)} cannot be combined (give a PAIRS file, --all-pairs DIR or "
+                         "--to TEMPLATE DIR)")
+    if args.all_pairs:
+        return batch.all_pairs(Path(args.all_pairs))
+    if args.to:
+        if not args.pairs:
+            raise ValueError("batch: --to TEMPLATE needs the folder of meshes to match to it (--to TEMPLATE DIR)")
+        return batch.pairs_to_template(Path(args.to), Path(args.pairs))
+    if not args.pairs:
+        raise ValueError("batch: give a PAIRS file, --all-pairs DIR or --to TEMPLATE DIR")
+    return batch.read_pairs_file(Path(args.pairs))
 
 
-_UNCHECKED = 2**62  # vertex counts that let read_landmarks check a file's syntax before its meshes are loaded
-
-
-def _output_names(pairs, out_dir: Path, fmt: str, pairs_path: Path) -> list[Path]:
+def _output_names(pairs, out_dir: Path, fmt: str) -> list[Path]:
     """OUT_DIR/<source stem>__<target stem>.<fmt> per pair; ValueError when two pairs would share a file."""
-    outputs, first_line = [], {}
-    for line_number, source, target, _ in pairs:
-        output = out_dir / f"{source.stem}__{target.stem}.{fmt}"
-        if output in first_line:
-            raise ValueError(
-                f"{pairs_path}: lines {first_line[output]} and {line_number} would both write {output.name}"
-            )
-        first_line[output] = line_number
+    outputs, first = [], {}
+    for spec in pairs:
+        output = out_dir / f"{spec.source.stem}__{spec.target.stem}.{fmt}"
+        if output in first:
+            raise ValueError(f"{first[output].origin} ({first[output].label}) and {spec.origin} ({spec.label}) "
+                             f"would both write {output.name}")
+        first[output] = spec
         outputs.append(output)
     return outputs
 
 
 @reports_errors
 def _run_batch(args: argparse.Namespace) -> int:
-    from matcher import load_mesh
+    from matcher.cli import batch
 
-    pairs_path = Path(args.pairs)
-    pairs = _read_pairs(pairs_path)
+    pairs = _batch_pairs(args)
     fmt = args.format or "txt"
     out_dir = Path(args.output)
-    outputs = _output_names(pairs, out_dir, fmt, pairs_path)
+    outputs = _output_names(pairs, out_dir, fmt)
+    if args.scheduler not in (None, "local") and args.workers is not None:
+        raise ValueError("batch: --workers does not apply with --scheduler ADDRESS (the cluster's workers run the "
+                         "pairs)")
     out_dir.mkdir(parents=True, exist_ok=True)
     options = matcher_options(args)
 
-    # Each mesh is loaded once (its operators then come from the disk cache) and dropped after its last pair.
-    last_use = {}
-    for index, (_, source, target, _) in enumerate(pairs):
-        last_use[source.resolve()] = last_use[target.resolve()] = index
-    loaded: dict[Path, object] = {}
+    todo, skipped = [], 0
+    for index, (spec, output) in enumerate(zip(pairs, outputs)):
+        if output.exists() and not args.force:
+            skipped += 1
+            print(f"{PROG}: skipped {spec.label}: {output} exists (use --force to overwrite)", file=sys.stderr)
+        else:
+            todo.append(index)
+    workers = args.workers if args.workers is not None else batch.available_cores()
+    parallel = args.scheduler is not None or min(workers, len(todo)) > 1
+    tasks = [batch.PairTask(index, str(pairs[index].source), str(pairs[index].target),
+                            None if pairs[index].landmarks is None else str(pairs[index].landmarks), options,
+                            side_process=not parallel)
+             for index in todo]
+    summary = batch.Summary(out_dir, {outputs[index].name for index in todo})
 
-    def mesh_for(path: Path):
-        key = path.resolve()
-        if key not in loaded:
-            try:
-                loaded[key] = load_mesh(path)
-            except Exception as error:  # remembered so that every pair using this mesh reports it
-                loaded[key] = error
-        if isinstance(loaded[key], Exception):
-            raise loaded[key]
-        return loaded[key]
-
-    written = skipped = 0
+    written = 0
     failures: list[str] = []
     unreliable: list[str] = []  # pairs whose maps the confidence verdict calls probably wrong in places
     started = time.perf_counter()
     interactive = not args.quiet and sys.stderr.isatty()
-    with tqdm(total=len(pairs), file=sys.stderr, unit="pair", disable=not interactive) as bar:
-        for index, ((line_number, source, target, landmark_file), output) in enumerate(zip(pairs, outputs)):
-            label = f"{source.name} -> {target.name}"
-            if interactive:
-                bar.set_postfix_str(label)
-            elif not args.quiet:
-                print(f"[{index + 1}/{len(pairs)}] {label}", file=sys.stderr, flush=True)
-            if output.exists() and not args.force:
-                skipped += 1
-                bar.write(f"{PROG}: skipped {label}: {output} exists (use --force to overwrite)", file=sys.stderr)
-            else:
-                try:
-                    source_mesh, target_mesh, landmarks = mesh_for(source), mesh_for(target), None
-                    if landmark_file is not None:
-                        source_mesh, target_mesh, landmarks = _with_landmarks(source_mesh, target_mesh, landmark_file)
-                    correspondence, messages = match_collecting_warnings(
-                        source_mesh, target_mesh, landmarks=landmarks, **options
-                    )
-                    write_correspondence(output, correspondence, fmt=fmt, landmarks=len(correspondence.landmarks))
+    client = cluster = None
+    try:
+        if args.scheduler is not None:
+            client, cluster = batch.connect(args.scheduler, args.workers or 2)
+            if not args.quiet:
+                print(f"batch: {len(tasks)} pairs on the Dask cluster at {client.scheduler.address}", file=sys.stderr)
+            results = batch.run_on_cluster(tasks, client)
+        elif parallel:
+            results = batch.run_in_processes(tasks, min(workers, len(tasks)))
+        else:
+            results = batch.run_here(tasks)
+        with tqdm(total=len(tasks), file=sys.stderr, unit="pair", disable=not interactive) as bar:
+            for done, result in enumerate(results, start=1):
+                spec, output = pairs[result.index], outputs[result.index]
+                if result.error is None:
+                    try:
+                        write_correspondence(output, result.source_to_target, fmt=fmt, source=result.source,
+                                             target=result.target, C=result.C, Q=result.Q, landmarks=result.landmarks)
+                    except (OSError, ValueError) as error:
+                        result.error = describe(error)
+                summary.add(spec, output, result)
+                if result.error is None:
                     written += 1
-                    if correspondence.confidence is not None and not correspondence.confidence.reliable:
-                        unreliable.append(label)
-                    for message in messages:
-                        bar.write(f"{PROG}: warning: {label}: {one_line(message)}", file=sys.stderr)
-                except KeyboardInterrupt:
-                    raise
-                except Exception as error:  # one bad pair must not stop the batch; say what went wrong
-                    kind = "" if isinstance(error, (OSError, ValueError)) else f"{type(error).__name__}: "
-                    failures.append(label)
-                    bar.write(
-                        f"{PROG}: error: {pairs_path.name} line {line_number} ({label}): "
-                        f"{kind}{describe(error)}",
-                        file=sys.stderr,
-                    )
-            for path in {source.resolve(), target.resolve()}:
-                if last_use[path] == index:
-                    loaded.pop(path, None)
-            bar.update(1)
+                    if result.reliable is False:
+                        unreliable.append(spec.label)
+                    for message in result.messages:
+                        bar.write(f"{PROG}: warning: {spec.label}: {one_line(message)}", file=sys.stderr)
+                    if not args.quiet and not interactive:
+                        print(f"[{done}/{len(tasks)}] {spec.label}: {result.seconds:.1f} s", file=sys.stderr,
+                              flush=True)
+                else:  # one bad pair must not stop the batch; say what went wrong
+                    failures.append(spec.label)
+                    bar.write(f"{PROG}: error: {spec.origin} ({spec.label}): {result.error}", file=sys.stderr)
+                if interactive:
+                    bar.set_postfix_str(spec.label)
+                bar.update(1)
+    finally:
+        summary.close()
+        if client is not None:
+            client.close()
+        if cluster is not None:
+            cluster.close()
 
     if not args.quiet:
+        where = (f"on the Dask cluster {args.scheduler}" if args.scheduler is not None
+                 else f"in {min(workers, len(tasks))} worker processes" if parallel else "in this process")
         print(
             f"batch: {written} written, {skipped} skipped, {len(failures)} failed "
-            f"of {len(pairs)} pairs in {time.perf_counter() - started:.1f} s; outputs in {out_dir}"
+            f"of {len(pairs)} pairs in {time.perf_counter() - started:.1f} s {where}; outputs and "
+            f"{batch.SUMMARY_NAME} in {out_dir}"
         )
     if unreliable:  # said even with --quiet: these maps need a look
         print(f"batch: {len(unreliable)} map(s) probably wrong in places (place landmarks and rematch): "
