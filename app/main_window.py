@@ -20,6 +20,7 @@ import numpy as np
 from PySide6 import QtCore, QtGui, QtWidgets
 
 from app import export, help_menu
+from app.cameras import UP_AXES, folder_key, guess_up_axis
 from app.dialogs import (
     MESH_FILTER,
     OPEN_LANDMARKS_FILTER,
@@ -204,6 +205,18 @@ class MainWindow(QtWidgets.QMainWindow):
         self.view_menu = menu_bar.addMenu("&View")
         self.view_menu.addAction(self.link_action)
         self.view_menu.addAction(self.reset_view_action)
+        self.up_axis_menu = self.view_menu.addMenu("&Up Axis")
+        self.up_axis_group = QtGui.QActionGroup(self)
+        self.up_axis_actions: dict[str, QtGui.QAction] = {}
+        for axis, text in (("auto", "&Automatic (guessed per mesh)"), *((axis, axis) for axis in UP_AXES)):
+            action = self._action(text, functools.partial(self.set_up_axis, axis), None,
+                                  "Which way is up in both views, remembered for the meshes' folders" if axis != "auto"
+                                  else "Guess which way is up for each mesh (and forget the folders' choices)",
+                                  checkable=True)
+            self.up_axis_group.addAction(action)
+            self.up_axis_menu.addAction(action)
+            self.up_axis_actions[axis] = action
+        self.up_axis_actions["auto"].setChecked(True)
         self.view_menu.addAction(self.spread_errors_action)
         self.view_menu.addSeparator()
         self.picks_menu = menu_bar.addMenu("&Picks")
@@ -597,7 +610,9 @@ class MainWindow(QtWidgets.QMainWindow):
     @guarded
     def _on_state_changed(self, what: str) -> None:
         if what in ("source", "target"):
-            self.views[Side(what)].set_mesh(self.state.mesh(what))
+            mesh = self.state.mesh(what)
+            self.views[Side(what)].set_mesh(mesh, self.up_axis_for(mesh))
+            self.reset_view()
             self._refresh_styles()
             self._refresh_picks()
             self._refresh_landmarks()
@@ -619,7 +634,7 @@ class MainWindow(QtWidgets.QMainWindow):
     def _refresh_everything(self) -> None:
         for side, view in self.views.items():
             if self.state.mesh(side) is not None:
-                view.set_mesh(self.state.mesh(side))
+                view.set_mesh(self.state.mesh(side), self.up_axis_for(self.state.mesh(side)))
         self._refresh_styles()
         self._refresh_picks()
         self._refresh_landmarks()
@@ -948,15 +963,48 @@ class MainWindow(QtWidgets.QMainWindow):
         for view in self.views.values():
             view.render()
 
+    def up_axis_for(self, mesh) -> str:
+        """The up axis of `mesh`: the one chosen for its folder (View > Up Axis), else the guess
+        (`app.cameras.guess_up_axis`)."""
+        if mesh is None:
+            return "+Y"
+        key = folder_key(getattr(mesh, "path", None))
+        chosen = self.settings.value(key) if key else None
+        if chosen in UP_AXES:
+            return chosen
+        return guess_up_axis(mesh.to_display(), mesh.input_faces)
+
+    @guarded
+    def set_up_axis(self, axis: str, _checked: bool = False) -> None:
+        """Up axis of both views ('+Y', '-Y', '+Z', '-Z'), remembered for the folders of the meshes shown; 'auto'
+        forgets those folders' choices and guesses for each mesh."""
+        if axis != "auto" and axis not in UP_AXES:
+            raise ValueError(f"unknown up axis {axis!r}: use auto or one of {', '.join(UP_AXES)}")
+        for side, view in self.views.items():
+            mesh = self.state.mesh(side)
+            key = folder_key(getattr(mesh, "path", None)) if mesh is not None else None
+            if key:
+                if axis == "auto":
+                    self.settings.remove(key)
+                else:
+                    self.settings.setValue(key, axis)
+            view.up_axis = self.up_axis_for(mesh) if axis == "auto" else axis
+        self.up_axis_actions[axis].setChecked(True)
+        self.reset_view()
+        self.report("Up axis: " + (", ".join(f"{side.value} {view.up_axis}" for side, view in self.views.items()
+                                            if view.has_mesh) if axis == "auto" else axis))
+
     @guarded
     def reset_view(self, _checked: bool = False) -> None:
-        from app.surface import three_quarter_view
-
-        for view in self.views.values():
-            if view.has_mesh:
-                three_quarter_view(view.plotter)
-                if self.cameras_linked:
-                    break
+        """Fit the views: each to its mesh, or, with linked cameras (one camera), to both meshes' bounds together."""
+        shown = [view for view in self.views.values() if view.has_mesh]
+        if self.cameras_linked and len(shown) == 2:
+            bounds = np.array([view.mesh_bounds for view in shown]).reshape(2, 3, 2)
+            union = np.stack([bounds[:, :, 0].min(axis=0), bounds[:, :, 1].max(axis=0)], axis=1).ravel()
+            shown[0].fit_camera(tuple(union))
+        else:
+            for view in shown:
+                view.fit_camera()
         self._render_views()
 
     # ================================================================== help (texts: app.help)

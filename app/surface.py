@@ -6,6 +6,8 @@ picked point id is a user vertex id.
 """
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pyvista as pv
 
@@ -216,18 +218,39 @@ class LandmarkMarkers:
 
 VIEW_AZIMUTH_DEGREES = 35.0
 VIEW_ELEVATION = 0.35
+VIEW_ZOOM = 1.15   # closer than VTK's bounding-sphere fit, as far as the mesh's bounding box still fits
 
 
-def three_quarter_view(plotter) -> None:
-    """Fit the camera to the scene, y up, looking from a three-quarter angle at the broader horizontal side
-    (the side of a quadruped, the front of a standing human)."""
-    x_min, x_max, _, _, z_min, z_max = plotter.bounds
-    if x_max - x_min <= z_max - z_min:
-        facing, across = np.array([1.0, 0.0, 0.0]), np.array([0.0, 0.0, 1.0])
+def three_quarter_view(plotter, up: str = "+Y", bounds=None) -> None:
+    """Fit the camera to the scene (or to `bounds`, (x0, x1, y0, y1, z0, z1)) with `up` ('+Y', '-Y', '+Z', '-Z',
+    `app.cameras`) pointing up, looking from a three-quarter angle at the broader horizontal side (the side of a
+    quadruped, the front of a standing human)."""
+    from app.cameras import up_vector
+
+    up_direction = up_vector(up)
+    up_index = int(np.argmax(np.abs(up_direction)))
+    box = np.asarray(plotter.bounds if bounds is None else bounds, dtype=np.float64).reshape(3, 2)
+    extents = box[:, 1] - box[:, 0]
+    first, second = [index for index in range(3) if index != up_index]
+    if extents[first] <= extents[second]:
+        facing_index, across_index = first, second
     else:
-        facing, across = np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0])
+        facing_index, across_index = second, first
+    facing, across = np.eye(3)[facing_index], np.eye(3)[across_index]
     angle = np.radians(VIEW_AZIMUTH_DEGREES)
-    direction = np.cos(angle) * facing + np.sin(angle) * across + np.array([0.0, VIEW_ELEVATION, 0.0])
-    plotter.view_vector(direction, viewup=(0.0, 1.0, 0.0))
-    plotter.reset_camera()
-    plotter.camera.zoom(1.15)
+    direction = np.cos(angle) * facing + np.sin(angle) * across + VIEW_ELEVATION * up_direction
+    plotter.view_vector(direction, viewup=tuple(up_direction))
+    plotter.reset_camera(bounds=tuple(box.ravel()))
+    plotter.camera.zoom(fit_zoom(plotter.renderer, box))
+
+
+def fit_zoom(renderer, box: np.ndarray, largest: float = VIEW_ZOOM, margin: float = 0.95) -> float:
+    """The zoom (at most `largest`) after which the 8 corners of `box` (3,2) project inside `margin` of the view:
+    VTK's fit frames the bounding sphere, whose margin a zoom may take back only where the box leaves it."""
+    reach = 0.0
+    for corner in itertools.product(*box):
+        renderer.SetWorldPoint(*corner, 1.0)
+        renderer.WorldToView()
+        x, y, _ = renderer.GetViewPoint()
+        reach = max(reach, abs(x), abs(y))
+    return float(min(largest, margin / reach)) if reach > 0 else largest

@@ -71,6 +71,7 @@ class MeshView(QtWidgets.QFrame):
         self.markers = surface.PickMarkers(self.plotter)
         self.landmark_markers = surface.LandmarkMarkers(self.plotter)
         self.title = ""
+        self.up_axis = "+Y"
         self._set_title(EMPTY_TITLE.format(side=self.side.value.capitalize()))
         self._hint = self.plotter.add_text(FIRST_RUN_HINT, position=(0.5, 0.5), viewport=True, font_size=12,
                                            color="#505050", name="first_run_hint", render=False)
@@ -103,8 +104,10 @@ class MeshView(QtWidgets.QFrame):
         self.plotter.add_text(text, position="upper_left", font_size=9, color="#303030", name="title",
                               render=False)
 
-    def set_mesh(self, mesh) -> None:
-        """Show a new mesh (neutral color) and fit the camera; None empties the view. Call `render()` after."""
+    def set_mesh(self, mesh, up_axis: str = "+Y") -> None:
+        """Show a new mesh (neutral color) and fit the camera with `up_axis` up ('+Y', '-Y', '+Z', '-Z'); None
+        empties the view. Call `render()` after."""
+        self.up_axis = up_axis
         self.plotter.remove_actor(surface.SURFACE_ACTOR, render=False)
         self.markers.remove()
         self.landmark_markers.remove()
@@ -119,7 +122,16 @@ class MeshView(QtWidgets.QFrame):
         self._faces = user_faces(mesh)
         self._set_title(f"{side}: {mesh.name}  ({len(mesh.input_vertices)} vertices)")
         self.show_style(SurfaceStyle())
-        surface.three_quarter_view(self.plotter)
+        self.fit_camera()
+
+    @property
+    def mesh_bounds(self) -> tuple[float, ...] | None:
+        """(x0, x1, y0, y1, z0, z1) of the mesh shown (None when empty): what a camera fit frames."""
+        return None if self._geometry is None else tuple(self._geometry.bounds)
+
+    def fit_camera(self, bounds=None) -> None:
+        """Three-quarter view with this view's up axis, framing `bounds` (default: the mesh) fully."""
+        surface.three_quarter_view(self.plotter, self.up_axis, bounds if bounds is not None else self.mesh_bounds)
 
     @property
     def hint_visible(self) -> bool:

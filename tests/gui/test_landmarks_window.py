@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from app.landmarks import landmark_color
-from app.modes import MIRRORED_TEXT, UNRELIABLE_TEXT
+from app.modes import CONFIDENCE_TITLE, MIRRORED_TEXT, UNRELIABLE_TEXT
 from app.state import Side, ViewMode
 from matcher.io.correspondence_io import read_vts, write_correspondence
 from matcher.io.landmarks import read_landmarks
@@ -199,7 +199,7 @@ def test_unreliable_map_shows_the_badge_and_local_confidence(matched_window, tor
     assert not window.fix_flip_action.isEnabled()
     window.set_view_mode(ViewMode.CONFIDENCE)
     view = window.views[Side.SOURCE]
-    assert list(view.plotter.scalar_bars.keys()) == ["Round trip distance x100 of sqrt(area)"]
+    assert list(view.plotter.scalar_bars.keys()) == [CONFIDENCE_TITLE]
     assert view.screenshot().reshape(-1, 3).std(axis=0).max() > 10
     window.undo_map()
     assert window.confidence_badge.isHidden()

@@ -157,3 +157,78 @@ def test_one_unit_in_every_legend(matched_window):
     assert _error_title(geodesic) == f"Error (geodesic, heat-method approximation), {UNIT}"
     assert [nice_upper(value) for value in (0.3, 7.0, 10.0, 12.0, 23.0, 31.0)] == [0.5, 10.0, 10.0, 20.0, 25.0, 50.0]
     assert [tick_format(clim) for clim in ((0, 25), (0, 2.5), (0, 0.5), (0, 10))] == ["%.0f", "%.1f", "%.1f", "%.0f"]
+
+
+def animal(legs_up: bool = False, length: float = 2.0):
+    """(vertices, faces) of a surface whose area sits high, as a body above thin legs: a sphere narrowed towards its
+    bottom (+Y up), `length` long along X; upside down with `legs_up`."""
+    import trimesh
+
+    sphere = trimesh.creation.icosphere(subdivisions=3)
+    vertices = sphere.vertices.copy()
+    radius = 0.1 + 0.9 * ((vertices[:, 1] + 1) / 2) ** 2
+    vertices[:, 0] *= radius * length / 2
+    vertices[:, 2] *= radius * 0.5
+    if legs_up:
+        vertices[:, 1] *= -1
+        return vertices, sphere.faces[:, ::-1]
+    return vertices, sphere.faces
+
+
+def test_up_axis_guess():
+    from app.cameras import guess_up_axis, up_vector
+
+    assert guess_up_axis(*animal()) == "+Y"
+    assert guess_up_axis(*animal(legs_up=True)) == "-Y"
+    import trimesh
+
+    sphere = trimesh.creation.icosphere(subdivisions=2)
+    assert guess_up_axis(sphere.vertices, sphere.faces) == "+Y", "no evidence: the convention"
+    np.testing.assert_array_equal(up_vector("-Z"), (0, 0, -1))
+    with pytest.raises(ValueError, match="unknown up axis 'x'"):
+        up_vector("x")
+
+
+def _inside_view(view, vertices) -> bool:
+    renderer = view.plotter.renderer
+    width, height = renderer.GetSize()
+    for point in vertices:
+        renderer.SetWorldPoint(*point, 1.0)
+        renderer.WorldToDisplay()
+        x, y, _ = renderer.GetDisplayPoint()
+        if not (0 <= x <= width and 0 <= y <= height):
+            return False
+    return True
+
+
+def test_up_axis_remembered_per_folder_and_reset_frames_each_mesh(window, settings, tmp_path, qtbot):
+    from app.cameras import folder_key
+    from tests.meshfiles import write_off
+
+    folder = tmp_path / "animals"
+    folder.mkdir()
+    upside = write_off(folder / "upside_down.off", *animal(legs_up=True))
+    long_one = write_off(folder / "long.off", *animal(length=6.0))
+    assert window.open_mesh(Side.SOURCE, upside) and window.open_mesh(Side.TARGET, long_one)
+    source, target = window.views[Side.SOURCE], window.views[Side.TARGET]
+    assert (source.up_axis, target.up_axis) == ("-Y", "+Y")
+    np.testing.assert_allclose(source.plotter.camera.up, (0, -1, 0), atol=1e-6)
+
+    for linked in (True, False):
+        window.set_cameras_linked(linked)
+        window.reset_view()
+        qtbot.wait(50)
+        for view in (source, target):
+            assert _inside_view(view, view.display_points), (linked, view.side)
+        if linked:   # one camera: aimed at the middle of both meshes' boxes, not at one of them
+            boxes = np.array([source.mesh_bounds, target.mesh_bounds]).reshape(2, 3, 2)
+            middle = (boxes[:, :, 0].min(axis=0) + boxes[:, :, 1].max(axis=0)) / 2
+            np.testing.assert_allclose(source.plotter.camera.focal_point, middle, atol=1e-6)
+
+    window.set_up_axis("+Z")
+    assert settings.value(folder_key(upside)) == "+Z" and window.up_axis_actions["+Z"].isChecked()
+    np.testing.assert_allclose(target.plotter.camera.up, (0, 0, 1), atol=1e-6)
+    assert window.open_mesh(Side.SOURCE, long_one)
+    assert source.up_axis == "+Z", "remembered for the folder"
+    window.set_up_axis("auto")
+    assert settings.value(folder_key(upside)) is None and source.up_axis == "+Y"

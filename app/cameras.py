@@ -1,0 +1,50 @@
+"""Which way is up for a mesh (no Qt, no VTK): the choices, an automatic guess, and the per-folder memory key.
+
+The guess keeps to the Y axis, the convention of the scan datasets (FAUST, SCAPE, SMAL), and only picks its
+sign: a body carries its surface area above thin legs, so up is the direction of Y in which the area-weighted
+centroid of the surface lies beyond the centre of the bounding box (SMAL_r's animals, stored legs up, come out
+-Y; FAUST's humans +Y). Without clear evidence (the centroid within 1% of the extent from the centre) it says +Y.
+Z-up collections (TOSCA) are set once by hand: the choice is remembered for the mesh's folder.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+UP_AXES = {"+Y": (0.0, 1.0, 0.0), "-Y": (0.0, -1.0, 0.0), "+Z": (0.0, 0.0, 1.0), "-Z": (0.0, 0.0, -1.0)}
+DEFAULT_UP = "+Y"
+EVIDENCE = 0.01   # the centroid's offset from the box centre, as a fraction of the extent, that decides the sign
+
+
+def up_vector(axis: str) -> np.ndarray:
+    """The unit vector (3,) of an up-axis name ('+Y', '-Y', '+Z', '-Z'); ValueError for another name."""
+    if axis not in UP_AXES:
+        raise ValueError(f"unknown up axis {axis!r}: use one of {', '.join(UP_AXES)}")
+    return np.array(UP_AXES[axis])
+
+
+def guess_up_axis(vertices: np.ndarray, faces: np.ndarray) -> str:
+    """'+Y' or '-Y' for a surface (n,3) vertices, (m,3) triangles: see the module docstring."""
+    vertices = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64)
+    if len(faces) == 0 or len(vertices) == 0:
+        return DEFAULT_UP
+    corners = vertices[faces]
+    areas = 0.5 * np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1)
+    total = float(areas.sum())
+    low, high = float(vertices[:, 1].min()), float(vertices[:, 1].max())
+    if not np.isfinite(total) or total <= 0 or high <= low:
+        return DEFAULT_UP
+    centroid = float((areas * corners[:, :, 1].mean(axis=1)).sum() / total)
+    offset = (centroid - 0.5 * (low + high)) / (high - low)
+    return "-Y" if offset < -EVIDENCE else "+Y"
+
+
+def folder_key(mesh_path) -> str | None:
+    """The QSettings key under which the up axis chosen for the meshes of `mesh_path`'s folder is kept (None
+    without a path)."""
+    if mesh_path is None:
+        return None
+    folder = Path(mesh_path).resolve().parent.as_posix().strip("/").replace("/", "|")
+    return f"view/up_axis/{folder}"
