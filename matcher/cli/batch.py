@@ -172,25 +172,31 @@ class PairResult:
     error: str | None = None
 
 
-_MESHES: OrderedDict = OrderedDict()  # this process's recently loaded meshes: path -> Mesh or the error it raised
+_MESHES: OrderedDict = OrderedDict()  # this process's recent meshes: (path, mtime, size) -> Mesh or its error
 _MESHES_KEPT = 4
 
 
 def _mesh(path: str):
-    """The loaded mesh of `path`, from this process's few recent ones (a template of ``--to`` is loaded once)."""
+    """The loaded mesh of `path`, from this process's few recent ones while the file is unchanged (a template of
+    ``--to`` is loaded once per worker)."""
     from matcher import load_mesh
 
-    if path not in _MESHES:
+    try:
+        status = os.stat(path)
+    except OSError:
+        return load_mesh(Path(path))  # raises the loader's one-line error
+    key = (path, status.st_mtime_ns, status.st_size)
+    if key not in _MESHES:
         try:
-            _MESHES[path] = load_mesh(Path(path))
-        except Exception as error:  # remembered: the next pair with this mesh fails the same way without reading it
-            _MESHES[path] = error
+            _MESHES[key] = load_mesh(Path(path))
+        except Exception as error:  # remembered: the next pair with this file fails the same way without reading it
+            _MESHES[key] = error
         while len(_MESHES) > _MESHES_KEPT:
             _MESHES.popitem(last=False)
-    _MESHES.move_to_end(path)
-    if isinstance(_MESHES[path], Exception):
-        raise _MESHES[path]
-    return _MESHES[path]
+    _MESHES.move_to_end(key)
+    if isinstance(_MESHES[key], Exception):
+        raise _MESHES[key]
+    return _MESHES[key]
 
 
 def run_pair(task: PairTask) -> PairResult:
@@ -264,8 +270,11 @@ def _start_worker(threads: int) -> None:
 
 def run_here(tasks):
     """Each task's result, one after the other, in this process."""
-    for task in tasks:
-        yield run_pair(task)
+    try:
+        for task in tasks:
+            yield run_pair(task)
+    finally:
+        _MESHES.clear()  # this process goes on: the meshes are not kept beyond the batch
 
 
 def run_in_processes(tasks, workers: int):
