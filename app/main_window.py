@@ -129,6 +129,8 @@ class MainWindow(QtWidgets.QMainWindow):
                                            "Open the .vts files of the source and of the target")
         self.open_sym_action = self._action("Open &Mirrored Ground Truth...", self.open_symmetric_dialog, None,
                                             "Open the source's .sym.vts")
+        self.swap_action = self._action("S&wap Source and Target", self.swap_sides, "Ctrl+Shift+W",
+                                        "Exchange the meshes, with the map, ground truth and landmarks turned around")
         self.export_map_action = self._action("Export &Correspondence...", self.exports.map_dialog, "Ctrl+E")
         self.export_landmarks_action = self._action("Export &Landmarks...", self.exports.landmarks_dialog)
         self.export_screenshot_action = self._action("Export Screens&hot...", self.exports.screenshot_dialog,
@@ -192,6 +194,7 @@ class MainWindow(QtWidgets.QMainWindow):
         for action in (self.open_source_action, self.open_target_action, self.open_map_action,
                        self.open_gt_action, self.open_sym_action):
             file_menu.addAction(action)
+        file_menu.addAction(self.swap_action)
         self.recent_menu = file_menu.addMenu("Open &Recent")
         file_menu.addSeparator()
         for action in (self.export_map_action, self.export_landmarks_action, self.export_screenshot_action,
@@ -270,6 +273,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.picks_dock.export_requested.connect(self.exports.landmarks_dialog)
         self.picks_dock.accept_requested.connect(self.accept_pick)
         self.picks_dock.partner_requested.connect(self.set_partner_of_pick)
+        self.picks_dock.pick_selected.connect(self.show_pick)
         self.landmarks_dock = LandmarksPanel({
             "mode": self.landmark_mode_action, "suggest": self.suggest_landmark_action,
             "rematch": self.rematch_action, "move": self.move_landmark_action,
@@ -714,12 +718,24 @@ class MainWindow(QtWidgets.QMainWindow):
         self.spread_errors_action.setChecked(self.state.spread_errors)
 
     def _refresh_picks(self) -> None:
+        self._show_pick_markers(len(self.state.picks) - 1)
+        self.picks_dock.show_picks(self.state)
+
+    def _show_pick_markers(self, current: int) -> None:
         picks = self.state.picks
         labels = [str(pick.number) for pick in picks]
         for side, view in self.views.items():
             vertices = [pick.source_vertex if side is Side.SOURCE else pick.target_vertex for pick in picks]
-            view.set_markers(vertices, labels, vertices[-1] if picks else None)
-        self.picks_dock.show_picks(self.state)
+            view.set_markers(vertices, labels, vertices[current] if 0 <= current < len(picks) else None)
+
+    @guarded
+    def show_pick(self, row: int) -> None:
+        """Highlight pick `row` of the list (the large marker on both meshes) and describe it."""
+        if not 0 <= row < len(self.state.picks):
+            raise ValueError(f"there is no pick {row + 1} ({len(self.state.picks)} picks)")
+        self._show_pick_markers(row)
+        self.picks_dock.describe(self.state, row)
+        self._render_views()
 
     def _update_actions(self) -> None:
         pair, has_map = self.state.has_pair, self.state.has_map
@@ -732,6 +748,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.export_screenshot_action.setEnabled(pair)
         self.export_landmarks_action.setEnabled(bool(self.state.picks))
         self.open_map_action.setEnabled(pair)
+        self.swap_action.setEnabled(pair and not self.is_matching)
         self.spread_errors_action.setEnabled(self.state.ground_truth is not None)
         landmarks = self.state.landmarks
         self.landmark_mode_action.setEnabled(pair)
@@ -940,6 +957,14 @@ class MainWindow(QtWidgets.QMainWindow):
         self.landmarks_dock.raise_()
         self.report("Flip fix: click a point that only one side has (e.g. the left front foot) on the source, the "
                     "same point on the target, then Rematch (Ctrl+Shift+M)")
+
+    @guarded
+    def swap_sides(self, _checked: bool = False) -> None:
+        """File > Swap Source and Target (`PairState.swap_sides`)."""
+        if self.is_matching:
+            raise ValueError("wait for the match to end (or cancel it) before swapping the meshes")
+        self.state.swap_sides()
+        self.report(f"Swapped: source {self.state.source.name}, target {self.state.target.name}")
 
     @guarded
     def clear_picks(self, _checked: bool = False) -> None:

@@ -20,13 +20,15 @@ def pick_line(state: PairState, pick) -> str:
 
 class PicksPanel(QtWidgets.QDockWidget):
     """Signals: ``undo_requested()``, ``clear_requested()``, ``export_requested()``, ``accept_requested(row)``,
-    ``partner_requested(row)`` (its buttons; row: the selected pick, -1 for none)."""
+    ``partner_requested(row)`` (its buttons; row: the selected pick, -1 for none); ``pick_selected(row)`` when the user
+    selects a row of the list."""
 
     undo_requested = QtCore.Signal()
     clear_requested = QtCore.Signal()
     export_requested = QtCore.Signal()
     accept_requested = QtCore.Signal(int)
     partner_requested = QtCore.Signal(int)
+    pick_selected = QtCore.Signal(int)
 
     def __init__(self, parent: QtWidgets.QWidget | None = None) -> None:
         super().__init__("Picks", parent)
@@ -38,6 +40,8 @@ class PicksPanel(QtWidgets.QDockWidget):
         self.info_label.setFont(QtGui.QFontDatabase.systemFont(QtGui.QFontDatabase.SystemFont.FixedFont))
         self.pick_list = QtWidgets.QListWidget()
         self.pick_list.setObjectName("pick_list")
+        self._listing = False
+        self.pick_list.currentRowChanged.connect(self._on_row_changed)
         self.buttons = QtWidgets.QHBoxLayout()
         for text, signal in (("Undo", self.undo_requested), ("Clear", self.clear_requested),
                              ("Export...", self.export_requested)):
@@ -66,11 +70,24 @@ class PicksPanel(QtWidgets.QDockWidget):
     def show_picks(self, state: PairState) -> None:
         """List the picks of `state`, the last one selected and described."""
         picks = state.picks
-        self.pick_list.clear()
-        for pick in picks:
-            self.pick_list.addItem(pick_line(state, pick))
-        if picks:
-            self.pick_list.setCurrentRow(len(picks) - 1)
-        self.info_label.setText(state.pick_description(picks[-1]) if picks else NO_PICK_TEXT)
+        self._listing = True
+        try:
+            self.pick_list.clear()
+            for pick in picks:
+                self.pick_list.addItem(pick_line(state, pick))
+            if picks:
+                self.pick_list.setCurrentRow(len(picks) - 1)
+        finally:
+            self._listing = False
+        self.describe(state, len(picks) - 1)
         self.accept_button.setEnabled(bool(picks))
         self.partner_button.setEnabled(bool(picks))
+
+    def describe(self, state: PairState, row: int) -> None:
+        """Describe pick `row` of `state` in the label above the list."""
+        picks = state.picks
+        self.info_label.setText(state.pick_description(picks[row]) if 0 <= row < len(picks) else NO_PICK_TEXT)
+
+    def _on_row_changed(self, row: int) -> None:
+        if not self._listing and row >= 0:
+            self.pick_selected.emit(row)

@@ -227,6 +227,31 @@ class PairState:
             self._listeners = listeners
         self._changed(side.value)
 
+    def swap_sides(self) -> None:
+        """Exchange source and target: the meshes, the current map (its two directions exchanged, as a point map of
+        the history), the ground truth (the mirrored one, the source's, is dropped) and the landmark pairs; the
+        picks go."""
+        if not self.has_pair:
+            raise ValueError("open both meshes before swapping them")
+        source, target = self.source, self.target
+        maps = (self.target_to_source, self.source_to_target) if self.has_map else None
+        ground_truth = (self.target_vts, self.source_vts)
+        pairs = self.landmarks.pairs()[:, ::-1].copy()
+        listeners, self._listeners = self._listeners, []   # one notification at the end
+        try:
+            self.set_mesh(Side.SOURCE, target)
+            self.set_mesh(Side.TARGET, source)
+            if ground_truth[0] is not None and ground_truth[1] is not None:
+                self.set_ground_truth(*ground_truth)
+            if maps is not None:
+                self.set_point_map(source_to_target=maps[0], target_to_source=maps[1], label="Swapped map")
+            if len(pairs):
+                self.landmarks.set_pairs(pairs)
+        finally:
+            self._listeners = listeners
+        self._changed("source")
+        self._changed("target")
+
     def load_mesh(self, side: Side, path: os.PathLike | str):
         """Load a mesh file onto one side (raises matcher.geometry.mesh.MeshError on a bad file); returns it."""
         from matcher.geometry.mesh import load_mesh

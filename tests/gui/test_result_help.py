@@ -232,3 +232,41 @@ def test_up_axis_remembered_per_folder_and_reset_frames_each_mesh(window, settin
     assert source.up_axis == "+Z", "remembered for the folder"
     window.set_up_axis("auto")
     assert settings.value(folder_key(upside)) is None and source.up_axis == "+Y"
+
+
+def test_swap_source_and_target(matched_window, torus_correspondence):
+    window, state = matched_window, matched_window.state
+    source, target = state.source, state.target
+    s2t, t2s = state.source_to_target.copy(), state.target_to_source.copy()
+    n = len(source.input_vertices)
+    state.set_ground_truth(np.arange(n), np.roll(np.arange(n), 1))
+    gt_source, gt_target = state.source_vts.copy(), state.target_vts.copy()
+    state.landmarks.set_pairs([(3, 7), (10, 20)])
+    state.add_pick(Side.SOURCE, 5)
+    assert window.swap_action.isEnabled()
+    window.swap_action.trigger()
+    assert state.source is target and state.target is source
+    np.testing.assert_array_equal(state.source_to_target, t2s)
+    np.testing.assert_array_equal(state.target_to_source, s2t)
+    np.testing.assert_array_equal(state.source_vts, gt_target)
+    np.testing.assert_array_equal(state.target_vts, gt_source)
+    np.testing.assert_array_equal(state.landmarks.pairs(), [(7, 3), (20, 10)])
+    assert not state.picks and state.current_map_entry.label == "Swapped map"
+    assert window.views[Side.SOURCE].title.startswith(f"Source: {target.name}")
+    assert window.last_message == f"Swapped: source {target.name}, target {source.name}"
+
+
+def test_selecting_a_pick_row_highlights_it(matched_window):
+    window, state = matched_window, matched_window.state
+    source_view, target_view = window.views[Side.SOURCE], window.views[Side.TARGET]
+    for vertex in (10, 200, 900):
+        state.add_pick(Side.SOURCE, vertex)
+    first = state.picks[0]
+    np.testing.assert_allclose(source_view.marker_points()[0], source_view.display_points[900])
+    window.pick_list.setCurrentRow(0)   # as a click on the row does
+    np.testing.assert_allclose(source_view.marker_points()[0], source_view.display_points[first.source_vertex])
+    np.testing.assert_allclose(target_view.marker_points()[0], target_view.display_points[first.target_vertex])
+    assert f"Source {first.source_vertex}:" in window.info_label.text()
+    assert len(source_view.marker_points("picks")) == 3, "every pick keeps its numbered marker"
+    state.add_pick(Side.SOURCE, 30)
+    np.testing.assert_allclose(source_view.marker_points()[0], source_view.display_points[30])
