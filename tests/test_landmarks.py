@@ -543,7 +543,7 @@ def test_the_landmarks_decide_between_candidates_before_the_round_trip():
 
     # name: (round-trip inconsistency, landmark agreement); below 0.05 keeps the landmarks
     table = {"breaks": (0.01, 0.30), "keeps": (0.05, 0.01), "keeps, consistent": (0.02, 0.02),
-             "breaks less": (0.50, 0.20)}
+             "breaks less": (0.50, 0.20), "breaks about as much": (0.50, 0.33)}
     results = {name: result(name, inconsistency) for name, (inconsistency, _) in table.items()}
     pair = SimpleNamespace(check=SimpleNamespace(tolerance=0.05),
                            landmark_score=lambda candidate: table[candidate.spec.name][1])
@@ -551,5 +551,7 @@ def test_the_landmarks_decide_between_candidates_before_the_round_trip():
     assert more_consistent(results["breaks"], results["keeps"], pair).spec.name == "keeps"
     assert most_consistent(list(results.values()), pair).spec.name == "keeps, consistent"
     assert more_consistent(results["breaks"], results["breaks less"], pair).spec.name == "breaks less"
+    # two that break them about equally (within the tolerance): the round trip decides
+    assert more_consistent(results["breaks about as much"], results["breaks"], pair).spec.name == "breaks"
     kept = most_consistent([results["breaks"], results["keeps"]], pair)
     assert len(kept.rivals) == 1  # the loser's maps stay available to the fusion

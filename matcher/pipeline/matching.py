@@ -199,8 +199,8 @@ def _second_opinion(maps, orientation, verdict, plan, maker: CandidateMaker, ctx
     """An unreliable learned map against a second opinion: the selection of ``plan`` (the same match with ZoomOut
     stopped early: the high frequencies of a large ZoomOut assume a near-isometry, which pairs unlike the training
     shapes are not). The maps whose verdict fails fewer criteria are kept, the lower round-trip inconsistency breaking
-    ties; their selection's notes replace the first one's (``ctx.notes[selection_notes:]``). Returns ``(maps,
-    orientation, verdict)`` of the maps kept."""
+    ties (with landmarks, maps that keep them win first); their selection's notes replace the first one's
+    (``ctx.notes[selection_notes:]``). Returns ``(maps, orientation, verdict)`` of the maps kept."""
     started = ctx.stage("second opinion", planning.FINISH_BEGINS)
     kept_name = ctx.trace.kept
     inner = RunContext(ctx.progress, ctx.should_stop, {}, [], ctx.trace)
@@ -208,7 +208,12 @@ def _second_opinion(maps, orientation, verdict, plan, maker: CandidateMaker, ctx
     other_name = f"{ctx.trace.kept} (ZoomOut to k {plan.options.refine_k})"
     other_orientation = maker.pair.orientation(other.p2p_TS)
     other_verdict = _verdict(other, other_orientation, source_mesh, target_mesh, maker.pair, tuning)
-    better = (len(other_verdict.reasons), other.inconsistency) < (len(verdict.reasons), maps.inconsistency)
+
+    def rank(result, judged):  # with landmarks, maps that break them rank below maps that keep them
+        breaks = maker.pair.check is not None and not maker.pair.landmark_score(result) < maker.pair.check.tolerance
+        return breaks, len(judged.reasons), result.inconsistency
+
+    better = rank(other, other_verdict) < rank(maps, verdict)
     ctx.trace.kept = other_name if better else kept_name
     ctx.trace.decisions.append(Decision(
         SECOND_OPINION, ctx.trace.kept,

@@ -6,10 +6,10 @@ better): :func:`most_consistent` over a list of candidate results is the basic s
 all-vertex iterations on the maps kept and the fusion) and records each decision in the run's trace. The fast
 preset's fallback is :func:`needs_fallback` (its second plan runs through :func:`select` again).
 
-With landmarks (``Pair.check``) every comparison asks the landmarks first
-(:meth:`matcher.spectral.landmarks.LandmarkCheck.preferred`): a candidate that breaks them loses against one that
-keeps them, of two that break them the one nearer to them wins, and only between two that keep them the round-trip
-inconsistency decides. Each such comparison is a LANDMARKS decision in the trace.
+With landmarks (``Pair.check``) every comparison asks the landmarks first (as
+:meth:`matcher.spectral.landmarks.LandmarkCheck.preferred` does): a candidate that breaks them loses against one that
+keeps them, of two that break them the one nearer to them by more than the tolerance wins, and otherwise the
+round-trip inconsistency decides. Each such comparison is a LANDMARKS decision in the trace.
 """
 from __future__ import annotations
 
@@ -39,14 +39,17 @@ from matcher.spectral import map_quality
 
 def _beats(candidate: CandidateResult, kept: CandidateResult, pair: Pair | None) -> bool:
     """Whether ``candidate`` wins against ``kept``: by the landmarks first when ``pair`` has them (one that keeps
-    them beats one that breaks them; of two that break them the one nearer wins), else (and between two that keep
-    them) by the lower round-trip inconsistency."""
+    them beats one that breaks them; of two that break them the one nearer wins when it is nearer by more than the
+    tolerance), else (between two that keep them, or two that break them about equally) by the lower round-trip
+    inconsistency. The margin matters at landmarks on extremities, where two good maps can both land a little
+    farther than the tolerance (TOSCA_r cat0 -> cat1 with one landmark: 0.061 and 0.061)."""
     if pair is not None and pair.check is not None:
         score_candidate, score_kept = pair.landmark_score(candidate), pair.landmark_score(kept)
-        keeps_candidate, keeps_kept = score_candidate < pair.check.tolerance, score_kept < pair.check.tolerance
+        tolerance = pair.check.tolerance
+        keeps_candidate, keeps_kept = score_candidate < tolerance, score_kept < tolerance
         if keeps_candidate != keeps_kept:
             return keeps_candidate
-        if not keeps_candidate:
+        if not keeps_candidate and abs(score_candidate - score_kept) > tolerance:
             return score_candidate < score_kept
     return candidate.inconsistency < kept.inconsistency
 
