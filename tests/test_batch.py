@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import shutil
+import tempfile
 import zipfile
 from pathlib import Path
 
@@ -106,6 +107,27 @@ def test_a_local_dask_cluster_gives_the_sequential_maps(sample_folder, sequentia
     assert maps_of(out) == sequential_maps
     assert sorted(row["map"] for row in summary_rows(out)) == sorted(sequential_maps)
     assert {row["status"] for row in summary_rows(out)} == {"ok"}
+    # the workers matched copies of the files the client sent them (no shared file system needed)
+    copies = {path.name for path in (Path(tempfile.gettempdir()) / "corrview-batch").glob("*/*.off")}
+    assert {"creature_a.off", "creature_b.off"} <= copies
+
+
+def _threads_here():
+    import torch
+    from threadpoolctl import threadpool_info
+
+    return torch.get_num_threads(), {info["user_api"]: info["num_threads"] for info in threadpool_info()}
+
+
+def test_a_worker_runs_its_share_of_the_threads():
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"), initializer=batch._start_worker,
+                             initargs=(1,)) as pool:
+        torch_threads, pools = pool.submit(_threads_here).result()
+    assert torch_threads == 1
+    assert pools and set(pools.values()) == {1}, pools
 
 
 # ----------------------------------------------------------------------------- pair lists and summary.csv

@@ -20,6 +20,7 @@ Importing this module is cheap (no numpy, torch or dask): the parser of ``batch`
 from __future__ import annotations
 
 import csv
+import dataclasses
 import os
 import shlex
 import sys
@@ -211,8 +212,6 @@ def run_pair(task: PairTask) -> PairResult:
             source, target, landmarks = commands._with_landmarks(source, target, Path(task.landmarks))
         extra = {}
         if not task.side_process:
-            import dataclasses
-
             from matcher.pipeline.tuning import TUNING
 
             extra["tuning"] = dataclasses.replace(TUNING, process_operators_above=sys.maxsize)
@@ -286,25 +285,60 @@ def run_in_processes(tasks, workers: int):
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
                                initializer=_start_worker, initargs=(threads,))
     try:
-        pending = [pool.submit(run_pair, task) for task in tasks]
+        pending = {pool.submit(run_pair, task): task for task in tasks}
         for future in as_completed(pending):
-            yield future.result()
+            try:
+                yield future.result()
+            except Exception as error:  # the worker died (killed for memory: BrokenProcessPool)
+                from matcher.cli.common import describe
+
+                yield PairResult(pending[future].index, float("nan"), error=f"{type(error).__name__}: "
+                                 f"{describe(error)}")
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
 
 
-def run_pair_on_worker(task: PairTask) -> PairResult:
-    """:func:`run_pair` on a Dask worker, its threads set (once per process) to the worker's share of the cores."""
+def run_pair_on_worker(task: PairTask, files: dict, threads_by_host: dict) -> PairResult:
+    """:func:`run_pair` on a Dask worker: the task's mesh and landmark files come as bytes (`files`: path -> bytes,
+    so the workers need no shared file system) and are kept under the worker's temporary folder by content; BLAS,
+    OpenMP and torch run (set once per process) on this machine's cores shared by the worker threads that run
+    pairs on it (`threads_by_host`: host -> those threads, as the client saw the cluster)."""
     global _CLUSTER_THREADS
     if _CLUSTER_THREADS is None:
+        from urllib.parse import urlsplit
+
         from distributed import get_worker
 
-        _CLUSTER_THREADS = max(1, available_cores() // max(1, get_worker().state.nthreads))
+        worker = get_worker()
+        slots = threads_by_host.get(urlsplit(worker.address).hostname, worker.state.nthreads)
+        _CLUSTER_THREADS = max(1, available_cores() // max(1, slots))
         limit_threads(_CLUSTER_THREADS)
+    local = {path: _local_copy(path, data) for path, data in files.items()}
+    task = dataclasses.replace(task, source=local[task.source], target=local[task.target],
+                               landmarks=None if task.landmarks is None else local[task.landmarks])
     return run_pair(task)
 
 
 _CLUSTER_THREADS: int | None = None
+
+
+def _local_copy(path: str, data: bytes | None) -> str:
+    """A file of this machine holding `data` under `path`'s name (``<temp>/corrview-batch/<sha256>/<name>``), or
+    `path` itself when the client could not read it (the worker then reports the same error)."""
+    import hashlib
+    import tempfile
+
+    if data is None:
+        return path
+    folder = Path(tempfile.gettempdir()) / "corrview-batch" / hashlib.sha256(data).hexdigest()
+    copy = folder / Path(path).name
+    if not copy.is_file():
+        folder.mkdir(parents=True, exist_ok=True)
+        handle, temporary = tempfile.mkstemp(dir=folder, suffix=".tmp")
+        with os.fdopen(handle, "wb") as stream:
+            stream.write(data)
+        os.replace(temporary, copy)  # atomic: two workers of one machine may write it at once
+    return str(copy)
 
 
 def connect(address: str, local_workers: int):
@@ -326,15 +360,36 @@ def connect(address: str, local_workers: int):
         raise ValueError(f"--scheduler {address}: cannot reach the Dask scheduler ({describe(error)})") from None
 
 
+def _file_bytes(path: str) -> bytes | None:
+    try:
+        return Path(path).read_bytes()
+    except OSError:
+        return None
+
+
 def run_on_cluster(tasks, client):
-    """Each task's result as it finishes, one Dask task per pair on the cluster of `client`."""
+    """Each task's result as it finishes, one Dask task per pair on the cluster of `client`. Each mesh and
+    landmark file is read here and sent to the cluster once (``client.scatter``)."""
+    from collections import Counter
+    from urllib.parse import urlsplit
+
     from distributed import as_completed
 
     from matcher.cli.common import describe
 
     tasks = list(tasks)
-    futures = {client.submit(run_pair_on_worker, task, pure=False, key=f"corrview-pair-{task.index}-{os.getpid()}"
-                             f"-{time.time_ns()}"): task for task in tasks}
+    threads_by_host = Counter()
+    for address, worker in client.scheduler_info().get("workers", {}).items():
+        threads_by_host[worker.get("host") or urlsplit(address).hostname] += int(worker.get("nthreads", 1))
+    paths = {path for task in tasks for path in (task.source, task.target, task.landmarks) if path is not None}
+    contents = {path: _file_bytes(path) for path in sorted(paths)}
+    scattered = dict(zip(contents, client.scatter(list(contents.values()), hash=False))) if contents else {}
+    futures = {}
+    for task in tasks:
+        files = {path: scattered[path] for path in (task.source, task.target, task.landmarks) if path is not None}
+        future = client.submit(run_pair_on_worker, task, files, dict(threads_by_host), pure=False,
+                               key=f"corrview-pair-{task.index}-{os.getpid()}-{time.time_ns()}")
+        futures[future] = task
     try:
         for future in as_completed(futures):
             task = futures[future]
@@ -343,7 +398,7 @@ def run_on_cluster(tasks, client):
             except Exception as error:  # the worker died (KilledWorker) or the task could not be run there
                 yield PairResult(task.index, float("nan"), error=f"{type(error).__name__}: {describe(error)}")
     finally:
-        client.cancel(list(futures))
+        client.cancel(list(futures) + list(scattered.values()))
 
 
 # ----------------------------------------------------------------------------- summary.csv

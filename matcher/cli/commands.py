@@ -268,14 +268,14 @@ def _run_batch(args: argparse.Namespace) -> int:
     unreliable: list[str] = []  # pairs whose maps the confidence verdict calls probably wrong in places
     started = time.perf_counter()
     interactive = not args.quiet and sys.stderr.isatty()
-    client = cluster = None
+    client = cluster = results = None
     try:
-        if args.scheduler is not None:
+        if args.scheduler is not None and tasks:
             client, cluster = batch.connect(args.scheduler, args.workers or 2)
             if not args.quiet:
                 print(f"batch: {len(tasks)} pairs on the Dask cluster at {client.scheduler.address}", file=sys.stderr)
             results = batch.run_on_cluster(tasks, client)
-        elif parallel:
+        elif parallel and args.scheduler is None:
             results = batch.run_in_processes(tasks, min(workers, len(tasks)))
         else:
             results = batch.run_here(tasks)
@@ -304,7 +304,9 @@ def _run_batch(args: argparse.Namespace) -> int:
                 if interactive:
                     bar.set_postfix_str(spec.label)
                 bar.update(1)
-    finally:
+    finally:  # on Ctrl-C too: pending pairs cancelled, workers and cluster stopped, the summary closed
+        if results is not None:
+            results.close()
         summary.close()
         if client is not None:
             client.close()
