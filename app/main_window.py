@@ -285,8 +285,10 @@ class MainWindow(QtWidgets.QMainWindow):
         self.landmarks_dock.map_chosen.connect(self.restore_map)
         self.result_dock = ResultPanel(self)
         for dock in (self.options_dock, self.picks_dock, self.landmarks_dock, self.result_dock):
-            self.addDockWidget(QtCore.Qt.DockWidgetArea.LeftDockWidgetArea, dock)
+            area = "Bottom" if dock is self.result_dock else "Left"   # the result's lines are long: under the views
+            self.addDockWidget(getattr(QtCore.Qt.DockWidgetArea, f"{area}DockWidgetArea"), dock)
             self.view_menu.addAction(dock.toggleViewAction())
+        self.resizeDocks([self.result_dock], [130], QtCore.Qt.Orientation.Vertical)
         # the widgets the tests and scripts drive, under their long-standing names
         widgets = self.options_dock.widgets
         self.features_box, self.recovery_box, self.refine_box = (widgets[name] for name in
@@ -316,7 +318,10 @@ class MainWindow(QtWidgets.QMainWindow):
         self.progress_bar.setFormat("%p%")
         self.cancel_button = QtWidgets.QPushButton("Cancel")
         self.cancel_button.clicked.connect(self.cancel_match)
-        bar.addPermanentWidget(self.metrics_label)
+        # status and metrics share the bar's width (each cut short where needed, whole in its tooltip; the metrics
+        # are also in the Result panel) instead of the metrics pushing the status out of sight
+        self.metrics_label.setSizePolicy(QtWidgets.QSizePolicy.Policy.Ignored, QtWidgets.QSizePolicy.Policy.Preferred)
+        bar.addPermanentWidget(self.metrics_label, 1)
         bar.addPermanentWidget(self.progress_bar)
         bar.addPermanentWidget(self.cancel_button)
         self.progress_bar.hide()
@@ -657,6 +662,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.views[Side.SOURCE].show_style(style.source)
         self.views[Side.TARGET].show_style(style.target)
         self.metrics_label.setText(style.summary)
+        self.metrics_label.setToolTip(style.summary)
         self._refresh_badge()
         self._refresh_result(style.metrics)
         self._update_title()
