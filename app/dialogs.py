@@ -59,6 +59,9 @@ class FileDialogs:
         return (path or None), chosen_filter
 
 
+PLY_DIALOG_TITLE = "Export colored meshes: a name stem (writes <stem>_source.ply and <stem>_target.ply)"
+
+
 class Exports:
     """The export actions over `state`; `screenshot()` gives the image of both views, `report(message)` and
     `report_error(message)` tell the user."""
@@ -139,8 +142,7 @@ class Exports:
 
     @guarded
     def ply_dialog(self, _checked: bool = False) -> None:
-        path, _ = self.dialogs.ask_save("Export colored meshes (writes <name>_source.ply and <name>_target.ply)",
-                                        f"{self.default_stem()}.ply", "PLY mesh (*.ply)")
+        path, _ = self.dialogs.ask_save(PLY_DIALOG_TITLE, f"{self.default_stem()}_colored", "PLY mesh pair (*.ply)")
         if path:
             self.write_ply(path)
 

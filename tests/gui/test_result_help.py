@@ -270,3 +270,20 @@ def test_selecting_a_pick_row_highlights_it(matched_window):
     assert len(source_view.marker_points("picks")) == 3, "every pick keeps its numbered marker"
     state.add_pick(Side.SOURCE, 30)
     np.testing.assert_allclose(source_view.marker_points()[0], source_view.display_points[30])
+
+
+def test_ply_export_asks_for_a_stem(matched_window, tmp_path, monkeypatch):
+    from app.dialogs import PLY_DIALOG_TITLE
+
+    window, asked = matched_window, []
+
+    def ask_save(title, default_name, file_filter):
+        asked.append((title, default_name))
+        return str(tmp_path / "pair"), file_filter
+
+    monkeypatch.setattr(window.dialogs, "ask_save", ask_save)
+    window.export_ply_action.trigger()
+    assert len(asked) == 1 and asked[0][0] == PLY_DIALOG_TITLE and "<stem>_source.ply and <stem>_target.ply" in asked[0][0]
+    assert asked[0][1] == f"{window.exports.default_stem()}_colored", "a stem, no extension"
+    assert (tmp_path / "pair_source.ply").exists() and (tmp_path / "pair_target.ply").exists()
+    assert window.last_message == "Colored meshes written to pair_source.ply and pair_target.ply"
