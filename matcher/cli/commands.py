@@ -261,17 +261,18 @@ def _run_batch(args: argparse.Namespace) -> int:
                             None if pairs[index].landmarks is None else str(pairs[index].landmarks), options,
                             side_process=not parallel)
              for index in todo]
-    summary = batch.Summary(out_dir, {outputs[index].name for index in todo})
 
     written = 0
     failures: list[str] = []
     unreliable: list[str] = []  # pairs whose maps the confidence verdict calls probably wrong in places
     started = time.perf_counter()
     interactive = not args.quiet and sys.stderr.isatty()
-    client = cluster = results = None
+    client = cluster = results = summary = None
     try:
         if args.scheduler is not None and tasks:
             client, cluster = batch.connect(args.scheduler, args.workers or 2)
+        summary = batch.Summary(out_dir, {outputs[index].name for index in todo})
+        if client is not None:
             if not args.quiet:
                 print(f"batch: {len(tasks)} pairs on the Dask cluster at {client.scheduler.address}", file=sys.stderr)
             results = batch.run_on_cluster(tasks, client)
@@ -307,7 +308,8 @@ def _run_batch(args: argparse.Namespace) -> int:
     finally:  # on Ctrl-C too: pending pairs cancelled, workers and cluster stopped, the summary closed
         if results is not None:
             results.close()
-        summary.close()
+        if summary is not None:
+            summary.close()
         if client is not None:
             client.close()
         if cluster is not None:
