@@ -2,12 +2,16 @@
 maps carried from proxies to full meshes, and matcher.match through proxies above Tuning.proxy_above."""
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import trimesh
 
 from matcher.geometry.mesh import mesh_from_arrays
+from matcher.pipeline import TUNING, match
 from matcher.pipeline.proxy import (
+    PROXY_NOTE,
     ProxyMaps,
     _closest_on_triangles,
     closest_points_on_surface,
@@ -122,3 +126,39 @@ def test_match_proxies_returning_wrong_sizes_is_refused():
     with pytest.raises(ValueError, match="match_proxies returned maps of shapes"):
         match_through_proxy(source, target, lambda s, t: ProxyMaps(np.zeros(3, int), np.zeros(3, int)),
                             proxy_vertices=400)
+
+
+def test_match_above_the_threshold_goes_through_proxies():
+    """matcher.match on meshes above Tuning.proxy_above: maps of the full meshes' sizes, in their numbering, close to
+    the truth; below it the proxy path is not taken."""
+    source, target, truth = _same_surface_pair()
+    tuning = dataclasses.replace(TUNING, proxy_above=2000, proxy_vertices=600)
+    stages = []
+    result = match(source, target, features="descriptors", refine=False, tuning=tuning,
+                   progress=lambda stage, fraction: stages.append((stage, fraction)))
+    assert result.source_to_target.shape == (source.n_input_vertices,)
+    assert result.target_to_source.shape == (target.n_input_vertices,)
+    assert any(note.startswith(PROXY_NOTE) for note in result.warnings)
+    assert not any("(proxy)" in note for note in result.warnings)  # the proxies' own repairs are not the user's
+    assert "carrying the maps to the full meshes" in [stage for stage, _ in stages]
+    fractions = [fraction for _, fraction in stages]
+    assert fractions == sorted(fractions) and fractions[-1] == 1.0
+    assert result.timings["total"] > 0 and "carry" in result.timings
+    landed = target.vertices[target.to_internal[result.source_to_target]]
+    error = np.linalg.norm(landed - target.vertices[target.to_internal[truth]], axis=1)
+    assert error.mean() < 0.5 * np.sqrt(4.0 / (np.sqrt(3) * 600))  # half a proxy edge
+    plain = match(source, target, features="descriptors", refine=False,
+                  tuning=dataclasses.replace(tuning, proxy_above=10**6))
+    assert not any(note.startswith(PROXY_NOTE) for note in plain.warnings)
+
+
+def test_landmarks_of_large_meshes_steer_the_proxies():
+    source, target, truth = _same_surface_pair()
+    tuning = dataclasses.replace(TUNING, proxy_above=2000, proxy_vertices=600)
+    pairs = [(0, int(truth[0])), (700, int(truth[700])), (1900, int(truth[1900]))]
+    result = match(source, target, features="descriptors", refine=False, tuning=tuning, landmarks=pairs)
+    assert result.landmarks.tolist() == [list(pair) for pair in pairs]
+    proxy_edge = np.sqrt(4.0 / (np.sqrt(3) * 600))
+    for i, j in pairs:
+        landed = target.vertices[target.to_internal[result.source_to_target[i]]]
+        assert np.linalg.norm(landed - target.vertices[target.to_internal[j]]) < 2 * proxy_edge

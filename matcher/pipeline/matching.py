@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -25,6 +26,7 @@ from matcher.pipeline.features import pair_features
 from matcher.pipeline.operators import operators_of_pair
 from matcher.pipeline.options import MatchOptions
 from matcher.pipeline.plan import MAPS_BEGIN, plan_match
+from matcher.pipeline.proxy import correspondence_through_proxy
 from matcher.pipeline.result import Correspondence, to_user_numbering
 from matcher.pipeline.trace import (
     CONFIDENCE,
@@ -89,6 +91,11 @@ def _match(source, target, ctx: RunContext, tuning: Tuning, options: dict, landm
         ctx.notes.extend(f"{mesh.name}: {w}" for w in mesh.warnings)
     ctx.set_time("load", started)
     user_landmarks, internal_landmarks = _checked_landmarks(landmarks, source_mesh, target_mesh)
+    if max(source_mesh.n_vertices, target_mesh.n_vertices) > tuning.proxy_above:  # matched through ~5k proxies
+        inner_tuning = dataclasses.replace(tuning, proxy_above=sys.maxsize)
+        return correspondence_through_proxy(
+            source_mesh, target_mesh, lambda s, t, inner, marks: _match(s, t, inner, inner_tuning, options, marks), ctx,
+            proxy_vertices=tuning.proxy_vertices, landmarks=user_landmarks if len(user_landmarks) else None)
 
     started = ctx.stage("spectral operators", 0.05)
     ops_source, ops_target = operators_of_pair(source_mesh, target_mesh, opts.k, opts.k_conn,

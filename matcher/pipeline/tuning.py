@@ -89,6 +89,12 @@ class Tuning:
     process_operators_above: int = _knob(
         20_000, "larger meshes get the target's operators computed in a second process (starting one costs ~0.7 s)",
         _SPEED)
+    proxy_above: int = _knob(
+        20_000, "larger meshes are matched through ~proxy_vertices-vertex proxies (matcher.pipeline.proxy): FAUST_r "
+        "tr_reg_000 -> 001 subdivided to 20k: 27 s / 1.322 vs 52 s / 1.304 in full; to 80k: 38 s / 1.348 vs 633 s / "
+        "1.327 (5k originals 1.305); the full pipeline then never runs on more than 20k vertices", _SPEED)
+    proxy_vertices: int = _knob(
+        5_000, "vertices of a proxy: the size the pipeline is tuned and benchmarked at", _SPEED)
 
     # the fast preset (MatchOptions.fast)
     fast_feature_weight: float = _knob(
