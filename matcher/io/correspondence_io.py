@@ -34,6 +34,8 @@ from typing import Callable
 
 import numpy as np
 
+from matcher.io.text_files import read_text
+
 __all__ = [
     "FORMATS",
     "DIRECTIONS",
@@ -409,15 +411,7 @@ def _entry_locator(i: int) -> str:
 
 
 def _read_text_content(path: Path) -> str:
-    data = path.read_bytes()
-    if not data.strip():
-        raise CorrespondenceFileError(path, "empty file")
-    if b"\x00" in data:
-        raise CorrespondenceFileError(path, "binary data, not a text file of vertex indices")
-    try:
-        return data.decode("utf-8")
-    except UnicodeDecodeError:
-        raise CorrespondenceFileError(path, "binary data, not a text file of vertex indices") from None
+    return read_text(path, CorrespondenceFileError, contents="vertex indices")
 
 
 def _parse_text(path: Path, *, allow_header: bool):

@@ -32,6 +32,8 @@ from typing import Callable
 
 import numpy as np
 
+from matcher.io.text_files import read_text
+
 __all__ = [
     "LANDMARK_HEADER",
     "LandmarkError",
@@ -149,15 +151,7 @@ def _read_text(path: Path) -> str:
         raise LandmarkFileError(path, "no such file")
     if path.is_dir():
         raise LandmarkFileError(path, "is a folder, not a landmark file")
-    data = path.read_bytes()
-    if not data.strip():
-        raise LandmarkFileError(path, "empty file (no landmark pairs)")
-    if b"\x00" in data:
-        raise LandmarkFileError(path, "binary data, not a text file of landmark pairs")
-    try:
-        return data.decode("utf-8-sig")
-    except UnicodeDecodeError:
-        raise LandmarkFileError(path, "binary data, not a text file of landmark pairs") from None
+    return read_text(path, LandmarkFileError, contents="landmark pairs", encoding="utf-8-sig")
 
 
 def _vertex_id(path: Path, text: str, line_number: int) -> int:

@@ -65,6 +65,17 @@ def torus_correspondence(torus_files):
 
 
 @pytest.fixture
+def state(mesh):
+    """A PairState with the test module's ``mesh`` fixture as both source and target."""
+    from app.state import PairState, Side
+
+    state = PairState()
+    state.set_mesh(Side.SOURCE, mesh)
+    state.set_mesh(Side.TARGET, mesh)
+    return state
+
+
+@pytest.fixture
 def settings(tmp_path):
     from PySide6 import QtCore
 

@@ -9,7 +9,7 @@ import trimesh
 
 from app import coloring
 from app.modes import pair_style
-from app.state import PairState, Side, ViewMode, file_kind, nearest_inverse_map
+from app.state import Side, ViewMode, file_kind, nearest_inverse_map
 from matcher.geometry.mesh import mesh_from_arrays
 from matcher.io.correspondence_io import CorrespondenceFileError
 
@@ -32,14 +32,6 @@ def mirror_map(mesh) -> np.ndarray:
 @pytest.fixture(scope="module")
 def mesh():
     return ellipsoid()
-
-
-@pytest.fixture
-def state(mesh):
-    state = PairState()
-    state.set_mesh(Side.SOURCE, mesh)
-    state.set_mesh(Side.TARGET, mesh)
-    return state
 
 
 def test_coordinate_colors_are_smooth_and_varied(mesh):

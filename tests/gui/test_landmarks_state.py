@@ -8,7 +8,7 @@ import trimesh
 
 from app.landmarks import LandmarkSet, landmark_color
 from app.modes import CONFIDENCE_TITLE, pair_style
-from app.state import MAX_MAP_HISTORY, PairState, Pick, Side, ViewMode
+from app.state import MAX_MAP_HISTORY, Pick, Side, ViewMode
 from matcher.geometry.mesh import mesh_from_arrays
 from matcher.io.correspondence_io import read_correspondence
 from matcher.io.landmarks import LandmarkFileError, read_landmarks
@@ -18,14 +18,6 @@ from matcher.io.landmarks import LandmarkFileError, read_landmarks
 def mesh():
     sphere = trimesh.creation.icosphere(subdivisions=2)   # 162 vertices
     return mesh_from_arrays(sphere.vertices * [1.0, 0.7, 0.45], sphere.faces, name="ellipsoid")
-
-
-@pytest.fixture
-def state(mesh):
-    state = PairState()
-    state.set_mesh(Side.SOURCE, mesh)
-    state.set_mesh(Side.TARGET, mesh)
-    return state
 
 
 def test_two_clicks_place_a_landmark_and_moves_deletes_undo(state):
