@@ -31,11 +31,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 from matcher.geometry.geodesics import geodesic_distances, surface_area
 from matcher.geometry.mesh import Mesh, load_mesh, mesh_from_arrays
+from matcher.geometry.operators import vertex_adjacency
 from matcher.io.correspondence_io import read_vts
 
 ANNOTATIONS = Path(__file__).resolve().parents[2] / "resources" / "annotations" / "semantic_landmarks.json"
@@ -95,9 +95,7 @@ def cut_away(vertices: np.ndarray, faces: np.ndarray, fraction: float, direction
     keep = heights <= np.quantile(heights, 1.0 - fraction)
     faces = faces[keep[faces].all(axis=1)]
     n = len(vertices)
-    edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    graph = coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n, n))
-    _, labels = connected_components(graph, directed=False)
+    _, labels = connected_components(vertex_adjacency(faces, n), directed=False)
     used = np.unique(faces)
     largest = np.bincount(labels[used]).argmax()
     kept = used[labels[used] == largest]

@@ -300,6 +300,13 @@ def unique_edges(faces: np.ndarray) -> np.ndarray:
     return np.stack([keys // base, keys % base], axis=1)
 
 
+def vertex_adjacency(faces: np.ndarray, n_vertices: int) -> sp.csr_matrix:
+    """Symmetric vertex adjacency (n, n) of triangles ``faces`` (m, 3): 1 where two vertices share an edge."""
+    edges = unique_edges(faces)
+    graph = sp.coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n_vertices, n_vertices))
+    return (graph + graph.T).tocsr()
+
+
 def vertex_frames(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Tangent frames (n, 3, 3): area-weighted vertex normal as row 2, and an orthonormal tangent basis
     (rows 0 and 1, x-axis from the edge to the lowest-numbered neighbour projected on the tangent plane; right-handed)."""

@@ -11,6 +11,8 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
+from matcher.spectral.confidence import LIMITS as CONFIDENCE_LIMITS
+
 _DOCS = "docs/benchmarks.md"
 _TUNING_SETS = f"{_DOCS}#tuning-sets-how-settings-are-chosen"
 _RESULTS = f"{_DOCS}#current-results"
@@ -110,13 +112,16 @@ class Tuning:
 
     # the confidence verdict (matcher.spectral.confidence): a map past any of these limits is reported unreliable
     confidence_max_inconsistency: float = _knob(
-        0.12, "round-trip inconsistency above which a map is unreliable (good training-pair maps: 0.01-0.11)",
+        CONFIDENCE_LIMITS.inconsistency,
+        "round-trip inconsistency above which a map is unreliable (good training-pair maps: 0.01-0.11)",
         _CONFIDENCE)
     confidence_min_orientation: float = _knob(
-        0.9, "orientation agreement below which a map is unreliable (good training-pair maps: 0.94-1.00, mirrored "
+        CONFIDENCE_LIMITS.orientation,
+        "orientation agreement below which a map is unreliable (good training-pair maps: 0.94-1.00, mirrored "
         "maps -0.77 to -1.00)", _CONFIDENCE)
     confidence_min_coverage: float = _knob(
-        0.75, "coverage (the smaller direction) below which a map is unreliable (good maps: 0.81-1.00; a target "
+        CONFIDENCE_LIMITS.coverage,
+        "coverage (the smaller direction) below which a map is unreliable (good maps: 0.81-1.00; a target "
         "with 30 % cut away leaves 0.57-0.86 of the source reached)", _CONFIDENCE)
 
     # landmark pairs (match(..., landmarks=...); matcher.spectral.landmarks)

@@ -21,7 +21,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.sparse as sp
+
+from matcher.geometry.operators import vertex_adjacency
 
 __all__ = ["ConfidenceLimits", "LIMITS", "MapConfidence", "assess", "assess_maps", "coverage", "round_trip_distances",
            "vertex_areas"]
@@ -34,12 +35,6 @@ def vertex_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return np.bincount(faces.ravel(), weights=np.repeat(face_areas / 3.0, 3), minlength=len(vertices))
 
 
-def _adjacency(faces: np.ndarray, n: int) -> sp.csr_matrix:
-    edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    graph = sp.coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n, n))
-    return (graph + graph.T).tocsr()
-
-
 def coverage(p2p_AB: np.ndarray, faces_B: np.ndarray, areas_B: np.ndarray, *, rings: int = 1) -> float:
     """The fraction of B's area that a map A -> B reaches: ``p2p_AB`` (n_A,) gives a vertex of B for each vertex of
     A; a vertex of B counts as reached when an image vertex lies within ``rings`` edge rings of it (a correct map
@@ -47,7 +42,7 @@ def coverage(p2p_AB: np.ndarray, faces_B: np.ndarray, areas_B: np.ndarray, *, ri
     n_B = len(areas_B)
     reached = np.zeros(n_B, dtype=bool)
     reached[np.asarray(p2p_AB)] = True
-    adjacency = _adjacency(faces_B, n_B)
+    adjacency = vertex_adjacency(faces_B, n_B)
     for _ in range(rings):
         reached = reached | (adjacency @ reached.astype(np.float64) > 0)
     return float(areas_B[reached].sum() / areas_B.sum())
