@@ -589,35 +589,20 @@ class PairState:
         return self._cached("measure:round_trip", compute)
 
     def suggest_landmark(self, rings: int = SUGGESTION_RINGS, keep_away: float = SUGGESTION_KEEP_AWAY) -> int | None:
-        """Where a landmark would help most: the source vertex whose neighbourhood (`rings` edge rings) has the
-        largest mean round-trip distance (`round_trip`), at least `keep_away` (x sqrt(area)) from the landmarks
-        placed; None without a map, or when every round trip comes back (the largest mean below
-        SUGGESTION_MIN_DISTANCE)."""
-        distances = self.round_trip()
-        if distances is None:
+        """Where a landmark would help most (`matcher.spectral.landmarks.suggest_landmark`): the source vertex whose
+        neighbourhood (`rings` edge rings) has the largest mean round-trip distance, at least `keep_away` (x
+        sqrt(area)) from the landmarks placed; None without a map, or when every round trip comes back (the largest
+        mean below SUGGESTION_MIN_DISTANCE)."""
+        if not self.has_map:
             return None
-        import scipy.sparse as sp
+        from matcher.spectral.landmarks import suggest_landmark
 
-        faces = self.faces(Side.SOURCE)
-        n = len(distances)
-        edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-        adjacency = sp.coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n, n)).tocsr()
-        adjacency = ((adjacency + adjacency.T + sp.identity(n)) > 0).astype(np.float64)
-        smoothed, weights = distances.copy(), np.ones(n)
-        for _ in range(rings):
-            smoothed, weights = adjacency @ smoothed, adjacency @ weights
-        smoothed = smoothed / weights
         used = [landmark.source_vertex for landmark in self.landmarks]
         if self.landmarks.pending is not None and self.landmarks.pending.side is Side.SOURCE:
             used.append(self.landmarks.pending.vertex)
-        if used:
-            near = np.linalg.norm(self.source_points[:, None, :] - self.source_points[used][None], axis=2).min(axis=1)
-            smoothed[near < keep_away] = -np.inf
-        in_surface = np.zeros(n, dtype=bool)
-        in_surface[faces.ravel()] = True
-        smoothed[~in_surface] = -np.inf
-        best = int(np.argmax(smoothed))
-        return best if smoothed[best] >= SUGGESTION_MIN_DISTANCE else None
+        return suggest_landmark(np.asarray(self.source.input_vertices, dtype=np.float64), self.faces(Side.SOURCE),
+                                self.source_to_target, self.target_to_source, placed=used, rings=rings,
+                                keep_away=keep_away, min_distance=SUGGESTION_MIN_DISTANCE)
 
     def disagreement(self) -> np.ndarray | None:
         """Distance (n_S,) on the unit-area target between the C-only and the final (C+Q) images."""

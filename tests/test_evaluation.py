@@ -411,3 +411,80 @@ def test_density_tuning_set_is_written_from_training_shapes(tmp_path):
         # exact where the input's vertices were kept; within about a coarse edge elsewhere (thin parts such as
         # fingers lose some detail in the coarse region)
         assert np.median(offsets) < 0.01 * edge and np.percentile(offsets, 95) < 2 * edge and offsets.max() < 6 * edge
+
+
+def repairing_match(mirror, seen):
+    """A matcher whose map sends the cap x > 0.5 of the ball to its mirror image (a broken region the round trip
+    shows: the target -> source map is the identity) unless a landmark lies in the cap; records the landmarks."""
+
+    def matcher(source, target, **options):
+        landmarks = options.get("landmarks")
+        seen.append(None if landmarks is None else np.asarray(landmarks).copy())
+        vertices = np.asarray(source.input_vertices, dtype=np.float64)
+        vertices = vertices / np.abs(vertices).max()
+        n = len(vertices)
+        cap = vertices[:, 0] > 0.5
+        source_to_target = np.arange(n)
+        if landmarks is None or not cap[np.asarray(landmarks)[:, 0]].any():
+            source_to_target[cap] = mirror[cap]
+        return SimpleNamespace(source_to_target=source_to_target, target_to_source=np.arange(n),
+                               feature_source="learned", warnings=[], inconsistency=0.0, orientation=1.0,
+                               trace=Trace())
+
+    return matcher
+
+
+def test_suggested_landmarks_go_where_the_map_fails_and_are_scored_after_each(tiny_tosca, tmp_path, monkeypatch):
+    data_root, mirror = tiny_tosca
+    seen = []
+    monkeypatch.setattr(evaluation, "match", repairing_match(mirror, seen))
+    out = tmp_path / "suggested"
+    args = cli_parser().parse_args(["evaluate", "--dataset", "TOSCA_r", "--data", str(data_root), "--out", str(out),
+                                    "--landmarks", "3", "--landmark-placement", "suggested"])
+    assert args.func(args) == 0
+    # per pair: a match without landmarks, then with 1, 2 and 3, each adding one ground-truth pair
+    assert [None if landmarks is None else len(landmarks) for landmarks in seen] == [None, 1, 2, 3] * 2
+    vertices, _ = unit_sphere(subdivisions=2)
+    first = seen[1][0]
+    assert first[0] == first[1] and vertices[first[0], 0] > 0.5   # in the broken cap, with its true partner
+    assert np.array_equal(seen[3][:2], seen[2]) and len(set(seen[3][:, 0])) == 3
+    rows = list(csv.DictReader((out / "landmark_steps.csv").open()))
+    assert [(row["source"], row["landmarks"]) for row in rows] == [
+        (name, str(count)) for name in ("ball0", "ball1") for count in range(4)]
+    assert [row["placed"] for row in rows[:4]] == ["", "suggested", "suggested", "suggested"]
+    assert float(rows[0]["error_x100"]) > 1 and float(rows[1]["error_x100"]) == pytest.approx(0, abs=1e-4)
+    assert int(rows[1]["source_vertex"]) == first[0]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["landmarks"] == 3 and summary["landmark_placement"] == "suggested"
+    counts = summary["by_landmark_count"]
+    assert [row["landmarks"] for row in counts] == [0, 1, 2, 3] and all(row["pairs"] == 2 for row in counts)
+    assert counts[0]["mean_error_x100"] > 1 and counts[3]["mean_error_x100"] == pytest.approx(0, abs=1e-4)
+    assert summary["mean_error_x100"] == pytest.approx(counts[3]["mean_error_x100"])
+
+
+def test_farthest_landmark_steps_rematch_with_the_first_k(tiny_tosca, tmp_path, monkeypatch, capsys):
+    data_root, mirror = tiny_tosca
+    seen = []
+    monkeypatch.setattr(evaluation, "match", repairing_match(mirror, seen))
+    result = evaluate("TOSCA_r", data_root, pairs=1, landmarks=4, steps=(0, 2), out_dir=tmp_path / "farthest",
+                      progress=False)
+    assert [None if landmarks is None else len(landmarks) for landmarks in seen] == [None, 2, 4]
+    assert np.array_equal(seen[2][:2], seen[1])   # the first k farthest-point landmarks
+    assert np.array_equal(seen[2], evaluation.pair_landmarks(
+        evaluation.load_mesh(data_root / "TOSCA_r" / "ball0.off"), np.arange(len(mirror)), np.arange(len(mirror)), 4))
+    assert [step.landmarks for step in result.steps] == [0, 2, 4] and result.placement == "farthest"
+    assert [row["landmarks"] for row in result.by_landmark_count()] == [0, 2, 4]
+    # without steps nothing more is matched and no steps file is written
+    seen.clear()
+    plain = evaluate("TOSCA_r", data_root, pairs=1, landmarks=4, out_dir=tmp_path / "plain", progress=False)
+    assert len(seen) == 1 and plain.steps == [] and not (tmp_path / "plain" / "landmark_steps.csv").exists()
+    assert json.loads((tmp_path / "plain" / "summary.json").read_text())["by_landmark_count"] == []
+    with pytest.raises(ValueError, match="placement"):
+        evaluate("TOSCA_r", data_root, pairs=1, landmarks=2, placement="random", progress=False)
+    with pytest.raises(ValueError, match="steps"):
+        evaluate("TOSCA_r", data_root, pairs=1, landmarks=2, steps=(2,), progress=False)
+    for bad in ("4", "x"):
+        args = cli_parser().parse_args(["evaluate", "--dataset", "TOSCA_r", "--data", str(data_root),
+                                        "--landmarks", "4", "--landmark-steps", bad])
+        assert args.func(args) == 2
+    assert "--landmark-steps" in capsys.readouterr().err

@@ -25,6 +25,7 @@ from matcher.io.landmarks import (
 )
 from matcher.spectral import descriptors, fmap
 from matcher.spectral import landmarks as lm
+from matcher.spectral.confidence import vertex_areas
 
 N_SOURCE, N_TARGET = 50, 40
 
@@ -340,6 +341,36 @@ def test_farthest_point_landmarks_are_deterministic_and_spread(creature):
     assert lm.farthest_point_landmarks(mesh_a.vertices, gt_pairs, 0).shape == (0, 2)
     with pytest.raises(ValueError, match="distinct source vertices"):
         lm.farthest_point_landmarks(mesh_a.vertices, gt_pairs[:3], 4)
+
+
+def test_suggested_landmark_sits_where_the_round_trip_fails(creature):
+    """suggest_landmark (the viewer's Suggest Next Landmark and evaluate --landmark-placement suggested): the source
+    vertex whose neighbourhood's round trip lands farthest, away from those placed, among the allowed ones."""
+    mesh_a = creature["meshes"][0]
+    vertices, faces = mesh_a.vertices, mesh_a.faces
+    n = mesh_a.n_vertices
+    identity = np.arange(n)
+    assert lm.suggest_landmark(vertices, faces, identity, identity) is None   # every round trip comes back
+    assert lm.suggest_landmark(vertices, faces, identity, identity, min_distance=-np.inf) is not None
+    # the front (largest x) sent to the back (smallest x) and returned as is: the round trip fails there
+    broken = vertices[:, 0] > np.quantile(vertices[:, 0], 0.9)
+    far_end = int(np.argmin(vertices[:, 0]))
+    p2p = identity.copy()
+    p2p[broken] = far_end
+    scores = lm.suggestion_scores(vertices, faces, p2p, identity)
+    assert scores.shape == (n,) and scores[broken].mean() > 10 * max(scores[~broken].mean(), 1e-6)
+    suggested = lm.suggest_landmark(vertices, faces, p2p, identity)
+    assert broken[suggested] and suggested == int(np.argmax(scores))
+    # the next one keeps its distance from the first (x sqrt(area))
+    following = lm.suggest_landmark(vertices, faces, p2p, identity, placed=[suggested], keep_away=0.05)
+    scale = np.sqrt(vertex_areas(vertices, faces).sum())
+    assert np.linalg.norm(vertices[following] - vertices[suggested]) / scale >= 0.05
+    # only the allowed vertices (those with ground truth in a benchmark) are suggested
+    allowed = np.flatnonzero(~broken)[::7]
+    assert lm.suggest_landmark(vertices, faces, p2p, identity, allowed=allowed, min_distance=-np.inf) in set(allowed)
+    assert lm.suggest_landmark(vertices, faces, p2p, identity, allowed=[], min_distance=-np.inf) is None
+    with pytest.raises(ValueError, match="must lie in"):
+        lm.suggest_landmark(vertices, faces, p2p, identity, placed=[n])
 
 
 def test_landmarks_to_internal_on_a_repaired_mesh(creature):

@@ -8,9 +8,18 @@ dataset's error the mean over pairs (reported x100). Geodesics are heat-method d
 mesh as stored in the file (see `matcher.geometry.geodesics`). A pair is *flipped* when its error against the
 symmetric ground truth (``A.sym.vts``, where the dataset has it) is below the direct one.
 
-With ``landmarks=N`` every pair is matched with N ground-truth landmark pairs (``match(..., landmarks=...)``):
-:func:`matcher.spectral.landmarks.farthest_point_landmarks` of the pair's ground truth, spread over the source by
-farthest-point sampling from seed 0, so the same pair always gets the same landmarks.
+With ``landmarks=N`` every pair is matched with N ground-truth landmark pairs (``match(..., landmarks=...)``),
+placed in one of two ways (``placement``):
+- ``farthest`` (the default): :func:`matcher.spectral.landmarks.farthest_point_landmarks` of the pair's ground
+  truth, spread over the source by farthest-point sampling from seed 0, so the same pair always gets the same
+  landmarks;
+- ``suggested``: one at a time, as a user following the viewer's "Suggest Next Landmark" would: match, take the
+  source vertex with ground truth where the map is least trustworthy
+  (:func:`matcher.spectral.landmarks.suggest_landmark`), add it with its ground-truth partner, match again, until
+  there are N.
+The error after fewer landmarks (``steps``) is recorded as well (``landmark_steps.csv``, ``by_landmark_count`` of
+the summary): with ``suggested`` after every one (the matches are made anyway), with ``farthest`` at the counts
+asked for, the first k farthest-point landmarks (which are the k farthest-point landmarks) matched again.
 """
 
 from __future__ import annotations
@@ -22,6 +31,7 @@ import sys
 import time
 from collections import Counter
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -34,10 +44,13 @@ from matcher.geometry.mesh import Mesh, load_mesh
 from matcher.io.correspondence_io import read_vts
 from matcher.pipeline import match
 from matcher.pipeline.trace import FAST_FALLBACK, ORIENTATION, WKS_CHECK
-from matcher.spectral.landmarks import farthest_point_landmarks
+from matcher.spectral.landmarks import farthest_point_landmarks, suggest_landmark
 
 LANDMARK_SEED = 0
 """Seed of the first ground-truth landmark of every pair (``evaluate(..., landmarks=N)``)."""
+
+LANDMARK_PLACEMENTS = ("farthest", "suggested")
+"""How ``evaluate(..., landmarks=N, placement=...)`` places the ground-truth landmarks (see the module docstring)."""
 
 PCK_THRESHOLDS = np.linspace(0.0, 0.25, 101)
 """Error thresholds (fractions of sqrt(area of B)) of the PCK curve."""
@@ -130,6 +143,24 @@ class PairResult:
     reliable: bool | None = None   # the confidence verdict of the map (Correspondence.confidence), None if none
 
 
+@dataclass(frozen=True)
+class LandmarkStep:
+    """The score of one pair after its first ``landmarks`` ground-truth landmarks (errors are protocol values, not
+    x100); ``source_vertex`` / ``target_vertex``: the landmark added last (user ids; -1 for none), ``placed``: how it
+    was chosen ('farthest', 'suggested', or 'fallback' when no vertex with ground truth was left to suggest and the
+    farthest from those placed was taken)."""
+
+    source: str
+    target: str
+    landmarks: int
+    error: float
+    symmetric_error: float | None
+    flipped: bool | None
+    source_vertex: int = -1
+    target_vertex: int = -1
+    placed: str = ""
+
+
 @dataclass
 class EvaluationResult:
     """Outcome of `evaluate`: per-pair scores and the pooled PCK curve (fraction of all template points
@@ -144,6 +175,8 @@ class EvaluationResult:
     warnings: list[str] = field(default_factory=list)
     geodesic_method: str = GEODESIC_METHOD
     landmarks: int = 0
+    placement: str = "farthest"
+    steps: list[LandmarkStep] = field(default_factory=list)
 
     @property
     def mean_error(self) -> float:
@@ -180,16 +213,34 @@ class EvaluationResult:
         span = self.pck_thresholds[-1] - self.pck_thresholds[0]
         return float(np.trapezoid(self.pck, self.pck_thresholds) / span)
 
+    def by_landmark_count(self) -> list[dict]:
+        """Per landmark count of ``steps`` (ascending): ``{"landmarks", "pairs", "mean_error_x100",
+        "flipped_pairs"}`` (flipped_pairs None without a symmetric ground truth)."""
+        rows = []
+        for count in sorted({step.landmarks for step in self.steps}):
+            steps = [step for step in self.steps if step.landmarks == count]
+            flipped = None if any(step.flipped is None for step in steps) else sum(bool(step.flipped) for step in steps)
+            rows.append({"landmarks": count, "pairs": len(steps),
+                         "mean_error_x100": 100 * float(np.mean([step.error for step in steps])),
+                         "flipped_pairs": flipped})
+        return rows
+
     def summary_text(self) -> str:
         flipped = "n/a (no symmetric ground truth)" if self.flipped_pairs is None else f"{self.flipped_pairs}"
         tuning = " (training shapes: a tuning set, not a benchmark result)" if get_dataset(self.dataset).tuning else ""
-        landmarks = f" | {self.landmarks} ground-truth landmark pairs per pair" if self.landmarks else ""
+        landmarks = (f" | {self.landmarks} ground-truth landmark pairs per pair ({self.placement})"
+                     if self.landmarks else "")
+        by_count = "".join(
+            f" | with {row['landmarks']}: x100 {row['mean_error_x100']:.2f}"
+            + ("" if row["flipped_pairs"] is None else f", {row['flipped_pairs']} flipped")
+            for row in self.by_landmark_count() if row["landmarks"] != self.landmarks)
         return (
             f"{self.dataset}{tuning}: {len(self.pairs)} pairs{landmarks} | mean error x100 {100 * self.mean_error:.2f} | "
             f"median x100 {100 * self.median_error:.2f} | vertex-map floor x100 {100 * self.mean_floor:.2f} | "
             f"flipped pairs {flipped} | "
             f"{self.seconds_per_pair:.2f} s per pair (matching only) | maps from "
             + ", ".join(f"{name} features {count}" for name, count in self.pairs_by_features.items())
+            + by_count
         )
 
     def summary_dict(self) -> dict:
@@ -197,6 +248,8 @@ class EvaluationResult:
             "dataset": self.dataset,
             "pairs": len(self.pairs),
             "landmarks": self.landmarks,
+            "landmark_placement": self.placement if self.landmarks else None,
+            "by_landmark_count": self.by_landmark_count(),
             "mean_error_x100": 100 * self.mean_error,
             "median_error_x100": 100 * self.median_error,
             "vertex_map_floor_x100": 100 * self.mean_floor,
@@ -245,6 +298,16 @@ class EvaluationResult:
                         "" if pair.reliable is None else int(pair.reliable),
                     ]
                 )
+        if self.steps:
+            with open(out_dir / "landmark_steps.csv", "w", newline="") as stream:
+                writer = csv.writer(stream)
+                writer.writerow(["source", "target", "landmarks", "error_x100", "sym_error_x100", "flipped",
+                                 "source_vertex", "target_vertex", "placed"])
+                for step in self.steps:
+                    writer.writerow([step.source, step.target, step.landmarks, f"{100 * step.error:.4f}",
+                                     "" if step.symmetric_error is None else f"{100 * step.symmetric_error:.4f}",
+                                     "" if step.flipped is None else int(step.flipped), step.source_vertex,
+                                     step.target_vertex, step.placed])
         (out_dir / "summary.json").write_text(json.dumps(self.summary_dict(), indent=2) + "\n")
         self._plot_pck(out_dir / "pck.png")
 
@@ -293,6 +356,8 @@ def evaluate(
     match_options: dict | None = None,
     progress: bool = True,
     landmarks: int = 0,
+    placement: str = "farthest",
+    steps=(),
 ) -> EvaluationResult:
     """Run `matcher.pipeline.match` on the protocol pairs of `dataset` and score every map A->B.
 
@@ -301,10 +366,18 @@ def evaluate(
     options of `match` (features, recovery, refine, adapt_steps, ...). Each mesh is loaded once and
     reused for all its pairs. progress: print a line per pair to stderr and the summary to stdout.
     out_dir: where to write ``per_pair.csv``, ``summary.json`` and ``pck.png`` (nothing written if None).
-    landmarks: match each pair with this many ground-truth landmark pairs (:func:`pair_landmarks`; 0: none).
+    landmarks: match each pair with this many ground-truth landmark pairs (0: none), placed by ``placement``
+    (one of LANDMARK_PLACEMENTS: 'farthest', :func:`pair_landmarks`; 'suggested', :func:`suggested_landmarks`).
+    steps: smaller landmark counts (0 <= k < landmarks) to score as well (``EvaluationResult.steps``); with
+    'suggested' every count 0..landmarks is scored anyway.
     """
     if isinstance(landmarks, bool) or not isinstance(landmarks, (int, np.integer)) or landmarks < 0:
         raise ValueError(f"the number of landmarks must be an integer >= 0, got {landmarks!r}")
+    if placement not in LANDMARK_PLACEMENTS:
+        raise ValueError(f"the landmark placement must be one of {', '.join(LANDMARK_PLACEMENTS)}, not {placement!r}")
+    steps = sorted({int(count) for count in steps})
+    if any(count < 0 or count >= landmarks for count in steps):
+        raise ValueError(f"landmark steps must lie in [0, {landmarks}) (below the number of landmarks), got {steps}")
     spec = get_dataset(dataset)
     pair_names = spec.test_pairs(data_root)
     if pairs is not None:
@@ -314,6 +387,7 @@ def evaluate(
     match_options = dict(match_options or {})
     shapes: dict[str, _Shape] = {}
     results: list[PairResult] = []
+    scored_steps: list[LandmarkStep] = []
     features_used: list[str] = []
     match_warnings: list[str] = []
     points_within = np.zeros(len(PCK_THRESHOLDS), dtype=np.int64)
@@ -327,27 +401,31 @@ def evaluate(
                 f"{source_name} -> {target_name}: ground truth lists {len(source.vts)} and {len(target.vts)} "
                 "template points"
             )
-        pair_options = dict(match_options)
-        if landmarks:
-            pair_options["landmarks"] = pair_landmarks(source.mesh, source.vts, target.vts, landmarks)
-        started = time.perf_counter()
-        correspondence = match(source.mesh, target.mesh, **pair_options)
-        seconds = time.perf_counter() - started
+        step = partial(_record_step, scored_steps, source_name, target_name, source, target)
+        if landmarks and placement == "suggested":
+            _, correspondence, seconds = suggested_landmarks(source.mesh, target.mesh, source.vts, target.vts,
+                                                             landmarks, match_options, on_step=step)
+        else:
+            pair_options = dict(match_options)
+            if landmarks:
+                chosen = pair_landmarks(source.mesh, source.vts, target.vts, landmarks)
+                pair_options["landmarks"] = chosen
+                for count in steps:
+                    step(count, match(source.mesh, target.mesh, **match_options,
+                                      **({"landmarks": chosen[:count]} if count else {})),
+                         chosen[count - 1] if count else None, "farthest" if count else "")
+            started = time.perf_counter()
+            correspondence = match(source.mesh, target.mesh, **pair_options)
+            seconds = time.perf_counter() - started
+            if landmarks and steps:
+                step(landmarks, correspondence, chosen[-1], "farthest")
         _append_new(features_used, [correspondence.feature_source])
         # which map the WKS check kept, the fast preset's fallback and the orientation agreement are in the per-pair
         # results (the trace's decisions); other notes are listed once each
         trace = correspondence.trace
         per_pair = {decision.note for decision in trace.decisions if decision.step in (WKS_CHECK, FAST_FALLBACK, ORIENTATION)}
         _append_new(match_warnings, [note for note in correspondence.warnings if note not in per_pair])
-        error, per_point = pair_error(
-            correspondence.source_to_target, source.vts, target.vts, target.geodesics, target.area
-        )
-        symmetric_error = flipped = None
-        if source.sym_vts is not None:
-            symmetric_error, _ = pair_error(
-                correspondence.source_to_target, source.sym_vts, target.vts, target.geodesics, target.area
-            )
-            flipped = symmetric_error < error
+        error, symmetric_error, flipped, per_point = _score(correspondence, source, target)
         points_within += np.searchsorted(np.sort(per_point), PCK_THRESHOLDS, side="right")
         n_points += len(per_point)
         results.append(
@@ -361,9 +439,12 @@ def evaluate(
             symmetric = ""
             if symmetric_error is not None:
                 symmetric = f" (symmetric {100 * symmetric_error:.2f}{', FLIPPED' if flipped else ''})"
+            by_count = "".join(f", with {item.landmarks} landmarks {100 * item.error:.2f}" for item in scored_steps
+                               if (item.source, item.target) == (source_name, target_name)
+                               and item.landmarks != landmarks)
             print(
                 f"[{index}/{len(pair_names)}] {source_name} -> {target_name}: error x100 {100 * error:.2f}"
-                f"{symmetric}, {seconds:.1f} s",
+                f"{symmetric}, {seconds:.1f} s{by_count}",
                 file=sys.stderr,
                 flush=True,
             )
@@ -376,6 +457,8 @@ def evaluate(
         features_used=features_used,
         warnings=match_warnings,
         landmarks=int(landmarks),
+        placement=placement,
+        steps=scored_steps,
     )
     if out_dir is not None:
         result.write(out_dir)
@@ -394,6 +477,80 @@ def pair_landmarks(source: Mesh, source_vts: np.ndarray, target_vts: np.ndarray,
     source (:func:`matcher.spectral.landmarks.farthest_point_landmarks`, seed LANDMARK_SEED), deterministic."""
     return farthest_point_landmarks(source.input_vertices, np.stack([source_vts, target_vts], axis=1), n,
                                     seed=LANDMARK_SEED)
+
+
+def _score(correspondence, source: _Shape, target: _Shape) -> tuple[float, float | None, bool | None, np.ndarray]:
+    """(error, symmetric error, flipped, per-point errors (k,)) of a match result of the pair source -> target."""
+    error, per_point = pair_error(correspondence.source_to_target, source.vts, target.vts, target.geodesics,
+                                  target.area)
+    if source.sym_vts is None:
+        return error, None, None, per_point
+    symmetric, _ = pair_error(correspondence.source_to_target, source.sym_vts, target.vts, target.geodesics,
+                              target.area)
+    return error, symmetric, symmetric < error, per_point
+
+
+def _record_step(steps: list, source_name: str, target_name: str, source: _Shape, target: _Shape, count: int,
+                 correspondence, added=None, placed: str = "") -> None:
+    """Append the :class:`LandmarkStep` of a match with ``count`` landmarks (the last one ``added``) to ``steps``."""
+    error, symmetric, flipped, _ = _score(correspondence, source, target)
+    vertex_pair = (-1, -1) if added is None else (int(added[0]), int(added[1]))
+    steps.append(LandmarkStep(source_name, target_name, count, error, symmetric, flipped, *vertex_pair, placed))
+
+
+def ground_truth_pairs(source_vts: np.ndarray, target_vts: np.ndarray) -> np.ndarray:
+    """The template points' (source vertex, target vertex) pairs (P, 2) with each source vertex once, with its first
+    target (the candidates of both landmark placements)."""
+    pairs = np.stack([np.asarray(source_vts, dtype=np.int64), np.asarray(target_vts, dtype=np.int64)], axis=1)
+    _, first = np.unique(pairs[:, 0], return_index=True)
+    return pairs[np.sort(first)]
+
+
+def next_suggested_landmark(source: Mesh, correspondence, candidates: np.ndarray,
+                            placed: np.ndarray) -> tuple[np.ndarray, str]:
+    """The ground-truth pair (2,) to add to the landmarks ``placed`` (L, 2) of a pair matched into
+    ``correspondence`` (its ``source_to_target`` and ``target_to_source``, user ids), and how it was chosen: the
+    candidate pair of ``candidates`` (P, 2) whose source vertex :func:`matcher.spectral.landmarks.suggest_landmark`
+    names (the viewer's criterion, without its lower limit: a benchmark always places the next one), 'suggested';
+    when every candidate lies within the suggestion's keep-away distance of those placed, the candidate farthest
+    from them, 'fallback'."""
+    vertices = np.asarray(source.input_vertices, dtype=np.float64)
+    # the repaired surface in user ids, as the viewer draws it
+    faces = np.asarray(source.input_ids, dtype=np.int64)[np.asarray(source.faces, dtype=np.int64)]
+    open_candidates = candidates[~np.isin(candidates[:, 0], placed[:, 0])]
+    if len(open_candidates) == 0:
+        raise ValueError(f"no ground-truth vertex is left for landmark {len(placed) + 1}")
+    vertex = suggest_landmark(vertices, faces, correspondence.source_to_target,
+                              correspondence.target_to_source, placed=placed[:, 0], allowed=open_candidates[:, 0],
+                              min_distance=-np.inf)
+    if vertex is not None:
+        return open_candidates[np.flatnonzero(open_candidates[:, 0] == vertex)[0]], "suggested"
+    points = vertices[open_candidates[:, 0]]
+    nearest = np.min(np.linalg.norm(points[:, None, :] - vertices[placed[:, 0]][None], axis=2), axis=1)
+    return open_candidates[int(np.argmax(nearest))], "fallback"
+
+
+def suggested_landmarks(source: Mesh, target: Mesh, source_vts: np.ndarray, target_vts: np.ndarray, n: int,
+                        match_options: dict | None = None, on_step=None):
+    """``n`` ground-truth landmark pairs placed one at a time where the map is least trustworthy (as a user
+    following the viewer's suggestion): match without landmarks, add :func:`next_suggested_landmark`, match again
+    with the landmarks so far, until there are ``n``. Returns (landmarks (n, 2) user ids, the last match's
+    Correspondence, its seconds). ``on_step(count, correspondence, added pair or None, placed)`` is called after
+    every match (count 0..n)."""
+    candidates = ground_truth_pairs(source_vts, target_vts)
+    options = dict(match_options or {})
+    placed = np.zeros((0, 2), dtype=np.int64)
+    added, how = None, ""
+    while True:
+        started = time.perf_counter()
+        correspondence = match(source, target, **options, **({"landmarks": placed} if len(placed) else {}))
+        seconds = time.perf_counter() - started
+        if on_step is not None:
+            on_step(len(placed), correspondence, added, how)
+        if len(placed) == n:
+            return placed, correspondence, seconds
+        added, how = next_suggested_landmark(source, correspondence, candidates, placed)
+        placed = np.concatenate([placed, added[None]])
 
 
 def _append_new(collected: list[str], items: list[str]) -> None:

@@ -46,6 +46,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--landmarks", type=int, default=0, metavar="N",
                         help="match each pair with N ground-truth landmark pairs, spread over the source by "
                         "farthest-point sampling (seed 0, the same every run; default 0: none)")
+    parser.add_argument("--landmark-placement", choices=("farthest", "suggested"), default="farthest",
+                        help="how the --landmarks are placed: 'farthest' (default) all at once by farthest-point "
+                        "sampling; 'suggested' one at a time where the map is least trustworthy, as the viewer's "
+                        "Suggest Next Landmark does (match, add the ground-truth pair of the suggested vertex, match "
+                        "again), scoring the map after every landmark")
+    parser.add_argument("--landmark-steps", default="", metavar="K,K,...",
+                        help="with --landmarks N: also score the maps with the first K < N landmarks (e.g. 0,1,3; "
+                        "landmark_steps.csv and the summary's by_landmark_count)")
     parser.add_argument("--out", type=Path, default=None, help="output folder (default: runs/evaluate/<dataset>)")
     add_matcher_options(parser)
     parser.set_defaults(func=run_evaluate)
@@ -69,6 +77,14 @@ def run_evaluate(args: argparse.Namespace) -> int:
     if args.landmarks < 0:
         error(f"--landmarks must be at least 0, got {args.landmarks}")
         return EXIT_BAD_INPUT
+    try:
+        steps = sorted({int(text) for text in args.landmark_steps.split(",") if text.strip()})
+    except ValueError:
+        error(f"--landmark-steps must be comma-separated integers, got {args.landmark_steps!r}")
+        return EXIT_BAD_INPUT
+    if any(count < 0 or count >= args.landmarks for count in steps):
+        error(f"--landmark-steps must lie in [0, {args.landmarks}) (below --landmarks), got {args.landmark_steps}")
+        return EXIT_BAD_INPUT
     options = matcher_options(args)
     out_dir = args.out if args.out is not None else Path("runs") / "evaluate" / spec.name
 
@@ -76,7 +92,7 @@ def run_evaluate(args: argparse.Namespace) -> int:
 
     try:
         evaluation.evaluate(spec.name, args.data, pairs=args.pairs, out_dir=out_dir, match_options=options,
-                            landmarks=args.landmarks)
+                            landmarks=args.landmarks, placement=args.landmark_placement, steps=steps)
     except (ValueError, OSError) as exception:
         error(describe(exception))
         return EXIT_PAIRS_FAILED

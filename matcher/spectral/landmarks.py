@@ -39,9 +39,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.sparse as sp
 
 from matcher.geometry.geodesics import geodesic_distances, surface_area
-from matcher.geometry.operators import SpectralOperators
+from matcher.geometry.operators import SpectralOperators, vertex_adjacency
+from matcher.spectral.confidence import round_trip_distances, vertex_areas
 
 __all__ = [
     "KernelScales",
@@ -60,6 +62,8 @@ __all__ = [
     "landmark_agreement",
     "LandmarkCheck",
     "farthest_point_landmarks",
+    "suggest_landmark",
+    "suggestion_scores",
     "DEFAULT_WEIGHT",
     "DEFAULT_ROW_WEIGHT",
     "KEEPS_LANDMARKS_BELOW",
@@ -79,6 +83,12 @@ FIT_ROW_TIMES = (0.0, 1.0, 4.0)
 # 1 in C and Q, all fits and all-vertex iterations with the rows, maps pinned) the mean error with 5 farthest-point
 # ground-truth landmarks was 4.01 without rows, 3.88 with 0.02, 3.91 with 0.1, 3.96 with 0.5 (no landmarks: 4.10)
 DEFAULT_ROW_WEIGHT = 0.02
+# where to place the next landmark (suggest_landmark): the round trips averaged over this many edge rings, at least
+# SUGGESTION_KEEP_AWAY (x sqrt(source area)) from the landmarks placed, nothing when no neighbourhood's mean round
+# trip is SUGGESTION_MIN_DISTANCE or more (the viewer's "Suggest Next Landmark")
+SUGGESTION_RINGS = 3
+SUGGESTION_KEEP_AWAY = 0.1
+SUGGESTION_MIN_DISTANCE = 0.01
 
 
 def _checked_landmarks(landmarks, n_source: int | None = None, n_target: int | None = None) -> np.ndarray:
@@ -502,3 +512,57 @@ def farthest_point_landmarks(vertices_source: np.ndarray, gt_pairs, n: int, seed
         chosen.append(int(nearest.argmax()))
         nearest = np.minimum(nearest, np.linalg.norm(points - points[chosen[-1]], axis=1))
     return distinct[chosen]
+
+
+# ----------------------------------------------------------------------------- where to place the next landmark
+
+
+def suggestion_scores(vertices_source: np.ndarray, faces_source: np.ndarray, p2p_ST: np.ndarray, p2p_TS: np.ndarray,
+                      *, rings: int = SUGGESTION_RINGS) -> np.ndarray:
+    """How little the maps can be trusted around each source vertex: (n_S,) float64, the round-trip distance
+    (:func:`matcher.spectral.confidence.round_trip_distances` of ``p2p_TS[p2p_ST]``, divided by sqrt(source
+    area)) averaged over the vertex and its ``rings`` edge rings (vertices (n_S, 3), faces (m, 3) of the source;
+    ``p2p_ST`` (n_S,), ``p2p_TS`` (n_T,), all in one numbering). -inf on vertices outside every triangle."""
+    vertices_source = np.asarray(vertices_source, dtype=np.float64)
+    faces_source = np.asarray(faces_source, dtype=np.int64)
+    distances = round_trip_distances(vertices_source, faces_source, p2p_ST, p2p_TS)
+    n = len(distances)
+    neighbourhood = (vertex_adjacency(faces_source, n) + sp.identity(n, format="csr")).tocsr()
+    smoothed, weights = distances.copy(), np.ones(n)
+    for _ in range(int(rings)):
+        smoothed, weights = neighbourhood @ smoothed, neighbourhood @ weights
+    smoothed = smoothed / weights
+    in_surface = np.zeros(n, dtype=bool)
+    in_surface[faces_source.ravel()] = True
+    smoothed[~in_surface] = -np.inf
+    return smoothed
+
+
+def suggest_landmark(vertices_source: np.ndarray, faces_source: np.ndarray, p2p_ST: np.ndarray, p2p_TS: np.ndarray,
+                     *, placed=(), allowed=None, rings: int = SUGGESTION_RINGS, keep_away: float = SUGGESTION_KEEP_AWAY,
+                     min_distance: float = SUGGESTION_MIN_DISTANCE) -> int | None:
+    """Where the next landmark would help most: the source vertex with the largest :func:`suggestion_scores` (the
+    round trip source -> target -> source averaged over ``rings`` edge rings), at least ``keep_away`` (Euclidean, x
+    sqrt(source area)) from every vertex of ``placed`` (source vertices of the landmarks placed), among ``allowed``
+    (source vertex ids, e.g. those with ground truth; None: all). None when no vertex is left, or when the largest
+    score is below ``min_distance`` (every round trip comes back). Arrays as in :func:`suggestion_scores`; the
+    viewer's "Suggest Next Landmark" and ``evaluate --landmark-placement suggested``."""
+    scores = suggestion_scores(vertices_source, faces_source, p2p_ST, p2p_TS, rings=rings)
+    vertices_source = np.asarray(vertices_source, dtype=np.float64)
+    placed = _checked_vertices(np.asarray(placed, dtype=np.int64).ravel(), len(scores))
+    if allowed is not None:
+        allowed = _checked_vertices(np.asarray(allowed).ravel(), len(scores))
+        mask = np.full(len(scores), -np.inf)
+        mask[allowed] = 0.0
+        scores = scores + mask
+    if len(placed):
+        scale = np.sqrt(vertex_areas(vertices_source, faces_source).sum())
+        points = vertices_source / scale
+        candidates = np.flatnonzero(np.isfinite(scores))
+        near = np.full(len(scores), np.inf)
+        for vertex in placed:   # one landmark at a time: (n,) memory instead of (n, L)
+            near[candidates] = np.minimum(near[candidates],
+                                          np.linalg.norm(points[candidates] - points[vertex], axis=1))
+        scores[near < keep_away] = -np.inf
+    best = int(np.argmax(scores))
+    return best if np.isfinite(scores[best]) and scores[best] >= min_distance else None
