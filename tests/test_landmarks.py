@@ -289,6 +289,31 @@ def test_fit_rows_hold_a_landmark(creature):
                        np.linalg.lstsq(basis, images, rcond=None)[0])
 
 
+def test_zoomout_fit_with_rows_on_the_cached_qr_is_the_full_least_squares(creature):
+    """ZoomOut's fits with landmark rows reuse the QR of the sampled basis (a (k + R, k) problem per size): the same
+    C as the (m + R, k) least squares of fit_with_landmark_rows, up to rounding, at every leading size k."""
+    from matcher.refine.zoomout import _LeadingColumnsLeastSquares
+
+    ops_a, ops_b = creature["ops"]
+    landmarks = np.concatenate([side_landmark(creature, mirrored=False),
+                                np.stack([np.arange(0, 1000, 250), creature["gt"][np.arange(0, 1000, 250)]], 1)])
+    rng = np.random.default_rng(0)
+    samples = rng.choice(ops_b.n_vertices, 300, replace=False)
+    basis = ops_b.evecs[samples, :60]
+    images = ops_a.evecs[rng.integers(0, ops_a.n_vertices, 300), :60]
+    fit = _LeadingColumnsLeastSquares(basis)
+    for k in (10, 35, 60):
+        rows_t, rows_s = lm.landmark_fit_rows(ops_a, ops_b, landmarks, k, k)
+        full = lm.fit_with_landmark_rows(basis[:, :k], images[:, :k], rows_t, rows_s, lm.DEFAULT_ROW_WEIGHT)
+        reduced = fit.solve_with_rows(k, images[:, :k], rows_t, rows_s, lm.DEFAULT_ROW_WEIGHT)
+        assert np.allclose(reduced, full, rtol=0, atol=1e-10 * np.abs(full).max())
+        assert np.allclose(fit.solve_with_rows(k, images[:, :k], rows_t, rows_s, 0.0), fit.solve(k, images[:, :k]))
+    fit.full_rank_up_to = 20   # a rank-deficient basis: the full least squares
+    rows_t, rows_s = lm.landmark_fit_rows(ops_a, ops_b, landmarks, 35, 35)
+    assert np.array_equal(fit.solve_with_rows(35, images[:, :35], rows_t, rows_s, 0.5),
+                          lm.fit_with_landmark_rows(basis[:, :35], images[:, :35], rows_t, rows_s, 0.5))
+
+
 def test_agreement_tells_a_kept_landmark_from_a_broken_one(creature):
     mesh_a, mesh_b = creature["meshes"]
     landmarks = side_landmark(creature, mirrored=False)

@@ -163,7 +163,7 @@ def zoomout(
         check_cancelled(should_stop, "refinement")
         # C_ST fitted to the target->source samples,  Phi_T[sT] C = Phi_S[map(sT)],  and to the other direction
         if rows_weight > 0:
-            from_ts, from_st = _fits_with_landmark_rows(basis_target, basis_source, images_source, images_target, k,
+            from_ts, from_st = _fits_with_landmark_rows(fit_target, fit_source, images_source, images_target, k,
                                                         ops_source, ops_target, landmarks, rows_weight)
         else:
             from_ts = fit_target.solve(k, images_source[:, :k])
@@ -194,16 +194,15 @@ def zoomout(
                                   landmarks=landmarks, landmark_weight=landmark_weight, should_stop=should_stop)
 
 
-def _fits_with_landmark_rows(basis_target, basis_source, images_source, images_target, k, ops_source, ops_target,
+def _fits_with_landmark_rows(fit_target, fit_source, images_source, images_target, k, ops_source, ops_target,
                              landmarks, weight):
     """ZoomOut's two fits of one size k with the landmark rows: (C_ST from the target samples (k, k), C_TS from
-    the source samples (k, k))."""
+    the source samples (k, k)); ``fit_target`` / ``fit_source``: the :class:`_LeadingColumnsLeastSquares` of the
+    sampled bases, whose cached QR reduces each fit to a (k + R, k) problem."""
     rows_target, rows_source = landmark_tools.landmark_fit_rows(ops_source, ops_target, landmarks, k, k)
-    from_ts = landmark_tools.fit_with_landmark_rows(basis_target[:, :k], images_source[:, :k], rows_target,
-                                                    rows_source, weight)
+    from_ts = fit_target.solve_with_rows(k, images_source[:, :k], rows_target, rows_source, weight)
     rows_source, rows_target = landmark_tools.landmark_fit_rows(ops_target, ops_source, landmarks[:, ::-1], k, k)
-    from_st = landmark_tools.fit_with_landmark_rows(basis_source[:, :k], images_target[:, :k], rows_source,
-                                                    rows_target, weight)
+    from_st = fit_source.solve_with_rows(k, images_target[:, :k], rows_source, rows_target, weight)
     return from_ts, from_st
 
 
@@ -378,12 +377,30 @@ class _LeadingColumnsLeastSquares:
         # k is well conditioned while every leading diagonal entry of R stays clear of zero
         small = np.flatnonzero(diagonal < 1e-8 * scale)
         self.full_rank_up_to = int(small[0]) if len(small) else diagonal.shape[0]
+        self.column_squares = np.einsum("ij,ij->j", matrix, matrix)   # (K,) squared column norms
 
     def solve(self, k: int, rhs: np.ndarray) -> np.ndarray:
         """X (k, d) for right-hand sides ``rhs`` (m, d)."""
         if k > self.full_rank_up_to:
             return np.linalg.lstsq(self.matrix[:, :k], rhs, rcond=None)[0]
         return scipy.linalg.solve_triangular(self.r[:k, :k], self.q[:, :k].T @ rhs)
+
+    def solve_with_rows(self, k: int, rhs: np.ndarray, rows: np.ndarray, rows_rhs: np.ndarray,
+                        weight: float) -> np.ndarray:
+        """X (k, d) = ``argmin ||A[:, :k] X - rhs||^2 + s^2 ||rows X - rows_rhs||^2`` with extra rows (R, k) and
+        their right-hand sides (R, d), s from :func:`matcher.spectral.landmarks.landmark_row_scale` (the rows
+        together weigh ``weight`` times A[:, :k]'s rows): what
+        :func:`matcher.spectral.landmarks.fit_with_landmark_rows` solves, on the (k + R, k) problem
+        ``[R_k; s rows] X ~ [Q_k^T rhs; s rows_rhs]`` (the part of ``rhs`` outside A's column space adds the same
+        residual to every X), so the (m + R, k) least squares of every size costs a product with Q instead."""
+        if k > self.full_rank_up_to:
+            return landmark_tools.fit_with_landmark_rows(self.matrix[:, :k], rhs, rows, rows_rhs, weight)
+        scale = landmark_tools.landmark_row_scale(float(self.column_squares[:k].sum()), rows, weight)
+        stacked = np.concatenate([self.r[:k, :k], scale * rows])
+        stacked_rhs = np.concatenate([self.q[:, :k].T @ rhs, scale * rows_rhs])
+        # R_k has full rank, so the stacked matrix has too: its QR solves the small problem
+        q, r = np.linalg.qr(stacked)
+        return scipy.linalg.solve_triangular(r, q.T @ stacked_rhs)
 
 
 def extend_sampled_map(

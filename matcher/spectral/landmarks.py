@@ -57,6 +57,7 @@ __all__ = [
     "pin_source_to_target",
     "landmark_fit_rows",
     "fit_with_landmark_rows",
+    "landmark_row_scale",
     "fmap_from_pointmap_with_landmarks",
     "landmark_distances",
     "landmark_agreement",
@@ -335,12 +336,20 @@ def fit_with_landmark_rows(basis_rows: np.ndarray, images: np.ndarray, rows_targ
     if basis_rows.shape[1] != rows_target.shape[1] or images.shape[1] != rows_source.shape[1]:
         raise ValueError(f"landmark rows of widths {rows_target.shape[1]}, {rows_source.shape[1]} do not fit a fit of "
                          f"widths {basis_rows.shape[1]}, {images.shape[1]}")
-    if not weight >= 0:
-        raise ValueError(f"the landmark weight must be >= 0, not {weight}")
-    scale = np.sqrt(weight * np.sum(basis_rows**2) / max(float(np.sum(rows_target**2)), 1e-30)) if len(rows_target) else 0.0
+    scale = landmark_row_scale(float(np.sum(basis_rows**2)), rows_target, weight)
     stacked_rows = np.concatenate([basis_rows, scale * rows_target])
     stacked_images = np.concatenate([images, scale * rows_source])
     return np.linalg.lstsq(stacked_rows, stacked_images, rcond=None)[0]
+
+
+def landmark_row_scale(basis_squared_norm: float, rows_target: np.ndarray, weight: float) -> float:
+    """The factor of the landmark rows (R, k_T) in :func:`fit_with_landmark_rows`: their squared norms sum to
+    ``weight`` times ``basis_squared_norm`` (the sum of the squared norms of the sample rows); 0 without rows."""
+    if not weight >= 0:
+        raise ValueError(f"the landmark weight must be >= 0, not {weight}")
+    if len(rows_target) == 0:
+        return 0.0
+    return float(np.sqrt(weight * basis_squared_norm / max(float(np.sum(rows_target**2)), 1e-30)))
 
 
 def fmap_from_pointmap_with_landmarks(p2p_TS: np.ndarray, ops_source: SpectralOperators,
