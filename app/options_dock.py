@@ -52,6 +52,9 @@ DOCK_OPTIONS: tuple[DockOption, ...] = (
     DockOption("fuse", "Fuse the candidate maps",
                tip="With the WKS cross-check: also fuse the kept map vertex by vertex with the other candidates "
                    "and keep the fused map when it ends more consistent (about 0.5 s more)"),
+    DockOption("device", "Device", choices=(("auto", "Automatic (a CUDA GPU if there is one)"), ("cpu", "CPU"),
+                                            ("cuda", "CUDA GPU")),
+               tip="Where DiffusionNet, the nearest-neighbour queries and the soft maps run"),
 )
 """The dock's options, top to bottom."""
 

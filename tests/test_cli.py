@@ -248,10 +248,10 @@ def test_every_match_options_field_is_on_the_command_line_or_listed_as_not():
 
 ALL_MATCH_FLAGS = ["--fast", "--no-refine", "--features", "descriptors", "--recovery", "c", "--adapt", "2",
                    "--weights", "w.pt", "--k", "60", "--k-init", "20", "--feature-weight", "1.5", "--no-wks-check",
-                   "--no-fuse", "--hard-maps"]
+                   "--no-fuse", "--hard-maps", "--device", "cpu"]
 ALL_MATCH_OPTIONS = {"fast": True, "refine": False, "features": "descriptors", "recovery": "c", "adapt_steps": 2,
                      "weights": "w.pt", "k": 60, "k_init": 20, "feature_weight": 1.5, "wks_check": False,
-                     "fuse": False, "soft_maps": False}
+                     "fuse": False, "soft_maps": False, "device": "cpu"}
 
 
 @pytest.mark.parametrize("command", [["match", "a.off", "b.off", "-o", "m.txt"], ["batch", "pairs.txt", "-o", "out"],

@@ -97,6 +97,11 @@ MATCH_OPTIONS: tuple[MatchOption, ...] = (
         "soft_maps", "--hard-maps", SWITCH_OFF,
         "fit ZoomOut's functional maps to nearest-neighbour point maps only (default: the learned candidate with "
         "features in its queries fits them to Sinkhorn-balanced soft maps; README, Accuracy)"),
+    MatchOption(
+        "device", "--device", CHOICE,
+        "where DiffusionNet, the nearest-neighbour queries and the soft maps run: auto (default: a CUDA GPU when "
+        "torch sees one, else the CPU), cpu, or cuda (an error when there is no GPU)",
+        choices=("auto", "cpu", "cuda")),
 )
 """The matcher's options of ``match``, ``batch``, ``evaluate`` and ``render``, in the order of their help."""
 

@@ -10,6 +10,7 @@ from matcher.geometry.operators import SpectralOperators
 from matcher.pipeline.candidates import wks_features
 from matcher.pipeline.context import RunContext
 from matcher.pipeline.options import MatchOptions
+from matcher.spectral.nearest import resolve_device
 
 
 def pair_features(source_mesh: Mesh, ops_source: SpectralOperators, target_mesh: Mesh, ops_target: SpectralOperators,
@@ -17,12 +18,14 @@ def pair_features(source_mesh: Mesh, ops_source: SpectralOperators, target_mesh:
     """``(feature source, (F_S (n_S, d), F_T (n_T, d)), network config or None)``: learned features when
     ``opts.features`` is 'learned' and the weights load (else, for the bundled weights, WKS descriptors with a
     warning and a note; named weights that cannot be loaded raise), with the network's config (its fmap_mu,
-    complex_fmap_mu and fmap_ridge); WKS descriptors otherwise."""
+    complex_fmap_mu and fmap_ridge); WKS descriptors otherwise. The network runs on ``opts.device``
+    (:func:`matcher.spectral.nearest.resolve_device`)."""
     if opts.features == "learned":
         try:
             from matcher.learning import learned
 
-            extractor = learned.load_bundled_model(opts.weights or learned.DEFAULT_WEIGHTS)
+            extractor = learned.load_bundled_model(opts.weights or learned.DEFAULT_WEIGHTS,
+                                                   device=resolve_device(opts.device))
         except Exception as error:  # missing torch weights, checksum mismatch, ...: tell, never silently
             if opts.weights:
                 raise

@@ -42,6 +42,7 @@ from matcher.pipeline.trace import (
 from matcher.pipeline.tuning import TUNING, Tuning
 from matcher.progress import ProgressCallback, StopCallback
 from matcher.spectral import confidence
+from matcher.spectral.nearest import on_device, resolve_device
 
 
 def match(
@@ -74,11 +75,18 @@ def match(
     ~1000 samples) and OpenBLAS threads spinning beside torch's thread pool made a warm 5k match 2-3x slower on a
     2-core machine; the two meshes' operators are computed in two threads instead (two processes above
     ``tuning.process_operators_above`` vertices).
+
+    ``device`` (an option, :class:`MatchOptions`): DiffusionNet, the nearest-neighbour queries and the soft maps
+    run on it (:func:`matcher.spectral.nearest.on_device`); 'cuda' without a GPU raises
+    :class:`matcher.spectral.nearest.DeviceUnavailable` before anything is loaded.
     """
     if not isinstance(tuning, Tuning):
         raise TypeError(f"tuning must be a matcher.pipeline.tuning.Tuning, not {type(tuning).__name__}")
-    with threadpool_limits(limits=1, user_api="blas"):
-        return _match(source, target, RunContext(progress, should_stop), tuning, options, landmarks)
+    # the device first: 'cuda' without a GPU fails before any work; the result's options name the device that ran
+    device = resolve_device(MatchOptions.from_kwargs(**options).device)
+    with threadpool_limits(limits=1, user_api="blas"), on_device(device):
+        return _match(source, target, RunContext(progress, should_stop), tuning, dict(options, device=device),
+                      landmarks)
 
 
 def _match(source, target, ctx: RunContext, tuning: Tuning, options: dict, landmarks=None) -> Correspondence:

@@ -6,6 +6,9 @@ from dataclasses import dataclass
 
 from matcher.geometry.operators import DEFAULT_K
 
+DEVICES = ("auto", "cpu", "cuda")
+"""The choices of ``MatchOptions.device`` (those of :data:`matcher.spectral.nearest.DEVICES`)."""
+
 
 @dataclass(frozen=True)
 class MatchOptions:
@@ -59,6 +62,11 @@ class MatchOptions:
         ``.json`` config and ``.sha256`` beside it) to use instead of the bundled weights. Unlike the bundled
         weights, an explicitly named file that cannot be loaded is an error (``WeightsUnavailable``), not a
         fallback to WKS.
+    device: where DiffusionNet, the nearest-neighbour queries and the soft maps run: 'cpu', 'cuda' (a CUDA GPU seen
+        by torch; :class:`matcher.spectral.nearest.DeviceUnavailable`, a ValueError, when there is none) or 'auto'
+        (CUDA when ``torch.cuda.is_available()``, else the CPU). The CPU's maps are the reference ones; on CUDA the
+        float arithmetic differs in the last bits, which can move a few vertices' matches at near-ties. The result's
+        ``options.device`` names the device that ran ('cpu' or 'cuda').
     """
 
     features: str = "learned"
@@ -80,8 +88,11 @@ class MatchOptions:
     weights: str | None = None
     soft_maps: bool = True
     zoomout_step: int | None = None
+    device: str = "auto"
 
     def __post_init__(self):
+        if self.device not in DEVICES:
+            raise ValueError(f"device must be one of {', '.join(DEVICES)}, not {self.device!r}")
         if self.features not in ("learned", "descriptors"):
             raise ValueError(f"features must be 'learned' or 'descriptors', not {self.features!r}")
         if self.recovery not in ("cq", "c"):

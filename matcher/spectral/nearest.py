@@ -4,9 +4,17 @@
 ``nearest_candidates`` the few nearest rows with their distances, and ``sinkhorn_soft_map`` a Sinkhorn-balanced soft
 map on those candidates. ``join_features`` builds a query / database pair of spectral rows with per-vertex features
 beside them.
+
+Device: the searches and soft maps run where :func:`on_device` says (``'cpu'`` unless a match was asked to run on
+``'cuda'``; :func:`resolve_device` turns ``auto`` / ``cpu`` / ``cuda`` into one of those). On the CPU the code below is
+the one the reference maps were made with; on CUDA the same computations run as torch operations on the GPU (float32
+scores, float64 re-ranking and Sinkhorn scaling), whose results can differ from the CPU's in the last bits and so, at
+near-ties, in a few matched vertices.
 """
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import threading
 
 import numpy as np
@@ -24,6 +32,47 @@ SINKHORN_EPSILON = 0.1
 SINKHORN_ITERATIONS = 5
 SINKHORN_CANDIDATES = 32
 _scratch = threading.local()
+# on the GPU a chunk of scores can be larger: 2**26 float32 scores take 256 MB of device memory
+_DEVICE_CHUNK_SCORES = 2**26
+DEVICES = ("auto", "cpu", "cuda")
+_device: contextvars.ContextVar[str] = contextvars.ContextVar("corrview_nearest_device", default="cpu")
+
+
+class DeviceUnavailable(ValueError):
+    """``cuda`` asked for where torch sees no CUDA GPU (one-line message)."""
+
+
+def resolve_device(name: str) -> str:
+    """'cpu' or 'cuda' for a device choice of :data:`DEVICES`: ``auto`` is 'cuda' when ``torch.cuda.is_available()``,
+    else 'cpu'. ValueError for another name; :class:`DeviceUnavailable` for 'cuda' without a usable GPU."""
+    if name not in DEVICES:
+        raise ValueError(f"device must be one of {', '.join(DEVICES)}, not {name!r}")
+    if name == "cpu":
+        return "cpu"
+    available = torch.cuda.is_available()
+    if name == "cuda" and not available:
+        build = "a CPU-only build" if torch.version.cuda is None else f"built for CUDA {torch.version.cuda}"
+        raise DeviceUnavailable(f"device cuda: torch {torch.__version__} ({build}) finds no CUDA GPU "
+                                "(torch.cuda.is_available() is False); use --device auto or --device cpu")
+    return "cuda" if available else "cpu"
+
+
+@contextlib.contextmanager
+def on_device(device: str):
+    """Run the searches and soft maps of this module inside the ``with`` block on ``device`` ('cpu' or 'cuda', as
+    :func:`resolve_device` returns; this thread and context only)."""
+    if device not in ("cpu", "cuda"):
+        raise ValueError(f"on_device takes 'cpu' or 'cuda' (resolve_device), not {device!r}")
+    token = _device.set(device)
+    try:
+        yield
+    finally:
+        _device.reset(token)
+
+
+def current_device() -> str:
+    """The device of this module's searches here: 'cpu' (the default) or 'cuda' (inside ``on_device('cuda')``)."""
+    return _device.get()
 
 
 def _score_matrix(rows: int, columns: int) -> torch.Tensor:
@@ -56,13 +105,16 @@ def knn(query: np.ndarray, database: np.ndarray, *, chunk_size: int | None = Non
     Real or complex inputs (complex rows are compared by their Hermitian distance). Brute force by chunked
     float32 matrix products with torch (the scores of a chunk take ~16 MB whatever the sizes). Queries whose best two
     float32 distances are closer than float32 rounding can tell apart have their best few candidates re-ranked
-    with float64 distances, so near-ties are resolved exactly.
+    with float64 distances, so near-ties are resolved exactly. On the GPU inside ``on_device('cuda')``
+    (:func:`_knn_on`).
     """
     if np.iscomplexobj(query) or np.iscomplexobj(database):
         query = np.concatenate([query.real, query.imag], axis=1)
         database = np.concatenate([database.real, database.imag], axis=1)
     query = np.ascontiguousarray(query, dtype=np.float64)
     database = np.ascontiguousarray(database, dtype=np.float64)
+    if current_device() != "cpu":
+        return _knn_on(query, database, torch.device(current_device()), chunk_size=chunk_size)
     query_t = torch.from_numpy(query.astype(np.float32))
     database_t = torch.from_numpy(database.astype(np.float32))
     db_sq = (database_t**2).sum(dim=1)
@@ -98,6 +150,9 @@ def nearest_candidates(query: np.ndarray, database: np.ndarray, count: int) -> t
     indices (n_q, count) int64 and their squared Euclidean distances (n_q, count) float64, nearest first, by
     chunked float32 products like :func:`knn` (distances good to ~1e-6 of the rows' squared norms)."""
     count = min(count, database.shape[0])
+    if current_device() != "cpu":
+        indices, distances = _nearest_candidates_on(query, database, count, torch.device(current_device()))
+        return indices.cpu().numpy(), distances.cpu().numpy()
     query_t = torch.from_numpy(np.ascontiguousarray(query, dtype=np.float32))
     database_t = torch.from_numpy(np.ascontiguousarray(database, dtype=np.float32))
     query_sq = (query_t**2).sum(dim=1)
@@ -128,7 +183,11 @@ def sinkhorn_soft_map(
     1 / n_q and columns of mass 1 / n_d for ``iterations`` rounds (log domain), then each row is normalised to sum 1.
     Unlike a nearest-neighbour map, which piles many queries onto a few database rows, the column scaling spreads
     the images over the database, so functional maps fitted to them are not pulled towards those rows. Rows of a
-    query that exactly hits the database (s = 0) get their nearest neighbour alone."""
+    query that exactly hits the database (s = 0) get their nearest neighbour alone. On the GPU inside
+    ``on_device('cuda')`` (:func:`_sinkhorn_on`)."""
+    if current_device() != "cpu":
+        return _sinkhorn_on(query, database, torch.device(current_device()), epsilon=epsilon, iterations=iterations,
+                            candidates=candidates)
     indices, distances = nearest_candidates(query, database, candidates)
     n_query, n_database = query.shape[0], database.shape[0]
     scale = float(distances[:, 0].mean())
@@ -153,6 +212,94 @@ def sinkhorn_soft_map(
     weights = log_kernel + g[indices]
     weights = np.exp(weights - weights.max(axis=1, keepdims=True))
     weights /= weights.sum(axis=1, keepdims=True)
+    return scipy.sparse.csr_matrix((weights.ravel(), indices.ravel(), np.arange(0, weights.size + 1, weights.shape[1])),
+                                   shape=(n_query, n_database))
+
+
+def _device_chunks(n_query: int, n_database: int, chunk_size: int | None) -> tuple[range, int]:
+    """(chunk starts, chunk size) over ``n_query`` queries for the device searches (about _DEVICE_CHUNK_SCORES scores
+    a chunk unless ``chunk_size`` is given)."""
+    size = chunk_size or max(1, _DEVICE_CHUNK_SCORES // max(n_database, 1))
+    return range(0, n_query, size), size
+
+
+def _knn_on(query: np.ndarray, database: np.ndarray, device: torch.device, *, chunk_size: int | None = None) -> np.ndarray:
+    """:func:`knn` of real float64 rows query (n_q, d) against database (n_d, d) as torch operations on ``device``:
+    float32 scores, the best few of a near-tie re-ranked by float64 distances; (n_q,) int64 indices."""
+    with torch.no_grad():
+        query64 = torch.from_numpy(query).to(device)
+        database64 = torch.from_numpy(database).to(device)
+        query32, database32 = query64.float(), database64.float()
+        db_sq = (database32**2).sum(dim=1)
+        tolerance = 1e-4 * ((query32**2).sum(dim=1) + db_sq.max())
+        n_candidates = min(_RERANKED_CANDIDATES, database.shape[0])
+        result = torch.empty(query.shape[0], dtype=torch.int64, device=device)
+        starts, size = _device_chunks(query.shape[0], database.shape[0], chunk_size)
+        for start in starts:
+            stop = min(start + size, query.shape[0])
+            scores = torch.addmm(db_sq[None, :], query32[start:stop], database32.T, alpha=-2.0)
+            best = scores.topk(n_candidates, dim=1, largest=False)
+            result[start:stop] = best.indices[:, 0]
+            if n_candidates < 2:
+                continue
+            close = torch.nonzero(best.values[:, 1] - best.values[:, 0] <= tolerance[start:stop]).flatten()
+            if len(close):
+                candidates = best.indices[close]  # (c, n)
+                exact = ((database64[candidates] - query64[start + close, None, :]) ** 2).sum(dim=2)
+                result[start + close] = candidates.gather(1, exact.argmin(dim=1, keepdim=True)).flatten()
+        return result.cpu().numpy()
+
+
+def _nearest_candidates_on(query: np.ndarray, database: np.ndarray, count: int,
+                           device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`nearest_candidates` as torch operations on ``device``: indices (n_q, count) int64 and squared
+    distances (n_q, count) float64, tensors on ``device``."""
+    with torch.no_grad():
+        query_t = torch.from_numpy(np.ascontiguousarray(query, dtype=np.float32)).to(device)
+        database_t = torch.from_numpy(np.ascontiguousarray(database, dtype=np.float32)).to(device)
+        query_sq, db_sq = (query_t**2).sum(dim=1), (database_t**2).sum(dim=1)
+        indices = torch.empty((query_t.shape[0], count), dtype=torch.int64, device=device)
+        distances = torch.empty((query_t.shape[0], count), dtype=torch.float64, device=device)
+        starts, size = _device_chunks(query_t.shape[0], database_t.shape[0], None)
+        for start in starts:
+            stop = min(start + size, query_t.shape[0])
+            scores = torch.addmm(db_sq[None, :], query_t[start:stop], database_t.T, alpha=-2.0)
+            best = scores.topk(count, dim=1, largest=False)
+            indices[start:stop] = best.indices
+            distances[start:stop] = (best.values + query_sq[start:stop, None]).clamp_(min=0.0).double()
+        return indices, distances
+
+
+def _sinkhorn_on(query: np.ndarray, database: np.ndarray, device: torch.device, *, epsilon: float, iterations: int,
+                 candidates: int) -> scipy.sparse.csr_matrix:
+    """:func:`sinkhorn_soft_map` as torch operations on ``device`` (the column sums by scatter operations instead
+    of sorted runs); the same sparse (n_q, n_d) row-stochastic matrix, in scipy's CSR on the CPU."""
+    n_query, n_database = query.shape[0], database.shape[0]
+    with torch.no_grad():
+        indices, distances = _nearest_candidates_on(query, database, min(candidates, n_database), device)
+        scale = float(distances[:, 0].mean())
+        if not scale > 0:
+            nearest = indices[:, 0].cpu().numpy()
+            return scipy.sparse.csr_matrix((np.ones(n_query), (np.arange(n_query), nearest)),
+                                           shape=(n_query, n_database))
+        log_kernel = -(distances - distances[:, :1]) / (epsilon * scale)  # (n_q, m)
+        flat = indices.reshape(-1)
+        log_row_mass, log_column_mass = -float(np.log(n_query)), -float(np.log(n_database))
+        f = torch.zeros(n_query, dtype=torch.float64, device=device)
+        g = torch.zeros(n_database, dtype=torch.float64, device=device)
+        for _ in range(iterations):
+            f = log_row_mass - torch.logsumexp(log_kernel + g[indices], dim=1)
+            scores = (log_kernel + f[:, None]).reshape(-1)
+            peak = torch.full((n_database,), -torch.inf, dtype=torch.float64, device=device)
+            peak.scatter_reduce_(0, flat, scores, reduce="amax")
+            sums = torch.zeros(n_database, dtype=torch.float64, device=device)
+            sums.index_add_(0, flat, torch.exp(scores - peak[flat]))
+            present = sums > 0
+            g = torch.where(present, log_column_mass - (peak + torch.log(torch.where(present, sums, 1.0))), g)
+        weights = log_kernel + g[indices]
+        weights = torch.exp(weights - weights.max(dim=1, keepdim=True).values)
+        weights /= weights.sum(dim=1, keepdim=True)
+        weights, indices = weights.cpu().numpy(), indices.cpu().numpy()
     return scipy.sparse.csr_matrix((weights.ravel(), indices.ravel(), np.arange(0, weights.size + 1, weights.shape[1])),
                                    shape=(n_query, n_database))
 
