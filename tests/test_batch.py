@@ -98,18 +98,42 @@ def test_two_workers_give_the_sequential_maps_sharing_one_cold_cache(sample_fold
 def test_a_local_dask_cluster_gives_the_sequential_maps(sample_folder, sequential_maps, tmp_path, monkeypatch):
     distributed = pytest.importorskip("distributed")
     monkeypatch.setenv("CORRVIEW_CACHE", str(tmp_path / "cache"))  # before the workers start: they inherit it
+    workers_temp = tmp_path / "workers-temp"
+    workers_temp.mkdir()
+    monkeypatch.setenv("TMPDIR", str(workers_temp))  # the workers' temporary folder, where their copies go
     out = tmp_path / "maps"
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
                                   dashboard_address=None) as cluster:
         address = cluster.scheduler_address
         assert address.startswith("tcp://127.0.0.1:")
+        with distributed.Client(cluster) as client:
+            assert set(client.run(tempfile.gettempdir).values()) == {str(workers_temp)}
         assert run_cli("batch", "--all-pairs", sample_folder, "-o", out, "--scheduler", address, *QUICK) == 0
     assert maps_of(out) == sequential_maps
     assert sorted(row["map"] for row in summary_rows(out)) == sorted(sequential_maps)
     assert {row["status"] for row in summary_rows(out)} == {"ok"}
-    # the workers matched copies of the files the client sent them (no shared file system needed)
-    copies = {path.name for path in (Path(tempfile.gettempdir()) / "corrview-batch").glob("*/*.off")}
-    assert {"creature_a.off", "creature_b.off"} <= copies
+    # the workers matched copies of the files the client sent them (no shared file system needed; the copies:
+    # test_the_workers_copies_are_removed_when_a_batch_ends), and removed them when the batch ended
+    assert not (workers_temp / batch.COPIES_FOLDER).exists()
+    assert not [path for path in workers_temp.rglob("*") if path.suffix == ".off"]
+
+
+def test_the_workers_copies_are_removed_when_a_batch_ends(tmp_path, monkeypatch):
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    data = (SAMPLES / "creature_a.off").read_bytes()
+    copy = Path(batch._local_copy("/elsewhere/creature_a.off", data, "batch-1"))
+    other = Path(batch._local_copy("/elsewhere/creature_a.off", data, "batch-2"))
+    assert copy.read_bytes() == data and copy.name == "creature_a.off" and copy != other
+    assert batch._local_copy("/unreadable.off", None, "batch-1") == "/unreadable.off"
+    batch._mesh(str(copy))
+    assert any(key[0] == str(copy) for key in batch._MESHES)
+    assert batch.remove_batch_copies("batch-1") == 1
+    assert not copy.exists() and not any(key[0] == str(copy) for key in batch._MESHES)
+    assert other.is_file(), "another batch's copies stay"
+    assert batch.remove_batch_copies("batch-2") == 1
+    assert not (tmp_path / batch.COPIES_FOLDER).exists()
+    assert batch.remove_batch_copies("batch-2") == 0
+    batch._MESHES.clear()
 
 
 def _threads_here():

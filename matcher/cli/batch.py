@@ -19,6 +19,7 @@ Importing this module is cheap (no numpy, torch or dask): the parser of ``batch`
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import os
@@ -298,9 +299,10 @@ def run_in_processes(tasks, workers: int):
         pool.shutdown(wait=True, cancel_futures=True)
 
 
-def run_pair_on_worker(task: PairTask, files: dict, threads_by_host: dict) -> PairResult:
+def run_pair_on_worker(task: PairTask, files: dict, threads_by_host: dict, batch_id: str = "shared") -> PairResult:
     """:func:`run_pair` on a Dask worker: the task's mesh and landmark files come as bytes (`files`: path -> bytes,
-    so the workers need no shared file system) and are kept under the worker's temporary folder by content; BLAS,
+    so the workers need no shared file system) and are kept under the worker's temporary folder by content, in the
+    folder of this batch (`batch_id`; :func:`remove_batch_copies` removes it when the batch ends); BLAS,
     OpenMP and torch run (set once per process) on this machine's cores shared by the worker threads that run
     pairs on it (`threads_by_host`: host -> those threads, as the client saw the cluster)."""
     global _CLUSTER_THREADS
@@ -313,7 +315,7 @@ def run_pair_on_worker(task: PairTask, files: dict, threads_by_host: dict) -> Pa
         slots = threads_by_host.get(urlsplit(worker.address).hostname, worker.state.nthreads)
         _CLUSTER_THREADS = max(1, available_cores() // max(1, slots))
         limit_threads(_CLUSTER_THREADS)
-    local = {path: _local_copy(path, data) for path, data in files.items()}
+    local = {path: _local_copy(path, data, batch_id) for path, data in files.items()}
     task = dataclasses.replace(task, source=local[task.source], target=local[task.target],
                                landmarks=None if task.landmarks is None else local[task.landmarks])
     return run_pair(task)
@@ -322,15 +324,25 @@ def run_pair_on_worker(task: PairTask, files: dict, threads_by_host: dict) -> Pa
 _CLUSTER_THREADS: int | None = None
 
 
-def _local_copy(path: str, data: bytes | None) -> str:
-    """A file of this machine holding `data` under `path`'s name (``<temp>/corrview-batch/<sha256>/<name>``), or
-    `path` itself when the client could not read it (the worker then reports the same error)."""
+COPIES_FOLDER = "corrview-batch"
+"""The folder under a worker's temporary folder that holds the batches' copies of the mesh and landmark files."""
+
+
+def _copies_root() -> Path:
+    import tempfile
+
+    return Path(tempfile.gettempdir()) / COPIES_FOLDER
+
+
+def _local_copy(path: str, data: bytes | None, batch_id: str = "shared") -> str:
+    """A file of this machine holding `data` under `path`'s name (``<temp>/corrview-batch/<batch id>/<sha256>/<name>``),
+    or `path` itself when the client could not read it (the worker then reports the same error)."""
     import hashlib
     import tempfile
 
     if data is None:
         return path
-    folder = Path(tempfile.gettempdir()) / "corrview-batch" / hashlib.sha256(data).hexdigest()
+    folder = _copies_root() / batch_id / hashlib.sha256(data).hexdigest()
     copy = folder / Path(path).name
     if not copy.is_file():
         folder.mkdir(parents=True, exist_ok=True)
@@ -339,6 +351,22 @@ def _local_copy(path: str, data: bytes | None) -> str:
             stream.write(data)
         os.replace(temporary, copy)  # atomic: two workers of one machine may write it at once
     return str(copy)
+
+
+def remove_batch_copies(batch_id: str) -> int:
+    """Remove this machine's copies of the files of batch `batch_id` (and ``<temp>/corrview-batch`` itself when no
+    other batch's copies are left) and forget the meshes loaded from them; run on every worker when a batch ends.
+    Returns how many files were removed."""
+    import shutil
+
+    folder = _copies_root() / batch_id
+    removed = sum(1 for item in folder.rglob("*") if item.is_file()) if folder.is_dir() else 0
+    shutil.rmtree(folder, ignore_errors=True)
+    with contextlib.suppress(OSError):  # another batch's copies are still there, or another worker removed it
+        folder.parent.rmdir()
+    for key in [key for key in _MESHES if Path(key[0]).is_relative_to(folder)]:
+        del _MESHES[key]
+    return removed
 
 
 def connect(address: str, local_workers: int):
@@ -369,7 +397,8 @@ def _file_bytes(path: str) -> bytes | None:
 
 def run_on_cluster(tasks, client):
     """Each task's result as it finishes, one Dask task per pair on the cluster of `client`. Each mesh and
-    landmark file is read here and sent to the cluster once (``client.scatter``)."""
+    landmark file is read here and sent to the cluster once (``client.scatter``); the workers' copies of them are
+    removed when the batch ends (:func:`remove_batch_copies` on every worker), finished, failed or interrupted."""
     from collections import Counter
     from urllib.parse import urlsplit
 
@@ -384,11 +413,12 @@ def run_on_cluster(tasks, client):
     paths = {path for task in tasks for path in (task.source, task.target, task.landmarks) if path is not None}
     contents = {path: _file_bytes(path) for path in sorted(paths)}
     scattered = dict(zip(contents, client.scatter(list(contents.values()), hash=False))) if contents else {}
+    batch_id = f"{os.getpid()}-{time.time_ns()}"
     futures = {}
     for task in tasks:
         files = {path: scattered[path] for path in (task.source, task.target, task.landmarks) if path is not None}
-        future = client.submit(run_pair_on_worker, task, files, dict(threads_by_host), pure=False,
-                               key=f"corrview-pair-{task.index}-{os.getpid()}-{time.time_ns()}")
+        future = client.submit(run_pair_on_worker, task, files, dict(threads_by_host), batch_id, pure=False,
+                               key=f"corrview-pair-{task.index}-{batch_id}")
         futures[future] = task
     try:
         for future in as_completed(futures):
@@ -399,6 +429,8 @@ def run_on_cluster(tasks, client):
                 yield PairResult(task.index, float("nan"), error=f"{type(error).__name__}: {describe(error)}")
     finally:
         client.cancel(list(futures) + list(scattered.values()))
+        with contextlib.suppress(Exception):  # a worker that died or left keeps its copies; the others are cleaned
+            client.run(remove_batch_copies, batch_id)
 
 
 # ----------------------------------------------------------------------------- summary.csv
