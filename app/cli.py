@@ -7,7 +7,9 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 from matcher.cli.common import EXIT_OK, PROG, reports_errors, warning
@@ -21,9 +23,17 @@ RENDER_MODES = ("color", "texture", "error", "flips", "mirror", "disagreement", 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add ``view`` and ``render`` to an argparse sub-parser group (handlers via ``set_defaults(func=...)``)."""
     view = subparsers.add_parser(
-        "view", help="open SOURCE and TARGET in the viewer window",
-        description="Open the pair in the CorrView window; without --map it is matched on start.")
-    _add_pair_arguments(view)
+        "view", help="open SOURCE and TARGET (or a row of a batch summary.csv) in the viewer window",
+        description="Open the pair in the CorrView window. Without --map (or --summary) it is matched on start, "
+        "unless --no-match is given; with --map it is never matched unasked.")
+    _add_pair_arguments(view, optional_pair=True)
+    view.add_argument("--no-match", action="store_true", help="open the pair without matching it")
+    view.add_argument("--summary", metavar="summary.csv",
+                      help="a batch run's summary: open the pair of one of its rows with its map (instead of "
+                      "SOURCE TARGET)")
+    view.add_argument("--row", type=int, metavar="N",
+                      help="with --summary: the row to open (1 = the first pair; default: the matched pair with "
+                      "the highest round-trip inconsistency)")
     view.set_defaults(func=_run_view)
 
     render = subparsers.add_parser(
@@ -42,9 +52,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     render.set_defaults(func=_run_render)
 
 
-def _add_pair_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("source", metavar="SOURCE", help="source mesh (.off .obj .ply .stl)")
-    parser.add_argument("target", metavar="TARGET", help="target mesh")
+def _add_pair_arguments(parser: argparse.ArgumentParser, optional_pair: bool = False) -> None:
+    count = "?" if optional_pair else None
+    parser.add_argument("source", metavar="SOURCE", nargs=count, help="source mesh (.off .obj .ply .stl)")
+    parser.add_argument("target", metavar="TARGET", nargs=count, help="target mesh")
     parser.add_argument("--map", metavar="FILE", help="correspondence file (.txt .npy .mat .map)")
     parser.add_argument("--gt", nargs=2, metavar=("A.vts", "B.vts"), help="ground truth of source and target")
     parser.add_argument("--sym", metavar="A.sym.vts", help="mirrored ground truth of the source")
@@ -137,17 +148,30 @@ def _run_render(args: argparse.Namespace) -> int:
 
 @reports_errors
 def _run_view(args: argparse.Namespace) -> int:
-    for path in (args.source, args.target):
+    if args.summary is not None:
+        if args.source is not None or args.map:
+            raise ValueError("--summary names the pair and its map: leave out SOURCE, TARGET and --map")
+        row = summary_row(args.summary, args.row)
+        args.source, args.target, args.map = row.source, row.target, row.map
+        args.summary_note = row.describe()
+    elif args.row is not None:
+        raise ValueError("--row chooses a row of --summary summary.csv")
+    elif args.source is None or args.target is None:
+        raise ValueError("name SOURCE and TARGET (or --summary summary.csv)")
+    if args.map and args.no_match:
+        raise ValueError("--no-match: a pair with --map is never matched; leave out one of them")
+    for path in (args.source, args.target, *([args.map] if args.map else [])):
         if not Path(path).is_file():
             raise ValueError(f"{path}: no such file")
     return _run_window(lambda window: _open_from_args(window, args))
 
 
 def _open_from_args(window, args: argparse.Namespace) -> None:
+    """Fill the window from the ``view`` arguments; match only when no map was named and --no-match is absent (and
+    say so in the status)."""
     from app.state import Side
 
-    window.open_mesh(Side.SOURCE, args.source)
-    window.open_mesh(Side.TARGET, args.target)
+    opened = window.open_mesh(Side.SOURCE, args.source) and window.open_mesh(Side.TARGET, args.target)
     if args.map:
         window.open_map(args.map)
     if args.gt:
@@ -156,11 +180,82 @@ def _open_from_args(window, args: argparse.Namespace) -> None:
     if args.sym:
         window.open_symmetric_ground_truth(args.sym)
     landmarks = bool(args.landmarks) and window.open_landmarks(args.landmarks)
-    if not window.state.has_map and window.state.has_pair:
-        if landmarks:
-            window.rematch()
-        else:
-            window.start_match()
+    note = getattr(args, "summary_note", None)
+    if note and window.state.has_map:
+        window.report(f"Opened {note}")
+    if args.map or args.no_match or not opened or window.state.has_map:
+        return
+    if landmarks:
+        window.rematch()
+    else:
+        window.start_match()
+    if window.is_matching:
+        window.report(f"Matching {Path(args.source).name} -> {Path(args.target).name}"
+                      f"{' with the landmarks' if landmarks else ''} (no --map given; view --no-match opens a pair "
+                      "without matching)...")
+
+
+@dataclass(frozen=True)
+class SummaryRow:
+    """One pair of a batch ``summary.csv``: its 1-based row number, mesh paths, map path, inconsistency (NaN when
+    not given) and the whole row."""
+
+    number: int
+    source: Path
+    target: Path
+    map: Path
+    inconsistency: float
+    fields: dict
+
+    def describe(self) -> str:
+        inconsistency = "" if math.isnan(self.inconsistency) else f", round-trip inconsistency {self.inconsistency:.3f}"
+        return f"row {self.number} of the summary: {self.fields.get('pair', self.map.name)}{inconsistency}"
+
+
+def summary_row(path, row: int | None = None) -> SummaryRow:
+    """The pair of row ``row`` (1-based; None: the ``ok`` row of highest inconsistency) of a batch summary.csv
+    (:data:`matcher.cli.batch.SUMMARY_COLUMNS`); its map lies beside the summary. ValueError on a file that is not a
+    summary, a row out of range, a failed pair or no matched pair."""
+    import csv
+
+    from matcher.cli.batch import SUMMARY_COLUMNS
+
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"{path}: no such file")
+    try:
+        with path.open(newline="", encoding="utf-8") as stream:
+            reader = csv.DictReader(stream)
+            missing = [name for name in ("source", "target", "map", "status", "inconsistency")
+                       if name not in (reader.fieldnames or ())]
+            rows = list(reader)
+    except (UnicodeDecodeError, csv.Error) as error:
+        raise ValueError(f"{path}: not a readable CSV file ({error})") from None
+    if missing:
+        raise ValueError(f"{path}: not a batch summary (no column {', '.join(missing)}; a summary has "
+                         f"{','.join(SUMMARY_COLUMNS)})")
+    if not rows:
+        raise ValueError(f"{path}: the summary has no rows")
+
+    def inconsistency(fields: dict) -> float:
+        try:
+            return float(fields.get("inconsistency") or "nan")
+        except ValueError:
+            return float("nan")
+
+    if row is None:
+        matched = [(inconsistency(fields), number) for number, fields in enumerate(rows, 1)
+                   if fields.get("status") == "ok" and not math.isnan(inconsistency(fields))]
+        if not matched:
+            raise ValueError(f"{path}: no matched pair (status ok) to open; choose one with --row")
+        row = max(matched)[1]
+    if not 1 <= row <= len(rows):
+        raise ValueError(f"--row {row}: {path} has rows 1 to {len(rows)}")
+    fields = rows[row - 1]
+    if fields.get("status") != "ok":
+        raise ValueError(f"--row {row}: that pair failed in the batch ({fields.get('error') or 'no map'})")
+    return SummaryRow(row, Path(fields["source"]), Path(fields["target"]), path.parent / fields["map"],
+                      inconsistency(fields), dict(fields))
 
 
 def open_samples(window) -> None:
@@ -191,6 +286,7 @@ def _run_window(populate, argv: list[str] | None = None) -> int:
     application = QtWidgets.QApplication.instance() or QtWidgets.QApplication([PROG, *(argv or [])])
     window = MainWindow()
     install_excepthook(window)
+    window.match_job.prepare()
     window.show()
     QtCore.QTimer.singleShot(0, lambda: populate(window))
     return application.exec()

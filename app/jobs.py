@@ -10,17 +10,32 @@ import time
 
 from PySide6 import QtCore
 
+from app.match_process import MatchProcess
 from app.worker import ImportWorker, MatchWorker, TaskWorker
 
 MATCHER_MODULE = "matcher.pipeline"
 """Imported in the background when the window opens, so that the first match does not wait for torch."""
 
 
+def estimated_seconds(n_source: int, n_target: int, fast: bool = False) -> float:
+    """A rough duration of a cold match of meshes of ``n_source`` and ``n_target`` vertices on a 2-core machine
+    (README, Speed): ~3.4 s for a 5k pair, growing as (vertices)^1.5 up to 20k vertices per mesh (27 s); larger
+    meshes are matched through 5k proxies, plus ~0.2 ms per full vertex for the proxies and the carried maps (38 s
+    for an 80k pair). The fast preset takes about 0.7 of it. Warm caches make it shorter."""
+    proxied = [min(n, 5000) if n > 20_000 else n for n in (n_source, n_target)]
+    seconds = 3.4 * (sum(proxied) / 9800.0) ** 1.5
+    seconds += 2e-4 * sum(n for n in (n_source, n_target) if n > 20_000)
+    return seconds * (0.7 if fast else 1.0)
+
+
 class MatchJob(QtCore.QObject):
-    """``matcher.match`` in the thread pool.
+    """``matcher.match`` in the thread pool, the match itself in a child process (:class:`MatchProcess`) that a
+    cancel ends at once; ``in_process=True`` matches in the pool thread instead (a cancel then waits for the
+    matcher's next poll).
 
     Signals: ``progress(stage, fraction)``; ``finished(correspondence, seconds)``; ``failed(message)``;
-    ``cancelled()``. Exactly one of the last three follows each :meth:`start`.
+    ``cancelled()``. Exactly one of the last three follows each :meth:`start`. While running, ``stage`` is the last
+    stage reported and ``stage_started_at`` when it began (``time.perf_counter``).
     """
 
     progress = QtCore.Signal(str, float)
@@ -28,12 +43,19 @@ class MatchJob(QtCore.QObject):
     failed = QtCore.Signal(str)
     cancelled = QtCore.Signal()
 
-    def __init__(self, thread_pool: QtCore.QThreadPool, parent: QtCore.QObject | None = None) -> None:
+    def __init__(self, thread_pool: QtCore.QThreadPool, parent: QtCore.QObject | None = None, *,
+                 in_process: bool = False) -> None:
         super().__init__(parent)
         self.thread_pool = thread_pool
         self.worker: MatchWorker | None = None
+        self.process = None if in_process else MatchProcess()
         self.started_at = 0.0
+        self.stage = ""
+        self.stage_started_at = 0.0
+        self.expected_seconds = 0.0
+        self.cancelled_at: float | None = None
         self.options: dict = {}
+        self.progress.connect(self._on_progress)
         self.matcher_import = ImportWorker(MATCHER_MODULE)
         self.thread_pool.start(self.matcher_import)
 
@@ -49,22 +71,51 @@ class MatchJob(QtCore.QObject):
         """Match `source` to `target` with `options` (``matcher.match`` keywords); RuntimeError while running."""
         if self.worker is not None:
             raise RuntimeError("a match is already running")
-        worker = MatchWorker(source, target, options)
+        worker = MatchWorker(source, target, options, self.process)
         worker.signals.progress.connect(self.progress)
         worker.signals.finished.connect(self._on_finished)
         worker.signals.failed.connect(self._on_failed)
         worker.signals.cancelled.connect(self._on_cancelled)
         self.worker = worker
         self.options = dict(options)
-        self.started_at = time.perf_counter()
+        self.started_at = self.stage_started_at = time.perf_counter()
+        self.stage, self.cancelled_at = "starting", None
+        self.expected_seconds = estimated_seconds(source.n_vertices, target.n_vertices, bool(options.get("fast")))
         self.thread_pool.start(worker)
         return worker
+
+    def progress_text(self) -> str:
+        """What the progress bar says while running: the stage, its percent (``%p%``, Qt fills it in), the seconds
+        in this stage and in all, and the expected total (:func:`estimated_seconds`)."""
+        now = time.perf_counter()
+        in_stage, in_all = now - self.stage_started_at, now - self.started_at
+        expected = self.expected_seconds
+        outlook = (f"about {expected:.0f} s expected" if in_all <= expected else
+                   f"longer than the ~{expected:.0f} s expected")
+        return f"{self.stage} %p% - {in_stage:.0f} s here, {in_all:.0f} s in all ({outlook})"
+
+    def prepare(self) -> None:
+        """Start the child process now (it imports the matcher while the user looks), so that the first match does
+        not wait for it; a no-op in-process."""
+        if self.process is not None:
+            self.process.start()
+
+    def shutdown(self) -> None:
+        """Ask a running match to stop and end the child process (the window closes)."""
+        self.cancel()
+        if self.process is not None:
+            self.process.stop()
+
+    def _on_progress(self, stage: str, _fraction: float) -> None:
+        if stage != self.stage:
+            self.stage, self.stage_started_at = stage, time.perf_counter()
 
     def cancel(self) -> bool:
         """Ask the running match to stop; True when a request was sent now (False: none running, or already)."""
         if self.worker is None or self.worker.cancel_requested:
             return False
         self.worker.cancel()
+        self.cancelled_at = time.perf_counter()
         return True
 
     def _on_finished(self, correspondence) -> None:
@@ -77,6 +128,8 @@ class MatchJob(QtCore.QObject):
 
     def _on_cancelled(self) -> None:
         self.worker = None
+        if self.process is not None:
+            self.process.start()  # a fresh child for the next match (spawned now, importing meanwhile)
         self.cancelled.emit()
 
 

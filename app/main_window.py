@@ -46,6 +46,14 @@ APPLICATION_NAME = "CorrView"
 BADGE_STYLE = "QLabel { background: #c62828; color: white; font-weight: bold; padding: 2px 8px; border-radius: 3px; }"
 
 
+GEODESIC_AUTO_LIMIT = 20_000
+"""Above this many target vertices a geodesic error left on from before (the settings, an earlier pair) is switched
+back to Euclidean when the mesh opens: its heat-method distances take minutes there. Ticking the box again computes
+them."""
+PROGRESS_TICK_MS = 500
+"""How often the progress text's seconds are brought up to date while a match runs."""
+
+
 class MainWindow(QtWidgets.QMainWindow):
     """Signals: ``match_completed(object)`` after a match result was adopted (Correspondence);
     ``match_ended(str)`` when a match run stops: 'finished', 'failed', 'cancelled' or 'discarded'."""
@@ -63,6 +71,7 @@ class MainWindow(QtWidgets.QMainWindow):
         self.help_window = None
         self._match_seconds: dict[int, tuple[object, float]] = {}   # id -> (Correspondence, seconds its match took)
         self._updating_mode_box = False
+        self._display_note = ""   # a display option switched off by the last mesh opened (for its open message)
 
         self.setWindowTitle(APPLICATION_NAME)
         self.views = {Side.SOURCE: MeshView(Side.SOURCE), Side.TARGET: MeshView(Side.TARGET)}
@@ -314,8 +323,13 @@ class MainWindow(QtWidgets.QMainWindow):
         self.metrics_label.setObjectName("metrics_label")
         self.progress_bar = QtWidgets.QProgressBar()
         self.progress_bar.setRange(0, 1000)
-        self.progress_bar.setMaximumWidth(220)
+        self.progress_bar.setMaximumWidth(520)
+        self.progress_bar.setMinimumWidth(360)
         self.progress_bar.setFormat("%p%")
+        # the seconds in the stage and in all, against the estimate, tick on while a long stage runs
+        self.progress_timer = QtCore.QTimer(self)
+        self.progress_timer.setInterval(PROGRESS_TICK_MS)
+        self.progress_timer.timeout.connect(self._tick_progress)
         self.cancel_button = QtWidgets.QPushButton("Cancel")
         self.cancel_button.clicked.connect(self.cancel_match)
         # status and metrics share the bar's width (each cut short where needed, whole in its tooltip; the metrics
@@ -367,7 +381,7 @@ class MainWindow(QtWidgets.QMainWindow):
             self.open_vts(Side.SOURCE if role == "source_gt" else Side.TARGET, path)
 
     def closeEvent(self, event: QtGui.QCloseEvent) -> None:  # noqa: N802 (Qt override)
-        self.cancel_match()
+        self.match_job.shutdown()
         if self.match_job.is_running or self.geodesic_job.is_running:
             self.thread_pool.waitForDone(10000)
         self._save_settings()
@@ -436,13 +450,16 @@ class MainWindow(QtWidgets.QMainWindow):
         """Load a mesh onto a side (plus its .vts / .sym.vts when found beside it). False on failure."""
         side = Side(side)
         started = time.perf_counter()
+        self._display_note = ""
         mesh = self.state.load_mesh(side, path)
         self.recent.remember(side.value, path)
         found = self._load_ground_truth_beside(side, path)
         note = f"; {', '.join(found)} found beside it" if found else ""
         warnings = f" ({len(mesh.warnings)} repairs: {'; '.join(mesh.warnings)})" if mesh.warnings else ""
+        display_note, self._display_note = self._display_note, ""
+        display_note = f"; {display_note}" if display_note else ""
         self.report(f"Opened {side.value} {Path(path).name}: {len(mesh.input_vertices)} vertices in "
-                    f"{time.perf_counter() - started:.2f} s{note}{warnings}")
+                    f"{time.perf_counter() - started:.2f} s{note}{display_note}{warnings}")
         return True
 
     def _load_ground_truth_beside(self, side: Side, mesh_path) -> list[str]:
@@ -534,6 +551,8 @@ class MainWindow(QtWidgets.QMainWindow):
         self.progress_bar.show()
         self.cancel_button.show()
         self.cancel_button.setEnabled(True)
+        self._tick_progress()
+        self.progress_timer.start()
         self._update_actions()
         self.report("Matching...")
         return worker
@@ -545,11 +564,18 @@ class MainWindow(QtWidgets.QMainWindow):
 
     def _on_match_progress(self, stage: str, fraction: float) -> None:
         self.progress_bar.setValue(round(1000 * max(0.0, min(1.0, fraction))))
-        self.progress_bar.setFormat(f"{stage} %p%")
-        if not self.match_job.cancel_requested:
+        self._tick_progress()
+        if not self.match_job.cancel_requested:   # "Cancelling the match..." stays until the match ends
             self._show_status(f"Matching: {stage}")
 
+    def _tick_progress(self) -> None:
+        if self.match_job.is_running:
+            text = self.match_job.progress_text()
+            self.progress_bar.setFormat(text)
+            self.progress_bar.setToolTip(text.replace("%p%", f"{self.progress_bar.value() / 10:.0f} %"))
+
     def _end_match(self, outcome: str) -> None:
+        self.progress_timer.stop()
         self.progress_bar.hide()
         self.cancel_button.hide()
         self._update_actions()
@@ -598,6 +624,17 @@ class MainWindow(QtWidgets.QMainWindow):
         if use != self.state.use_geodesic_error:
             self.state.set_use_geodesic_error(use)
 
+    def _switch_off_expensive_display(self) -> None:
+        """Errors back to Euclidean when geodesic error was left on and the new target is large (said in the
+        status, also by the open message)."""
+        count = self.state.vertex_count(Side.TARGET) or 0
+        if not self.state.use_geodesic_error or count <= GEODESIC_AUTO_LIMIT:
+            return
+        self.set_geodesic_error(False)
+        self._display_note = (f"errors are Euclidean: geodesic error, left on, would take minutes on {count} "
+                              "vertices (tick Geodesic error to compute it)")
+        self.report(self._display_note[0].upper() + self._display_note[1:])
+
     def _start_geodesics_if_needed(self) -> None:
         if self.geodesic_job.is_running or not self.state.needs_geodesics():
             return
@@ -635,6 +672,8 @@ class MainWindow(QtWidgets.QMainWindow):
             self._refresh_picks()
         elif what == "landmarks":
             self._refresh_landmarks()
+        if what == "target":
+            self._switch_off_expensive_display()
         if what in ("target", "ground_truth"):
             self._start_geodesics_if_needed()
         self._update_actions()

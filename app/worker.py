@@ -21,14 +21,18 @@ class MatchSignals(QtCore.QObject):
 
 
 class MatchWorker(QtCore.QRunnable):
-    """``match(source, target, **options)`` in a pool thread; `cancel()` makes ``should_stop`` answer True."""
+    """``match(source, target, **options)`` from a pool thread; `cancel()` makes ``should_stop`` answer True.
 
-    def __init__(self, source, target, options: dict) -> None:
+    With a :class:`app.match_process.MatchProcess` the match runs in that child process and a cancel ends it
+    within a poll (every stage); without one it runs in this thread and stops where the matcher polls."""
+
+    def __init__(self, source, target, options: dict, process=None) -> None:
         super().__init__()
         self.setAutoDelete(False)
         self.source = source
         self.target = target
         self.options = dict(options)
+        self.process = process
         self.signals = MatchSignals()
         self._stop = threading.Event()
 
@@ -40,16 +44,22 @@ class MatchWorker(QtCore.QRunnable):
         return self._stop.is_set()
 
     def run(self) -> None:
+        from app.match_process import MatchFailed, typed_line
         from matcher import MatchCancelled, match
 
         try:
-            correspondence = match(self.source, self.target, progress=self.signals.progress.emit,
-                                   should_stop=self._stop.is_set, **self.options)
+            if self.process is not None:
+                correspondence = self.process.match(self.source, self.target, self.options,
+                                                    progress=self.signals.progress.emit, should_stop=self._stop.is_set)
+            else:
+                correspondence = match(self.source, self.target, progress=self.signals.progress.emit,
+                                       should_stop=self._stop.is_set, **self.options)
         except MatchCancelled:
             self.signals.cancelled.emit()
+        except MatchFailed as error:  # already one line, with the type of the child's error
+            self.signals.failed.emit(str(error))
         except Exception as error:  # reported to the user as one line; the window stays usable
-            message = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
-            self.signals.failed.emit(f"{type(error).__name__}: {message}")
+            self.signals.failed.emit(typed_line(error))
         else:
             self.signals.finished.emit(correspondence)
 

@@ -26,6 +26,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from matcher.io import cache
+from matcher.progress import StopCallback, check_cancelled
 
 OPERATORS_VERSION = 2
 DEFAULT_K = 128
@@ -110,11 +111,14 @@ def compute_operators(
     k_conn: int = DEFAULT_K_CONN,
     robust: bool = False,
     use_cache: bool = True,
+    should_stop: StopCallback | None = None,
 ) -> SpectralOperators:
     """All operators of the mesh ``vertices`` (n, 3), ``faces`` (m, 3), from the disk cache when possible.
 
     ``k`` and ``k_conn`` are clipped to ``n - 2``. ``robust`` selects the tufted Laplacian (non-manifold meshes).
-    With ``use_cache`` the result carries its cache key (``cache_key``), else None.
+    With ``use_cache`` the result carries its cache key (``cache_key``), else None. ``should_stop()`` is polled
+    between the steps and in every iteration of the eigensolvers (a True answer raises
+    :class:`matcher.progress.MatchCancelled`; nothing is cached); it does not change the result.
     """
     vertices, faces, k, k_conn, key = _cache_entry(vertices, faces, k, k_conn, robust)
     if use_cache:
@@ -124,7 +128,7 @@ def compute_operators(
                 return dataclasses.replace(_from_arrays(stored), cache_key=key)
             except (KeyError, ValueError):
                 pass
-    operators = _compute(vertices, faces, k, k_conn, robust)
+    operators = _compute(vertices, faces, k, k_conn, robust, should_stop)
     if not use_cache:
         return operators
     cache.store("operators", key, _to_arrays(operators))
@@ -151,14 +155,16 @@ def _cache_entry(vertices, faces, k, k_conn, robust):
 # ----------------------------------------------------------------------------------------------- computation
 
 
-def _compute(vertices, faces, k, k_conn, robust) -> SpectralOperators:
+def _compute(vertices, faces, k, k_conn, robust, should_stop=None) -> SpectralOperators:
     stiffness, mass = laplacian_and_mass(vertices, faces, robust=robust)
-    evals, evecs = generalized_eigenpairs(stiffness, mass, k)
+    evals, evecs = generalized_eigenpairs(stiffness, mass, k, should_stop=should_stop)
+    check_cancelled(should_stop, OPERATORS_STAGE)
     frames = vertex_frames(vertices, faces)
     edges = unique_edges(faces)
     grad_x, grad_y = vertex_gradient_operators(vertices, edges, frames)
     conn = connection_laplacian(vertices, edges, frames, stiffness)
-    conn_evals, conn_evecs = generalized_eigenpairs(conn, mass, k_conn)
+    check_cancelled(should_stop, OPERATORS_STAGE)
+    conn_evals, conn_evecs = generalized_eigenpairs(conn, mass, k_conn, should_stop=should_stop)
     return SpectralOperators(
         mass=mass,
         stiffness=stiffness,
@@ -191,12 +197,14 @@ def laplacian_and_mass(vertices, faces, *, robust=False) -> tuple[sp.csr_matrix,
     return stiffness.tocsr(), mass
 
 
-def generalized_eigenpairs(operator: sp.spmatrix, mass: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+def generalized_eigenpairs(operator: sp.spmatrix, mass: np.ndarray, k: int, *,
+                           should_stop: StopCallback | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Smallest k eigenpairs of ``operator x = lambda diag(mass) x`` (operator real symmetric or complex
     Hermitian, PSD) by shift-invert block Lanczos (:func:`_block_lanczos`) when at least LANCZOS_MIN_PAIRS pairs are
     wanted, else (or where it does not converge) by ARPACK's shift-invert Lanczos.
     Returns (k,) ascending eigenvalues and (n, k) M-orthonormal vectors. Real eigenvectors get a deterministic
-    sign (largest-magnitude entry positive).
+    sign (largest-magnitude entry positive). ``should_stop()`` is polled before each solve with the factorisation
+    (block Lanczos steps, ARPACK's operator applications): True raises :class:`matcher.progress.MatchCancelled`.
 
     A few more than k pairs are computed and the extra dropped: on a perfectly symmetric mesh (an icosphere,
     eigenvalues repeated exactly) a Krylov method asked for exactly k can miss a copy of a repeated eigenvalue."""
@@ -208,9 +216,10 @@ def generalized_eigenpairs(operator: sp.spmatrix, mass: np.ndarray, k: int) -> t
         (operator - shift * mass_matrix).tocsc(), permc_spec="MMD_AT_PLUS_A", options=dict(SymmetricMode=True)
     )
     wanted = min(k + 8, operator.shape[0] - 2)
-    evecs = _block_lanczos(factor.solve, mass, wanted, operator.dtype) if wanted >= LANCZOS_MIN_PAIRS else None
+    solve = factor.solve if should_stop is None else _polling(factor.solve, should_stop)
+    evecs = _block_lanczos(solve, mass, wanted, operator.dtype) if wanted >= LANCZOS_MIN_PAIRS else None
     if evecs is None:
-        shifted_inverse = spla.LinearOperator(operator.shape, matvec=factor.solve, dtype=operator.dtype)
+        shifted_inverse = spla.LinearOperator(operator.shape, matvec=solve, dtype=operator.dtype)
         start = np.random.default_rng(0).standard_normal(operator.shape[0]).astype(operator.dtype)
         evecs = spla.eigsh(operator, k=wanted, M=mass_matrix, sigma=shift, which="LM", OPinv=shifted_inverse,
                            v0=start, tol=1e-8)[1]
@@ -226,6 +235,20 @@ def generalized_eigenpairs(operator: sp.spmatrix, mass: np.ndarray, k: int) -> t
         peak = np.abs(evecs).argmax(axis=0)
         evecs = evecs * np.sign(evecs[peak, np.arange(k)])[None, :]
     return evals, evecs
+
+
+OPERATORS_STAGE = "spectral operators"
+"""The stage named in a MatchCancelled raised here."""
+
+
+def _polling(solve, should_stop: StopCallback):
+    """``solve`` that first raises MatchCancelled when ``should_stop()`` says so."""
+
+    def polled(right_hand_side):
+        check_cancelled(should_stop, OPERATORS_STAGE)
+        return solve(right_hand_side)
+
+    return polled
 
 
 LANCZOS_BLOCK = 4
