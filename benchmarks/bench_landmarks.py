@@ -1,12 +1,14 @@
 """Speed of a rematch with landmarks on a warm 5k pair: what the viewer's "rematch with landmarks" costs.
 
-    .venv/bin/python benchmarks/bench_landmarks.py [--repeats N] [--landmarks 1,3,5,10] [--fast]
+    .venv/bin/python benchmarks/bench_landmarks.py [--repeats N] [--landmarks 1,3,5,10] [--fast] [--profile N]
 
 The bundled sample pair resources/samples/creature_a.off (5000 vertices) -> creature_b.off (4800) is matched once
 to warm the caches (operators and learned features come from a fresh cache directory), then, in the same process,
 ``--repeats`` times (default 3) without landmarks and with each number of landmarks of ``--landmarks`` (pairs of
 the bundled ground truth creature_a.vts / creature_b.vts, spread by farthest-point sampling, seed 0). Prints the
 median wall time of each and the per-stage times of its last run. ``--fast``: the fast preset as well.
+``--profile N``: one more run of each preset with the largest landmark count under cProfile, and its N functions
+with the most cumulative time.
 """
 from __future__ import annotations
 
@@ -27,6 +29,8 @@ def main(argv=None) -> int:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--landmarks", default="1,3,5,10", help="comma-separated landmark counts")
     parser.add_argument("--fast", action="store_true", help="also time the fast preset")
+    parser.add_argument("--profile", type=int, default=0, metavar="N",
+                        help="profile one run with the most landmarks per preset; print its N costliest functions")
     args = parser.parse_args(argv)
     counts = [int(text) for text in args.landmarks.split(",") if text.strip()]
     with tempfile.TemporaryDirectory() as cache:
@@ -56,6 +60,15 @@ def main(argv=None) -> int:
                                    if name not in ("total", "load"))
                 print(f"{preset:8s} {count:2d} landmarks: median {statistics.median(times):.2f} s over "
                       f"{args.repeats} (kept {result.trace.kept}; {stages})", flush=True)
+            if args.profile and counts:
+                import cProfile
+                import pstats
+
+                landmarks = farthest_point_landmarks(source.input_vertices, truth, max(counts), seed=0)
+                profiler = cProfile.Profile()
+                profiler.runcall(match, source, target, landmarks=landmarks, **options)
+                print(f"{preset}: profile of one match with {max(counts)} landmarks")
+                pstats.Stats(profiler, stream=sys.stdout).sort_stats("cumulative").print_stats(args.profile)
     return 0
 
 
