@@ -148,6 +148,14 @@ def _run_render(args: argparse.Namespace) -> int:
 
 @reports_errors
 def _run_view(args: argparse.Namespace) -> int:
+    resolve_view_arguments(args)
+    return _run_window(lambda window: _open_from_args(window, args))
+
+
+def resolve_view_arguments(args: argparse.Namespace) -> argparse.Namespace:
+    """Check the ``view`` arguments before any window opens (ValueError with one line) and fill SOURCE, TARGET and
+    --map from a --summary row (``args.summary_note`` then describes the row)."""
+    args.summary_note = None
     if args.summary is not None:
         if args.source is not None or args.map:
             raise ValueError("--summary names the pair and its map: leave out SOURCE, TARGET and --map")
@@ -163,7 +171,7 @@ def _run_view(args: argparse.Namespace) -> int:
     for path in (args.source, args.target, *([args.map] if args.map else [])):
         if not Path(path).is_file():
             raise ValueError(f"{path}: no such file")
-    return _run_window(lambda window: _open_from_args(window, args))
+    return args
 
 
 def _open_from_args(window, args: argparse.Namespace) -> None:
@@ -180,7 +188,7 @@ def _open_from_args(window, args: argparse.Namespace) -> None:
     if args.sym:
         window.open_symmetric_ground_truth(args.sym)
     landmarks = bool(args.landmarks) and window.open_landmarks(args.landmarks)
-    note = getattr(args, "summary_note", None)
+    note = args.summary_note
     if note and window.state.has_map:
         window.report(f"Opened {note}")
     if args.map or args.no_match or not opened or window.state.has_map:

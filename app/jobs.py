@@ -17,6 +17,12 @@ MATCHER_MODULE = "matcher.pipeline"
 """Imported in the background when the window opens, so that the first match does not wait for torch."""
 
 
+STARTING_STAGE = "starting the matcher"
+"""The stage shown until the matcher reports its first one (the child process may still be importing it)."""
+CHILD_START_SECONDS = 5.0
+"""What a fresh child process takes to import the matcher (torch) on a 2-core machine."""
+
+
 def estimated_seconds(n_source: int, n_target: int, fast: bool = False) -> float:
     """A rough duration of a cold match of meshes of ``n_source`` and ``n_target`` vertices on a 2-core machine
     (README, Speed): ~3.4 s for a 5k pair, growing as (vertices)^1.5 up to 20k vertices per mesh (27 s); larger
@@ -79,8 +85,10 @@ class MatchJob(QtCore.QObject):
         self.worker = worker
         self.options = dict(options)
         self.started_at = self.stage_started_at = time.perf_counter()
-        self.stage, self.cancelled_at = "starting", None
+        self.stage, self.cancelled_at = STARTING_STAGE, None
         self.expected_seconds = estimated_seconds(source.n_vertices, target.n_vertices, bool(options.get("fast")))
+        if self.process is not None and not self.process.ready:
+            self.expected_seconds += CHILD_START_SECONDS
         self.thread_pool.start(worker)
         return worker
 

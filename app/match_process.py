@@ -109,6 +109,11 @@ class MatchProcess:
         """Whether a child process is alive."""
         return self._process is not None and self._process.is_alive()
 
+    @property
+    def ready(self) -> bool:
+        """Whether the child has imported the matcher (known once a match has talked to it)."""
+        return self.running and self._ready
+
     def start(self) -> None:
         """Start the child unless one is alive (spawned: a fresh interpreter, no state shared with the viewer)."""
         with self._lock:

@@ -8,7 +8,7 @@ import time
 import numpy as np
 import pytest
 
-from app.jobs import estimated_seconds
+from app.jobs import STARTING_STAGE, estimated_seconds
 from app.match_process import MatchFailed, MatchProcess
 from app.state import Side
 from matcher import MatchCancelled
@@ -91,9 +91,9 @@ def test_window_match_in_the_child_gives_the_in_process_maps(window, torus_corre
     with qtbot.waitSignal(window.match_completed, timeout=240_000) as finished:
         window.start_match()
         assert window.match_job.process is not None, "the window matches in a child process"
-        qtbot.waitUntil(lambda: window.match_job.stage not in ("starting", ""), timeout=120_000)
+        qtbot.waitUntil(lambda: window.match_job.stage not in (STARTING_STAGE, ""), timeout=120_000)
         window._tick_progress()
-        texts.append(window.progress_bar.format())
+        texts.append((window.match_job.stage, window.progress_bar.format()))
     correspondence = finished.args[0]
     assert correspondence.source is torus_correspondence.source, "the result refers to the window's meshes"
     assert window.state.correspondence is correspondence
@@ -102,8 +102,8 @@ def test_window_match_in_the_child_gives_the_in_process_maps(window, torus_corre
     assert np.array_equal(here.target_to_source, correspondence.target_to_source)
     assert [record.orientation for record in correspondence.trace.candidates] == pytest.approx(
         [record.orientation for record in here.trace.candidates])
-    assert " s here, " in texts[0] and " s in all (" in texts[0] and "expected" in texts[0]
-    assert window.match_job.stage in texts[0]
+    stage, text = texts[0]
+    assert text.startswith(f"{stage} %p% - ") and " s here, " in text and " s in all (" in text and "expected" in text
 
 
 def test_cancelling_status_stays_until_the_match_ends(window, torus_correspondence, qtbot):
