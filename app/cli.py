@@ -296,5 +296,5 @@ def _run_window(populate, argv: list[str] | None = None) -> int:
     install_excepthook(window)
     window.match_job.prepare()
     window.show()
-    QtCore.QTimer.singleShot(0, lambda: populate(window))
+    window.when_drawn(lambda: populate(window))   # the window drawn first, then the (maybe large) files loaded
     return application.exec()

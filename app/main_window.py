@@ -50,6 +50,8 @@ GEODESIC_AUTO_LIMIT = 20_000
 """Above this many target vertices a geodesic error left on from before (the settings, an earlier pair) is switched
 back to Euclidean when the mesh opens: its heat-method distances take minutes there. Ticking the box again computes
 them."""
+FIRST_DRAW_POLL_MS, FIRST_DRAW_PATIENCE_MS = 20, 3000
+"""How often `MainWindow.when_drawn` looks whether the window is on screen, and how long it waits at most."""
 PROGRESS_TICK_MS = 500
 """How often the progress text's seconds are brought up to date while a match runs."""
 
@@ -451,6 +453,8 @@ class MainWindow(QtWidgets.QMainWindow):
         side = Side(side)
         started = time.perf_counter()
         self._display_note = ""
+        self.report(f"Opening {side.value} {Path(path).name}...")
+        self.status_label.repaint()   # said before the window waits for the file (seconds for a large mesh)
         mesh = self.state.load_mesh(side, path)
         self.recent.remember(side.value, path)
         found = self._load_ground_truth_beside(side, path)
@@ -1019,7 +1023,7 @@ class MainWindow(QtWidgets.QMainWindow):
 
     @guarded
     def set_cameras_linked(self, linked: bool) -> None:
-        """Share one camera between the views (moving one moves the other) or give each its own."""
+        """Turn the two cameras together (each about its own mesh, `app.views.CameraLink`) or each on its own."""
         self.camera_link.set_linked(linked)
         self.link_action.setChecked(linked)
         self._render_views()
@@ -1066,16 +1070,32 @@ class MainWindow(QtWidgets.QMainWindow):
 
     @guarded
     def reset_view(self, _checked: bool = False) -> None:
-        """Fit the views: each to its mesh, or, with linked cameras (one camera), to both meshes' bounds together."""
-        shown = [view for view in self.views.values() if view.has_mesh]
-        if self.cameras_linked and len(shown) == 2:
-            bounds = np.array([view.mesh_bounds for view in shown]).reshape(2, 3, 2)
-            union = np.stack([bounds[:, :, 0].min(axis=0), bounds[:, :, 1].max(axis=0)], axis=1).ravel()
-            shown[0].fit_camera(tuple(union))
-        else:
-            for view in shown:
+        """Fit each view to its mesh; with linked cameras the target is then turned like the source."""
+        for view in self.views.values():
+            if view.has_mesh:
                 view.fit_camera()
+        if self.cameras_linked:
+            self.camera_link.follow(self.views[Side.SOURCE], self.views[Side.TARGET])
         self._render_views()
+
+    def when_drawn(self, callback, *, patience_ms: int = FIRST_DRAW_PATIENCE_MS) -> None:
+        """Call `callback()` once the shown window is on screen and both views have drawn a frame (the empty views
+        with their hint), so that loading a large mesh in `callback` never leaves a black window; after
+        `patience_ms` it is called anyway (a window that is never exposed)."""
+        waited = [0]
+
+        def attempt() -> None:
+            handle = self.windowHandle()
+            if (handle is None or not handle.isExposed()) and waited[0] < patience_ms:
+                waited[0] += FIRST_DRAW_POLL_MS
+                QtCore.QTimer.singleShot(FIRST_DRAW_POLL_MS, attempt)
+                return
+            for view in self.views.values():
+                view.render_now()
+            QtWidgets.QApplication.processEvents(QtCore.QEventLoop.ProcessEventsFlag.ExcludeUserInputEvents)
+            callback()
+
+        QtCore.QTimer.singleShot(0, attempt)
 
     # ================================================================== help (texts: app.help)
 

@@ -68,6 +68,8 @@ class MeshView(QtWidgets.QFrame):
         layout.setSpacing(0)
         layout.addWidget(self.plotter.interactor, stretch=1)
         surface.prepare_plotter(self.plotter)
+        self.frame: np.ndarray | None = None   # (3, 3) rows facing, across, up of the last camera fit
+        self.fitted_distance = 1.0             # the camera's distance after that fit
         self.markers = surface.PickMarkers(self.plotter)
         self.landmark_markers = surface.LandmarkMarkers(self.plotter)
         self.title = ""
@@ -130,8 +132,30 @@ class MeshView(QtWidgets.QFrame):
         return None if self._geometry is None else tuple(self._geometry.bounds)
 
     def fit_camera(self, bounds=None) -> None:
-        """Three-quarter view with this view's up axis, framing `bounds` (default: the mesh) fully."""
-        surface.three_quarter_view(self.plotter, self.up_axis, bounds if bounds is not None else self.mesh_bounds)
+        """Three-quarter view with this view's up axis, framing `bounds` (default: the mesh) fully; remembers the
+        view's frame and the fitted distance (what `CameraLink` relates the two views by). Draws nothing."""
+        self.frame = surface.three_quarter_view(self.plotter, self.up_axis,
+                                                bounds if bounds is not None else self.mesh_bounds)
+        self.fitted_distance = self.plotter.camera.distance
+
+    def aim_like(self, other: "MeshView") -> None:
+        """Turn this view's camera as `other`'s is turned, relative to each view's frame (a view direction and up in
+        the other mesh's frame mean the same here: the two meshes' up axes may differ), about this mesh's own
+        centre, zoomed like `other` relative to each one's fit (a small and a large mesh both stay framed). Draws
+        nothing."""
+        if self._geometry is None or other.frame is None:
+            return
+        camera, theirs = self.plotter.camera, other.plotter.camera
+        turn = self.frame.T @ other.frame   # other's world coordinates -> this view's world coordinates
+        direction = np.asarray(theirs.position) - np.asarray(theirs.focal_point)
+        direction /= np.linalg.norm(direction)
+        up = turn @ np.asarray(theirs.up)
+        direction = turn @ direction
+        zoom = theirs.distance / other.fitted_distance
+        focal = np.asarray(camera.focal_point)
+        camera.position = tuple(focal + direction * self.fitted_distance * zoom)
+        camera.up = tuple(up)
+        self.plotter.renderer.reset_camera_clipping_range()
 
     @property
     def hint_visible(self) -> bool:
@@ -298,34 +322,33 @@ class MeshView(QtWidgets.QFrame):
 
 
 class CameraLink:
-    """Two views sharing one camera (moving one moves the other) or each with its own copy."""
+    """Two views whose cameras turn together when linked: rotating one turns the other the same way relative to its
+    own mesh (view direction and up, in each view's frame, `MeshView.aim_like`) and zooms it by the same factor of
+    its own fit; each keeps its own centre and distance, so meshes of different sizes and places both stay framed.
+    Panning stays per view."""
 
     def __init__(self, first: MeshView, second: MeshView) -> None:
         self.first, self.second = first, second
         self.linked = False
         self._observers: list[tuple[object, int]] = []
-        self._drawn_pose: tuple | None = None
 
     def set_linked(self, linked: bool) -> None:
-        first, second = self.first.plotter, self.second.plotter
+        """Link (the second view turned like the first at once) or unlink the cameras."""
         for style, tag in self._observers:
             style.RemoveObserver(tag)
         self._observers = []
         if linked:
-            second.renderer.camera = first.renderer.camera
-            for this, other in ((first, second), (second, first)):
-                style = this.iren.interactor.GetInteractorStyle()
+            for this, other in ((self.first, self.second), (self.second, self.first)):
+                style = this.plotter.iren.interactor.GetInteractorStyle()
                 for event in ("InteractionEvent", "EndInteractionEvent"):
-                    tag = style.AddObserver(event, lambda _caller, _event, other=other: self._follow(other))
+                    tag = style.AddObserver(event, lambda _caller, _event, this=this, other=other:
+                                            self.follow(this, other))
                     self._observers.append((style, tag))
-        else:
-            second.renderer.camera = first.renderer.camera.copy()
+            self.follow(self.first, self.second)
         self.linked = linked
 
-    def _follow(self, other) -> None:
-        """Redraw the partner view after an interaction moved the shared camera (a plain click does not)."""
-        camera = other.renderer.camera
-        pose = (camera.position, camera.focal_point, camera.up, camera.parallel_scale)
-        if pose != self._drawn_pose:
-            self._drawn_pose = pose
-            other.interactor.update()
+    def follow(self, leader: MeshView, follower: MeshView) -> None:
+        """Turn `follower` like `leader` and schedule its redraw."""
+        if follower.has_mesh and leader.has_mesh:
+            follower.aim_like(leader)
+            follower.render()

@@ -55,3 +55,24 @@ def press(window, key, modifiers=QtCore.Qt.KeyboardModifier.NoModifier) -> None:
 def click(view, vertex: int) -> None:
     QTest.mouseClick(view.plotter.interactor, QtCore.Qt.MouseButton.LeftButton, QtCore.Qt.KeyboardModifier.NoModifier,
                      view.screen_position(vertex))
+
+
+def drag(view, start: QtCore.QPoint, end: QtCore.QPoint, steps: int = 8) -> None:
+    """A left-button drag on the view's render widget from `start` to `end` (widget pixels), as a hand makes it:
+    press, moves with the button held, release."""
+    from PySide6 import QtGui, QtWidgets
+
+    widget = view.plotter.interactor
+    left, none = QtCore.Qt.MouseButton.LeftButton, QtCore.Qt.MouseButton.NoButton
+    modifiers = QtCore.Qt.KeyboardModifier.NoModifier
+
+    def send(kind, point, button, buttons):
+        local = QtCore.QPointF(point)
+        event = QtGui.QMouseEvent(kind, local, QtCore.QPointF(widget.mapToGlobal(point)), button, buttons, modifiers)
+        QtWidgets.QApplication.sendEvent(widget, event)
+
+    send(QtCore.QEvent.Type.MouseButtonPress, start, left, left)
+    for step in range(1, steps + 1):
+        point = start + (end - start) * (step / steps)
+        send(QtCore.QEvent.Type.MouseMove, point, none, left)
+    send(QtCore.QEvent.Type.MouseButtonRelease, end, left, none)

@@ -220,10 +220,9 @@ def test_up_axis_remembered_per_folder_and_reset_frames_each_mesh(window, settin
         qtbot.wait(50)
         for view in (source, target):
             assert _inside_view(view, view.display_points), (linked, view.side)
-        if linked:   # one camera: aimed at the middle of both meshes' boxes, not at one of them
-            boxes = np.array([source.mesh_bounds, target.mesh_bounds]).reshape(2, 3, 2)
-            middle = (boxes[:, :, 0].min(axis=0) + boxes[:, :, 1].max(axis=0)) / 2
-            np.testing.assert_allclose(source.plotter.camera.focal_point, middle, atol=1e-6)
+        for view in (source, target):   # linked or not, each camera aims at its own mesh's box
+            middle = np.asarray(view.mesh_bounds).reshape(3, 2).mean(axis=1)
+            np.testing.assert_allclose(view.plotter.camera.focal_point, middle, atol=1e-6)
 
     window.set_up_axis("+Z")
     assert settings.value(folder_key(upside)) == "+Z" and window.up_axis_actions["+Z"].isChecked()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 
+import numpy as np
 import pytest
 
 from app import cli
@@ -11,6 +12,9 @@ from app.state import Side
 from matcher.cli.batch import SUMMARY_COLUMNS
 
 pytest.importorskip("pytestqt")
+from PySide6 import QtCore  # noqa: E402
+
+from tests.gui.clicking import drag  # noqa: E402
 
 
 def view_arguments(*arguments):
@@ -118,3 +122,76 @@ def test_geodesic_error_stays_on_for_a_small_target(window, torus_files):
     window.open_mesh(Side.TARGET, torus_files["target"])
     assert window.state.use_geodesic_error and window.geodesic_box.isChecked()
     assert "Euclidean" not in window.last_message
+
+
+def _direction(camera) -> np.ndarray:
+    direction = np.asarray(camera.position) - np.asarray(camera.focal_point)
+    return direction / np.linalg.norm(direction)
+
+
+def _drawn_inside(view) -> bool:
+    width, height = view.plotter.interactor.width(), view.plotter.interactor.height()
+    for vertex in range(0, len(view.display_points), 7):
+        position = view.screen_position(vertex)
+        if not (0 <= position.x() < width and 0 <= position.y() < height):
+            return False
+    return True
+
+
+def test_linked_cameras_turn_together_and_frame_each_mesh(window, qtbot, tmp_path):
+    from tests.gui.conftest import torus_arrays
+    from tests.meshfiles import write_off
+
+    vertices, faces, _ = torus_arrays()
+    small = write_off(tmp_path / "small.off", vertices, faces)
+    large = write_off(tmp_path / "large.off", vertices * [5.0, 1.0, 1.0] + [40.0, 0.0, 0.0], faces)   # long
+    assert window.open_mesh(Side.SOURCE, small) and window.open_mesh(Side.TARGET, large)
+    window.set_cameras_linked(True)
+    window.reset_view()
+    source, target = window.views[Side.SOURCE], window.views[Side.TARGET]
+    fitted = _direction(source.plotter.camera)
+    centre = np.asarray(target.mesh_bounds).reshape(3, 2).mean(axis=1)
+    width, height = source.plotter.interactor.width(), source.plotter.interactor.height()
+    drag(source, QtCore.QPoint(width // 2, height // 2), QtCore.QPoint(width // 2 + 120, height // 2 - 60))
+    qtbot.wait(50)
+    turned = _direction(source.plotter.camera)
+    assert np.degrees(np.arccos(np.clip(fitted @ turned, -1, 1))) > 20, "the drag turned the source view"
+    np.testing.assert_allclose(_direction(target.plotter.camera), turned, atol=1e-6)
+    np.testing.assert_allclose(target.plotter.camera.up, source.plotter.camera.up, atol=1e-6)
+    np.testing.assert_allclose(target.plotter.camera.focal_point, centre, atol=1e-6)   # about its own centre
+    assert _drawn_inside(source) and _drawn_inside(target), "each mesh stays framed at its own size"
+    assert target.plotter.camera.distance == pytest.approx(target.fitted_distance), "its own fit's distance"
+    ratio = target.plotter.camera.distance / source.plotter.camera.distance
+    assert ratio > 1.5, "the long mesh is seen from further away than the short one"
+    source.plotter.camera.Dolly(1.5)   # zooming one view zooms the other by the same factor of its fit
+    window.camera_link.follow(source, target)
+    assert target.plotter.camera.distance == pytest.approx(ratio * source.plotter.camera.distance)
+    window.set_cameras_linked(False)
+    drag(source, QtCore.QPoint(width // 2, height // 2), QtCore.QPoint(width // 2 - 150, height // 2))
+    assert not np.allclose(_direction(target.plotter.camera), _direction(source.plotter.camera), atol=1e-3)
+
+
+def test_the_window_draws_before_it_loads(qtbot, settings, torus_files, monkeypatch):
+    from app.main_window import MainWindow
+
+    window = MainWindow(settings=settings)
+    qtbot.addWidget(window)
+    frames = {side: [0] for side in Side}
+    for side, view in window.views.items():
+        view.plotter.ren_win.AddObserver("EndEvent", lambda *_, count=frames[side]: count.__setitem__(0, count[0] + 1))
+    seen = []
+    window.show()
+    window.when_drawn(lambda: seen.append((window.windowHandle().isExposed(), frames[Side.SOURCE][0],
+                                           frames[Side.TARGET][0])))
+    assert not seen, "loading waits for the event loop"
+    qtbot.waitUntil(lambda: bool(seen), timeout=5000)
+    exposed, source_frames, target_frames = seen[0]
+    assert exposed and source_frames > 0 and target_frames > 0, "both views drew a frame before the files load"
+
+    said = []
+    load = window.state.load_mesh
+    monkeypatch.setattr(window.state, "load_mesh", lambda side, path: (said.append(window.status_label.text()),
+                                                                       load(side, path))[1])
+    assert window.open_mesh(Side.SOURCE, torus_files["source"])
+    assert said == ["Opening source torus.off..."], "the status says what the window waits for"
+    window.close()

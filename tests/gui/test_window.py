@@ -193,13 +193,18 @@ def test_drop_a_mesh_onto_a_view(window, torus_files, qtbot):
 def test_cameras_link_and_settings_persist(matched_window, settings, torus_files, qtbot):
     window = matched_window
     source, target = (window.views[side].plotter for side in (Side.SOURCE, Side.TARGET))
+    def direction(camera):
+        vector = np.asarray(camera.position) - np.asarray(camera.focal_point)
+        return vector / np.linalg.norm(vector)
+
     source.camera.Azimuth(40)
-    source.render()
-    np.testing.assert_allclose(target.camera.position, source.camera.position)
+    window.camera_link.follow(window.views[Side.SOURCE], window.views[Side.TARGET])
+    np.testing.assert_allclose(direction(target.camera), direction(source.camera), atol=1e-9)
     window.set_cameras_linked(False)
     source.camera.Azimuth(40)
-    assert not np.allclose(target.camera.position, source.camera.position)
-    window.set_cameras_linked(True)
+    assert not np.allclose(direction(target.camera), direction(source.camera))
+    window.set_cameras_linked(True)   # turned like the source on linking
+    np.testing.assert_allclose(direction(target.camera), direction(source.camera), atol=1e-9)
     assert window.fuse_box.isEnabled() and window.match_options()["fuse"] is True
     window.fuse_box.setChecked(False)
     window.wks_check_box.setChecked(False)
