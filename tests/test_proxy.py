@@ -96,6 +96,20 @@ def _true_proxy_maps(proxy_source, proxy_target) -> ProxyMaps:
     return ProxyMaps(cKDTree(b).query(a)[1], cKDTree(a).query(b)[1])
 
 
+def test_proxies_made_in_several_threads_at_once_are_those_of_one_thread():
+    # fast-simplification keeps its mesh in global state: without the lock, threads corrupt each other's proxies
+    from concurrent.futures import ThreadPoolExecutor
+
+    meshes = [mesh_from_arrays(*bumpy_sphere(subdivisions), name=f"sphere{subdivisions}") for subdivisions in (5, 6)]
+    alone = [make_proxy(mesh, 800) for mesh in meshes]
+    with ThreadPoolExecutor(4) as pool:
+        together = list(pool.map(lambda mesh: make_proxy(mesh, 800), meshes * 3))
+    for index, proxy in enumerate(together):
+        expected = alone[index % 2]
+        np.testing.assert_array_equal(proxy.mesh.vertices, expected.mesh.vertices)
+        np.testing.assert_array_equal(proxy.corners, expected.corners)
+
+
 def test_carried_map_is_finer_than_the_proxies():
     source, target, truth = _same_surface_pair()
     seen = []

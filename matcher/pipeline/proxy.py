@@ -30,6 +30,7 @@ nothing quadratic.
 from __future__ import annotations
 
 import dataclasses
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -108,6 +109,12 @@ class CarriedMaps:
     timings: dict[str, float] = field(default_factory=dict)
 
 
+# fast-simplification keeps the mesh it simplifies in global C++ state between the calls of one simplify() (load,
+# simplify, return), so two threads simplifying at once (two matches in one process: a Dask worker running pairs in
+# several threads, the viewer) corrupt each other's proxies; seen with two 200k meshes in two threads
+_SIMPLIFY_LOCK = threading.Lock()
+
+
 def make_proxy(mesh: Mesh, vertices: int = PROXY_VERTICES) -> Proxy:
     """The proxy of ``mesh``: ``mesh`` itself when it has at most ``vertices`` vertices, else its quadric
     simplification to about that many vertices. Raises ``MeshError`` when the simplified copy is not a usable mesh."""
@@ -124,9 +131,10 @@ def make_proxy(mesh: Mesh, vertices: int = PROXY_VERTICES) -> Proxy:
     for aggressiveness in (DECIMATION_AGGRESSIVENESS, DECIMATION_AGGRESSIVENESS, 7.0):
         if len(points) <= _COUNT_SLACK * vertices:
             break
-        points, faces = fast_simplification.simplify(
-            np.ascontiguousarray(points, dtype=np.float32), np.ascontiguousarray(faces, dtype=np.int32),
-            target_count=min(2 * vertices, len(faces) - 1), agg=aggressiveness)
+        with _SIMPLIFY_LOCK:
+            points, faces = fast_simplification.simplify(
+                np.ascontiguousarray(points, dtype=np.float32), np.ascontiguousarray(faces, dtype=np.int32),
+                target_count=min(2 * vertices, len(faces) - 1), agg=aggressiveness)
     try:
         proxy = mesh_from_arrays(np.asarray(points, dtype=np.float64), np.asarray(faces, dtype=np.int64),
                                  name=f"{mesh.name} (proxy)")
@@ -143,7 +151,7 @@ def closest_points_on_surface(
     """The closest point of the surface (``vertices`` (n, 3), ``faces`` (m, 3)) to each of ``points`` (p, 3),
     among the ``faces_tried`` faces whose centroids are nearest: face (p,) int64 and barycentric weights (p, 3)."""
     tried = min(faces_tried, len(faces))
-    _, candidates = cKDTree(vertices[faces].mean(axis=1)).query(points, k=tried)
+    _, candidates = cKDTree(vertices[faces].mean(axis=1)).query(points, k=tried, workers=-1)  # all cores
     candidates = candidates.reshape(len(points), tried)
     best_face = np.empty(len(points), dtype=np.int64)
     best_weights = np.empty((len(points), 3))
@@ -240,7 +248,7 @@ def _carry(from_proxy: Proxy, to_proxy: Proxy, proxy_map: np.ndarray) -> np.ndar
     spread = np.linalg.norm(positions - landing[:, None, :], axis=2).max(axis=1)
     apart = np.flatnonzero(spread > SEAM_EDGES * _mean_edge(to_proxy.positions_in_full(), to_proxy.mesh.faces))
     landing[apart] = positions[apart, np.argmax(from_proxy.weights[apart], axis=1)]
-    return cKDTree(to_proxy.full.vertices).query(landing)[1].astype(np.int64)
+    return cKDTree(to_proxy.full.vertices).query(landing, workers=-1)[1].astype(np.int64)
 
 
 def _mean_edge(vertices: np.ndarray, faces: np.ndarray) -> float:
