@@ -1,7 +1,8 @@
 """Matcher speed and memory: per-stage wall times of ``matcher.match`` and the peak memory of each run.
 
     .venv/bin/python benchmarks/bench_match.py [--only 5k|50k] [--features descriptors|learned|both] [--threads N]
-                                               [--adapt N] [--processes N]
+                                               [--adapt N] [--processes N] [--device auto|cpu|cuda]
+    .venv/bin/python benchmarks/bench_match.py --only process|200k|1M --features learned
 
 Cases (each one runs in its own child process, so that its peak resident memory, ``ru_maxrss``, is its own; the
 process that computes the target's operators of a large mesh (``matcher.pipeline``) is reported beside it):
@@ -16,8 +17,15 @@ process that computes the target's operators of a large mesh (``matcher.pipeline
        and fast runs then repeat the match WARM_REPEATS times in the same process and print the median: what a
        second Match in the running viewer, or the next pair of ``batch``, costs without the first call's costs.
   50k  a procedural creature pair of 50000 -> 48000 vertices (matcher.benchmark.synthetic.make_creature_pair, written to
-       .off files first; generating it is not timed), cold. Targets: <= 30 s and <= 4 GB.
-Times are those of ``match()`` (file loading included, Python and library imports excluded). Learned features
+       .off files first; generating it is not timed), cold. Targets: <= 10 s and <= 2 GB.
+  200k, 1M  the sample pair subdivided by midpoints (trimesh) and simplified back (fast-simplification) to 200000 ->
+       192000 and 1000000 -> 960000 vertices: the same surfaces with unrelated triangulations, written as binary PLY
+       (not timed), cold. Targets: 200k <= 25 s and <= 4 GB, 1M <= 120 s and <= 12 GB.
+  process  the whole ``python main.py match SOURCE TARGET -o MAP`` process on the sample pair, from its start (Python
+       and library imports included) to its exit: cold (a fresh empty cache) and warm (the same cache again), with
+       the import of the library alone beside it. Targets: cold <= 2.8 s, warm <= 2 s, <= 0.5 GB.
+Times are those of ``match()`` (file loading included, Python and library imports excluded) except for ``process``.
+Every case prints the device that ran (``--device``, default auto: CUDA when torch sees a GPU). Learned features
 fall back to WKS descriptors with a warning when the bundled weights are missing; the output says so.
 ``--threads N`` sets the BLAS / OpenMP / torch thread counts of the children (default: library defaults).
 ``--processes N`` runs every 5k case in N fresh processes (each cold one with its own fresh cache) and prints the
@@ -40,12 +48,16 @@ ROOT = Path(__file__).resolve().parents[1]
 SAMPLES = ROOT / "resources" / "samples"
 GIB = 1024**3
 RESULT_PREFIX = "BENCH-RESULT "
-TARGETS_S = {("5k", "cold"): 3.0, ("5k", "warm"): 1.0, ("50k", "cold"): 30.0}
+TARGETS_S = {("5k", "cold"): 3.0, ("5k", "warm"): 1.0, ("50k", "cold"): 10.0, ("200k", "cold"): 25.0,
+             ("1M", "cold"): 120.0, ("process", "cold"): 2.8, ("process", "warm"): 2.0}
 LEARNED_TARGETS_S = {("5k", "cold"): 2.0, ("5k", "warm"): 0.5}
-MEMORY_TARGET_BYTES = {"50k": 4 * GIB}
-STAGES = ("load", "operators", "features", "functional maps", "point map", "refinement", "WKS check")
+MEMORY_TARGET_BYTES = {"50k": 2 * GIB, "200k": 4 * GIB, "1M": 12 * GIB, "process": GIB // 2}
+SCALED_PAIRS = {"200k": (200_000, 192_000), "1M": (1_000_000, 960_000)}  # vertices of the scaled sample pairs
+STAGES = ("load", "proxy", "operators", "features", "functional maps", "point map", "refinement", "WKS check",
+          "second opinion", "carry")
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 WARM_REPEATS = 5  # the warm default and --fast cases also repeat the match in their process (the viewer's case)
+DEVICE: str | None = None  # --device: the match option of every case (None: the default, auto)
 
 
 def _child(spec: dict) -> None:
@@ -84,6 +96,7 @@ def _child(spec: dict) -> None:
         "peak_bytes": peak_bytes,
         "worker_peak_bytes": worker_peak_bytes,
         "n_vertices": [result.source.n_input_vertices, result.target.n_input_vertices],
+        "device": result.options.device,
     }
     print(RESULT_PREFIX + json.dumps(report), flush=True)
 
@@ -95,8 +108,9 @@ def run_case(source: Path, target: Path, features: str, cache_dir: Path, threads
     env = dict(os.environ, CORRVIEW_CACHE=str(cache_dir), PYTHONPATH=str(ROOT))
     if threads:
         env.update({name: str(threads) for name in THREAD_VARIABLES})
+    options = {**({"device": DEVICE} if DEVICE else {}), **(options or {})}
     spec = {"source": str(source), "target": str(target), "features": features, "threads": threads, "adapt": adapt,
-            "options": options or {}, "repeat": repeat}
+            "options": options, "repeat": repeat}
     process = subprocess.run([sys.executable, __file__, "--child", json.dumps(spec)], env=env,
                              capture_output=True, text=True)
     lines = [line for line in process.stdout.splitlines() if line.startswith(RESULT_PREFIX)]
@@ -124,7 +138,8 @@ def print_result(size: str, cache_state: str, features: str, runs: list[dict]) -
     memory_limit = MEMORY_TARGET_BYTES.get(size)
     used = first["feature_source"]
     label = features if used == features else f"{features} (map kept: {used})"
-    print(f"\n[{size} {cache_state}] features: {label}; vertices {first['n_vertices'][0]} -> {first['n_vertices'][1]}")
+    print(f"\n[{size} {cache_state}] features: {label}; vertices {first['n_vertices'][0]} -> {first['n_vertices'][1]}; "
+          f"device: {first.get('device', '?')}; load average {os.getloadavg()[0]:.2f}")
     for message in dict.fromkeys(warnings_seen):
         print(f"  warning: {message}")
     stage_text = "  ".join(f"{stage} {statistics.median(run['timings'][stage] for run in runs):.2f}"
@@ -219,9 +234,102 @@ def bench_50k(feature_kinds: list[str], threads: int | None) -> None:
                 print_result("50k", "cold", features, [run_case(source, target, features, Path(cache_dir), threads)])
 
 
+def scaled_sample(path: Path, n_vertices: int):
+    """(vertices, faces) of the sample mesh at ``path`` subdivided by midpoints until it has more than
+    ``n_vertices`` vertices, then simplified back (quadric decimation) to about ``n_vertices``: the same surface with a
+    triangulation unrelated to the file's."""
+    import fast_simplification
+    import numpy as np
+    import trimesh
+
+    sys.path.insert(0, str(ROOT))
+    from matcher.geometry.mesh import load_mesh
+
+    mesh = load_mesh(path)
+    shape = trimesh.Trimesh(mesh.input_vertices, mesh.input_faces, process=False)
+    while len(shape.vertices) <= n_vertices:
+        shape = shape.subdivide()
+    # closed surfaces have about twice as many faces as vertices
+    vertices, faces = fast_simplification.simplify(np.asarray(shape.vertices, dtype=np.float32),
+                                                   np.asarray(shape.faces, dtype=np.int32),
+                                                   target_count=2 * n_vertices - 4)
+    return np.asarray(vertices, dtype=np.float64), np.asarray(faces, dtype=np.int64)
+
+
+def bench_scaled(size: str, feature_kinds: list[str], threads: int | None) -> None:
+    """The sample pair scaled to SCALED_PAIRS[size] vertices (binary PLY files, not timed), matched cold."""
+    import trimesh
+
+    n_source, n_target = SCALED_PAIRS[size]
+    with tempfile.TemporaryDirectory(prefix=f"corrview-bench-{size}-") as folder:
+        folder = Path(folder)
+        started = time.perf_counter()
+        source, target = folder / f"creature{size}_a.ply", folder / f"creature{size}_b.ply"
+        for sample, n_vertices, path in ((SAMPLES / "creature_a.off", n_source, source),
+                                         (SAMPLES / "creature_b.off", n_target, target)):
+            vertices, faces = scaled_sample(sample, n_vertices)
+            trimesh.Trimesh(vertices, faces, process=False).export(path, encoding="binary")
+            del vertices, faces
+        print(f"\n({size} pair made and written in {time.perf_counter() - started:.1f} s, not timed below)")
+        for features in feature_kinds:
+            with tempfile.TemporaryDirectory(prefix="corrview-bench-cache-", dir=folder) as cache_dir:
+                print_result(size, "cold", features, [run_case(source, target, features, Path(cache_dir), threads)])
+
+
+def _timed_process(command: list[str], env: dict) -> tuple[float, int]:
+    """(wall seconds from start to exit, peak resident bytes) of one process running ``command``."""
+    started = time.perf_counter()
+    process = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    _, status, usage = os.wait4(process.pid, 0)
+    wall = time.perf_counter() - started
+    process.returncode = os.waitstatus_to_exitcode(status)
+    error = process.stderr.read().decode(errors="replace").strip()
+    process.stderr.close()
+    if process.returncode != 0:
+        raise RuntimeError(f"{' '.join(command[:3])} failed (exit {process.returncode}): "
+                           f"{(error.splitlines() or ['(no output)'])[-1]}")
+    return wall, usage.ru_maxrss * (1 if sys.platform == "darwin" else 1024)
+
+
+def bench_process(feature_kinds: list[str], threads: int | None, processes: int = 1) -> None:
+    """The whole ``main.py match`` process on the sample pair, cold and warm, beside the library's import alone."""
+    sys.path.insert(0, str(ROOT))
+    from matcher.spectral.nearest import resolve_device
+
+    source, target = SAMPLES / "creature_a.off", SAMPLES / "creature_b.off"
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    if threads:
+        env.update({name: str(threads) for name in THREAD_VARIABLES})
+    device = resolve_device(DEVICE or "auto")
+    imports = [_timed_process([sys.executable, "-c", "import matcher.pipeline"], env) for _ in range(processes)]
+    print(f"\n[process] python -c 'import matcher.pipeline' (torch, scipy and the library): "
+          f"{statistics.median(wall for wall, _ in imports):.2f} s, {max(peak for _, peak in imports) / GIB:.2f} GiB")
+    for features in feature_kinds:
+        flags = ["--features", features, "--quiet", "--force"] + (["--device", DEVICE] if DEVICE else [])
+        results = {"cold": [], "warm": []}
+        with tempfile.TemporaryDirectory(prefix="corrview-bench-process-") as folder:
+            for run in range(processes):
+                cache = Path(folder) / f"cache{run}"
+                command = [sys.executable, str(ROOT / "main.py"), "match", str(source), str(target), "-o",
+                           str(Path(folder) / "map.txt"), *flags]
+                for state in ("cold", "warm"):  # the warm run reuses the cold run's cache
+                    results[state].append(_timed_process(command, dict(env, CORRVIEW_CACHE=str(cache))))
+        for state, runs in results.items():
+            wall = statistics.median(run_wall for run_wall, _ in runs)
+            peak = max(run_peak for _, run_peak in runs)
+            target_s, memory = TARGETS_S[("process", state)], MEMORY_TARGET_BYTES["process"]
+            spread = f" (median of {len(runs)}: {', '.join(f'{w:.2f}' for w, _ in sorted(runs))})" if len(runs) > 1 else ""
+            print(f"[process {state}] main.py match, features {features}, device {device}: {wall:.2f} s{spread}   "
+                  f"target <= {target_s:g} s  {_verdict(wall, target_s)}; peak {peak / GIB:.2f} GiB   "
+                  f"target <= {memory / GIB:g} GB  {_verdict(peak, memory)}")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--only", choices=("5k", "50k"), help="run one case only (default: both)")
+    parser.add_argument("--only", choices=("5k", "50k", "200k", "1M", "process"),
+                        help="run one case only (default: 5k and 50k)")
+    parser.add_argument("--device", choices=("auto", "cpu", "cuda"), default=None,
+                        help="the match option --device of every case (default: the matcher's default, auto)")
     parser.add_argument("--features", choices=("descriptors", "learned", "both"), default="both")
     parser.add_argument("--threads", type=int, default=None, help="thread count for BLAS / OpenMP / torch in the children")
     parser.add_argument("--adapt", type=int, default=0, metavar="N", help="also time N test-time adaptation steps (learned, 5k)")
@@ -233,14 +341,21 @@ def main(argv: list[str] | None = None) -> int:
     if args.child:
         _child(json.loads(args.child))
         return 0
+    global DEVICE
+    DEVICE = args.device
     feature_kinds = ["descriptors", "learned"] if args.features == "both" else [args.features]
-    print(f"bench_match: python {sys.version.split()[0]}, {os.cpu_count()} CPUs, threads: {args.threads or 'default'}")
+    print(f"bench_match: python {sys.version.split()[0]}, {os.cpu_count()} CPUs, threads: {args.threads or 'default'}, "
+          f"device option: {args.device or 'default (auto)'}, load average {os.getloadavg()[0]:.2f}")
     if args.only in (None, "5k"):
         if args.processes < 1:
             parser.error("--processes must be at least 1")
         bench_5k(feature_kinds, args.threads, args.adapt, args.processes)
     if args.only in (None, "50k"):
         bench_50k(feature_kinds, args.threads)
+    if args.only in SCALED_PAIRS:
+        bench_scaled(args.only, feature_kinds, args.threads)
+    if args.only == "process":
+        bench_process(feature_kinds, args.threads, args.processes)
     return 0
 
 
