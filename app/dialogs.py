@@ -58,21 +58,29 @@ class FileDialogs:
         self._remember_folder(path)
         return (path or None), chosen_filter
 
+    def ask_choice(self, title: str, label: str, items: list[str]) -> str | None:
+        """One of `items` (the first preselected), or None when the dialog was cancelled."""
+        item, accepted = QtWidgets.QInputDialog.getItem(self.parent, title, label, items, 0, False)
+        return item if accepted else None
+
 
 PLY_DIALOG_TITLE = "Export colored meshes: a name stem (writes <stem>_source.ply and <stem>_target.ply)"
 
 
 class Exports:
-    """The export actions over `state`; `screenshot()` gives the image of both views, `report(message)` and
+    """The export actions over `state`; `screenshot(scale)` gives the image of both views `scale` times their size
+    on screen with its caption, `view_size()` one view's (width, height) on screen, `report(message)` and
     `report_error(message)` tell the user."""
 
-    def __init__(self, state: PairState, dialogs: FileDialogs, screenshot: Callable[[], np.ndarray],
-                 report: Callable[[str], None], report_error: Callable[[str], None]) -> None:
+    def __init__(self, state: PairState, dialogs: FileDialogs, screenshot: Callable[[int], np.ndarray],
+                 report: Callable[[str], None], report_error: Callable[[str], None],
+                 view_size: Callable[[], tuple[int, int]] = lambda: (0, 0)) -> None:
         self.state = state
         self.dialogs = dialogs
         self.screenshot = screenshot
         self.report = report
         self.report_error = report_error
+        self.view_size = view_size
 
     def default_stem(self) -> str:
         names = [mesh.name for mesh in (self.state.source, self.state.target) if mesh is not None]
@@ -98,10 +106,12 @@ class Exports:
         self.report(f"{len(self.state.picks)} landmarks written to {written}")
         return written
 
-    def write_screenshot(self, path) -> Path:
+    def write_screenshot(self, path, scale: int = 1) -> Path:
+        """Both views `scale` times their size on screen, with the legend caption, as PNG."""
         self._require_pair()
-        written = export.write_png(path, self.screenshot())
-        self.report(f"Screenshot written to {written}")
+        image = self.screenshot(scale)
+        written = export.write_png(path, image)
+        self.report(f"Screenshot written to {written} ({image.shape[1]} x {image.shape[0]} pixels)")
         return written
 
     def write_ply(self, path) -> tuple[Path, Path]:
@@ -137,8 +147,14 @@ class Exports:
     @guarded
     def screenshot_dialog(self, _checked: bool = False) -> None:
         path, _ = self.dialogs.ask_save("Export screenshot", f"{self.default_stem()}.png", "PNG image (*.png)")
-        if path:
-            self.write_screenshot(path if path.lower().endswith(".png") else path + ".png")
+        if not path:
+            return
+        width, height = self.view_size()
+        choices = {f"{scale}x: {scale * width} x {scale * height} pixels per view": scale
+                   for scale in export.SCREENSHOT_SCALES}
+        chosen = self.dialogs.ask_choice("Export screenshot", "Size of the image:", list(choices))
+        if chosen is not None:
+            self.write_screenshot(path if path.lower().endswith(".png") else path + ".png", choices[chosen])
 
     @guarded
     def ply_dialog(self, _checked: bool = False) -> None:

@@ -30,6 +30,63 @@ def side_by_side(images: list[np.ndarray], gap: int = SCREENSHOT_GAP) -> np.ndar
     return canvas
 
 
+SCREENSHOT_SCALES = (1, 2, 3, 4)
+"""The screenshot sizes offered: multiples of the views' size on screen."""
+CAPTION_FONT_PIXELS = 15   # at scale 1
+MODE_LEGENDS = {
+    "color": "each source vertex has the colour of the target vertex it is matched to (target colours: position "
+             "on the target)",
+    "texture": "the target's checkerboard carried to the source through the map",
+}
+"""The legend of the modes whose views carry no colour bar (the others' bars are in the image)."""
+
+
+def caption(lines: list[str], width: int, scale: int = 1) -> np.ndarray:
+    """A white strip (h, width, 3) uint8 with `lines` of dark text (wrapped at word boundaries to fit), sized for an
+    image drawn at `scale`."""
+    from PIL import Image, ImageDraw, ImageFont
+
+    font = ImageFont.load_default(size=CAPTION_FONT_PIXELS * scale)
+    line_height = round(1.4 * CAPTION_FONT_PIXELS * scale)
+    margin = 8 * scale
+    measure = ImageDraw.Draw(Image.new("RGB", (1, 1)))
+    lines = [part for line in lines for part in _wrapped(line, lambda text: measure.textlength(text, font=font),
+                                                         width - 2 * margin)]
+    image = Image.new("RGB", (width, 2 * margin + line_height * len(lines)), "white")
+    draw = ImageDraw.Draw(image)
+    for row, line in enumerate(lines):
+        draw.text((margin, margin + row * line_height), line, fill=(40, 40, 40), font=font)
+    return np.asarray(image)
+
+
+def _wrapped(line: str, length, room: float) -> list[str]:
+    """`line` cut at spaces into pieces whose `length(piece)` fits `room` (a single long word stays whole)."""
+    pieces, current = [], ""
+    for word in line.split(" "):
+        trial = f"{current} {word}" if current else word
+        if current and length(trial) > room:
+            pieces.append(current)
+            current = word
+        else:
+            current = trial
+    return pieces + [current]
+
+
+def with_caption(image: np.ndarray, lines: list[str], scale: int = 1) -> np.ndarray:
+    """`image` (h, w, 3) uint8 with `caption(lines)` below it (unchanged when there are no lines)."""
+    if not lines:
+        return image
+    return np.concatenate([image[..., :3], caption(lines, image.shape[1], scale)], axis=0)
+
+
+def legend_lines(mode_value: str, mode_label: str, summary: str, pair: str) -> list[str]:
+    """The caption of a screenshot: the pair, the mode with its legend where the views have no colour bar, and the
+    summary (mean error, flipped area...)."""
+    legend = MODE_LEGENDS.get(mode_value)
+    lines = [pair, f"{mode_label}: {legend}" if legend else mode_label]
+    return lines + ([summary] if summary else [])
+
+
 def write_png(path: os.PathLike | str, image: np.ndarray) -> Path:
     """Save an (h,w,3) uint8 image as PNG."""
     from PIL import Image

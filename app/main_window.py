@@ -88,7 +88,8 @@ class MainWindow(QtWidgets.QMainWindow):
         self.setCentralWidget(self.splitter)
 
         self.dialogs = FileDialogs(self, self.settings)
-        self.exports = Exports(self.state, self.dialogs, self.screenshot, self.report, self.report_error)
+        self.exports = Exports(self.state, self.dialogs, self.screenshot, self.report, self.report_error,
+                               lambda: tuple(self.views[Side.SOURCE].plotter.ren_win.GetSize()))
         self.match_job = MatchJob(self.thread_pool, self)
         self.match_job.progress.connect(self._on_match_progress)
         self.match_job.finished.connect(self._on_match_finished)
@@ -1120,17 +1121,25 @@ class MainWindow(QtWidgets.QMainWindow):
 
     # ================================================================== exports (dialogs: app.dialogs.Exports)
 
-    def screenshot(self) -> np.ndarray:
-        """Both views side by side, (h, w, 3) uint8."""
-        return export.side_by_side([self.views[Side.SOURCE].screenshot(), self.views[Side.TARGET].screenshot()])
+    def screenshot(self, scale: int = 1) -> np.ndarray:
+        """Both views side by side, `scale` times their size on screen, with a caption below naming the pair, the
+        mode (with its legend where the views carry no colour bar) and the summary: (h, w, 3) uint8."""
+        image = export.side_by_side([self.views[side].screenshot(scale=scale) for side in (Side.SOURCE, Side.TARGET)],
+                                    gap=export.SCREENSHOT_GAP * scale)
+        if not self.state.has_pair:
+            return image
+        mode = self.state.effective_view_mode()
+        style = pair_style(self.state, mode)
+        pair = f"Source: {self.state.source.name}    Target: {self.state.target.name}"
+        return export.with_caption(image, export.legend_lines(mode.value, mode.label, style.summary, pair), scale)
 
     @guarded
     def export_map(self, path, fmt: str | None = None) -> Path:
         return self.exports.write_map(path, fmt)
 
     @guarded
-    def export_screenshot(self, path) -> Path:
-        return self.exports.write_screenshot(path)
+    def export_screenshot(self, path, scale: int = 1) -> Path:
+        return self.exports.write_screenshot(path, scale)
 
     @guarded
     def export_ply(self, path) -> tuple[Path, Path]:

@@ -230,13 +230,14 @@ class MeshView(QtWidgets.QFrame):
         height = self.plotter.ren_win.GetSize()[1]
         return QtCore.QPoint(round(x / ratio), round((height - 1 - y) / ratio))
 
-    def screenshot(self, anti_aliased: bool = True) -> np.ndarray:
-        """Current rendering (h,w,3) uint8, smoothed with FXAA unless `anti_aliased` is False."""
+    def screenshot(self, anti_aliased: bool = True, scale: int = 1) -> np.ndarray:
+        """Current rendering (h,w,3) uint8, `scale` times the view's size (drawn again that large, colour bars and
+        labels included), smoothed with FXAA unless `anti_aliased` is False."""
         if anti_aliased:
             self.plotter.enable_anti_aliasing("fxaa")
         try:
             self.render_now()
-            return np.asarray(self.plotter.screenshot(None, return_img=True))
+            return np.asarray(self.plotter.screenshot(None, return_img=True, scale=int(scale) if scale > 1 else None))
         finally:
             if anti_aliased:
                 self.plotter.disable_anti_aliasing()

@@ -195,3 +195,39 @@ def test_the_window_draws_before_it_loads(qtbot, settings, torus_files, monkeypa
     assert window.open_mesh(Side.SOURCE, torus_files["source"])
     assert said == ["Opening source torus.off..."], "the status says what the window waits for"
     window.close()
+
+
+def test_screenshot_dialog_offers_sizes_and_writes_the_legend(matched_window, tmp_path, monkeypatch):
+    from PIL import Image
+
+    from app import export
+    from app.state import ViewMode
+
+    window = matched_window
+    window.set_view_mode(ViewMode.COLOR)
+    offered = []
+    monkeypatch.setattr(window.dialogs, "ask_save", lambda *_: (str(tmp_path / "pair"), ""))
+    monkeypatch.setattr(window.dialogs, "ask_choice", lambda _title, _label, items: (offered.extend(items),
+                                                                                      items[1])[1])
+    window.exports.screenshot_dialog()
+    width, height = window.views[Side.SOURCE].plotter.ren_win.GetSize()
+    assert offered[0] == f"1x: {width} x {height} pixels per view" and len(offered) == len(export.SCREENSHOT_SCALES)
+    image = np.asarray(Image.open(tmp_path / "pair.png"))[..., :3]
+    widths = [window.views[side].plotter.ren_win.GetSize()[0] for side in Side]
+    assert image.shape[1] == 2 * sum(widths) + 2 * export.SCREENSHOT_GAP, "2x: twice the views' width"
+    assert image.shape[0] > 2 * height, "twice the height, and the caption below"
+    strip = image[2 * height:]
+    assert (strip.min(axis=2) < 100).mean() > 0.002, "the caption has text"
+    assert np.all(strip[:, -20:] == 255), "on white, wrapped inside the image"
+    lines = export.legend_lines("color", ViewMode.COLOR.label, "mean error 1.00", "Source: a    Target: b")
+    assert lines == ["Source: a    Target: b", f"Color transfer: {export.MODE_LEGENDS['color']}", "mean error 1.00"]
+    assert export.legend_lines("error", "Error vs ground truth", "", "p") == ["p", "Error vs ground truth"]
+    assert window.last_message.endswith(f"pair.png ({image.shape[1]} x {image.shape[0]} pixels)")
+
+
+def test_screenshot_size_choice_cancelled_writes_nothing(matched_window, tmp_path, monkeypatch):
+    window = matched_window
+    monkeypatch.setattr(window.dialogs, "ask_save", lambda *_: (str(tmp_path / "pair.png"), ""))
+    monkeypatch.setattr(window.dialogs, "ask_choice", lambda *_: None)
+    window.exports.screenshot_dialog()
+    assert not (tmp_path / "pair.png").exists()
