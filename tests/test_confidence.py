@@ -121,3 +121,27 @@ def test_proxy_pairs_are_built_from_training_shapes_with_their_ground_truth(set_
     if set_name == "FAUST_r_train_mirrored":
         # the orientation-preserving truth of a mirrored target is the mirrored ground truth
         assert pair.points_target_mirrored is not None and np.mean(pair.points_target != pair.points_target_mirrored) > 0.5
+
+
+@pytest.mark.skipif(not (DATA / "FAUST_r").is_dir(), reason="benchmark data (../shared/data) not present")
+def test_another_seed_draws_other_proxy_pairs_and_the_target_symmetry_mirrors_the_ground_truth():
+    from matcher.benchmark.proxies import SEED, pair_errors, proxy_pairs, target_symmetry
+
+    fitted = [pair.name for pair in proxy_pairs("FAUST_r_train_plain", DATA, count=3)]
+    assert fitted == [pair.name for pair in proxy_pairs("FAUST_r_train_plain", DATA, count=3, seed=SEED)]
+    held_out = list(proxy_pairs("FAUST_r_train_plain", DATA, count=3, seed=SEED + 1))
+    assert [pair.name for pair in held_out] != fitted
+    pair = held_out[0]
+    symmetry = target_symmetry(pair, DATA)
+    assert symmetry.shape == (pair.target.n_input_vertices,) and symmetry.min() >= 0
+    # the true points' partners are the mirrored ground truth, or a vertex beside it (.vts is not one-to-one)
+    vertices = pair.target.input_vertices
+    gaps = np.linalg.norm(vertices[symmetry[pair.points_target]] - vertices[pair.points_target_mirrored], axis=1)
+    diagonal = np.linalg.norm(vertices.max(axis=0) - vertices.min(axis=0))
+    assert np.mean(gaps == 0) > 0.7 and np.percentile(gaps, 95) < 0.03 * diagonal
+    # a map through the true points composed with the symmetry scores as the mirrored ground truth does
+    truth_map = np.zeros(pair.source.n_input_vertices, dtype=np.int64)
+    truth_map[pair.points_source] = pair.points_target
+    error, mirrored_error = pair_errors(symmetry[truth_map], pair)
+    assert mirrored_error < 0.01 and error > 0.1
+    assert target_symmetry(next(iter(proxy_pairs("FAUST_r_train_stretched", DATA, count=1))), DATA) is None

@@ -257,6 +257,23 @@ def test_remeshed_copies_join_the_training_shapes(tiny_data, tmp_path):
         load_config(overrides=["augment_remesh_style=even"])
 
 
+def test_deformed_copies_join_the_training_shapes(tiny_data):
+    from matcher.geometry.mesh import load_mesh
+    from matcher.learning.training import deformed_copies
+
+    mesh = load_mesh(tiny_data / "SMAL_r" / "shapes_train" / "capsule.off")
+    copies = deformed_copies(mesh, load_config(overrides=SMALL + ["augment_deform=2"]), shape_index=0)
+    assert [shape.name for shape in copies] == ["capsule~deform0", "capsule~deform1"]
+    assert all(len(shape.vertices) == mesh.n_vertices for shape in copies)          # same vertices, moved
+    assert not torch.allclose(copies[0].vertices, copies[1].vertices)
+    assert not torch.allclose(copies[0].inputs, copies[1].inputs)                   # their own operators
+    again = deformed_copies(mesh, load_config(overrides=SMALL + ["augment_deform=2"]), shape_index=0)
+    torch.testing.assert_close(again[1].vertices, copies[1].vertices)                # deterministic
+    assert deformed_copies(mesh, load_config(overrides=SMALL), shape_index=0) == []
+    with pytest.raises(ValueError, match="augment_deform"):
+        load_config(overrides=["augment_deform=-1"])
+
+
 def test_train_command_reports_missing_gpytoolbox_in_one_line(tiny_data, tmp_path, capsys, monkeypatch):
     import argparse
     import sys

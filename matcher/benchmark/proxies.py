@@ -32,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
 
 from matcher.geometry.geodesics import geodesic_distances, surface_area
 from matcher.geometry.mesh import Mesh, load_mesh, mesh_from_arrays
@@ -127,13 +128,15 @@ def _subsample(count: int, rng: np.random.Generator) -> np.ndarray:
     return np.sort(rng.choice(count, size=min(count, MAX_POINTS), replace=False))
 
 
-def proxy_pairs(set_name: str, data: os.PathLike | str, count: int = 20):
+def proxy_pairs(set_name: str, data: os.PathLike | str, count: int = 20, *, seed: int = SEED):
     """Yield ``count`` :class:`ProxyPair` of the proxy set ``set_name`` (one of PROXY_SETS), built from the
-    training shapes under ``data`` (the benchmark data root), in a fixed order (seeded)."""
+    training shapes under ``data`` (the benchmark data root), in a fixed order (seeded). ``seed``: SEED gives the
+    pairs the confidence limits were fitted on; another seed draws other pairs (and other deformations, cuts and
+    subsamples) for a held-out check."""
     data = Path(data)
     if set_name not in PROXY_SETS:
         raise ValueError(f"unknown proxy set {set_name!r} (known: {', '.join(PROXY_SETS)})")
-    rng = np.random.default_rng([SEED, PROXY_SETS.index(set_name)])
+    rng = np.random.default_rng([seed, PROXY_SETS.index(set_name)])
     if set_name == "human_animal":
         yield from _human_animal_pairs(data, count, rng)
         return
@@ -182,6 +185,24 @@ def _human_animal_pairs(data: Path, count: int, rng: np.random.Generator):
         points_t = vts_t[[semantic[target_set][name] for name in names]]
         mirrored_t = vts_t[[semantic[target_set][name] for name in mirror_names]]
         yield ProxyPair("human_animal", source_name, target_name, source, target, points_s, points_t, mirrored_t)
+
+
+def target_symmetry(pair: ProxyPair, data: os.PathLike | str) -> np.ndarray | None:
+    """The left-right symmetry of a plain FAUST_r pair's target as a vertex map (n_T_input,) (vertex -> its mirror
+    partner, user ids), from the dataset's ``.vts`` / ``.sym.vts`` (template points) and, for the vertices the
+    template does not name, their nearest template vertex; None when the target has no symmetric ground truth."""
+    if pair.set_name != "FAUST_r_train_plain":
+        return None
+    _, vts, sym = _shape(Path(data), "FAUST_r", pair.target_name)
+    if sym is None:
+        return None
+    vertices = pair.target.input_vertices
+    partner = np.full(len(vertices), -1, dtype=np.int64)
+    partner[vts] = sym
+    named = np.flatnonzero(partner >= 0)
+    _, nearest = cKDTree(vertices[named]).query(vertices[partner < 0])
+    partner[partner < 0] = partner[named[nearest]]
+    return partner
 
 
 def pair_errors(map_ST: np.ndarray, pair: ProxyPair) -> tuple[float, float | None]:

@@ -8,7 +8,9 @@ Training data (and nothing else, so the benchmarks stay unseen): ``SMAL_r/shapes
 ``FAUST_r/tr_reg_000.off`` ... ``tr_reg_079.off`` under ``--data``. Operators come from
 :func:`matcher.geometry.operators.compute_operators` (disk-cached) and stay in memory as torch tensors.
 ``augment_remesh`` N > 0 adds N remeshings of every training shape, each coarser in one random region
-(:mod:`matcher.geometry.remesh`, like FAUST_a's meshing), to the pool pairs are drawn from. ``init_weights``
+(:mod:`matcher.geometry.remesh`, like FAUST_a's meshing), to the pool pairs are drawn from; ``augment_deform``
+N > 0 adds N copies of every training shape deformed non-isometrically (:func:`matcher.geometry.deform.regional_scaling`:
+regions scaled differently and anisotropically), so the features see builds the training set lacks. ``init_weights``
 (a weights file, as written by ``--export``) starts the run from that model instead of a random one.
 
 A run folder ``--out`` holds ``config.json``, ``checkpoint.pt`` (model, optimiser, scheduler, step;
@@ -115,6 +117,8 @@ def validate_config(config: dict) -> None:
     LossSettings.from_config(config)   # checks the loss names
     if int(config["augment_remesh"]) < 0:
         raise ValueError("config augment_remesh (remeshed copies per training shape) must be >= 0")
+    if int(config["augment_deform"]) < 0:
+        raise ValueError("config augment_deform (deformed copies per training shape) must be >= 0")
     if config["augment_remesh_style"] not in REMESH_STYLES:
         raise ValueError(f"config augment_remesh_style must be one of {', '.join(map(repr, REMESH_STYLES))}, "
                          f"not {config['augment_remesh_style']!r}")
@@ -173,6 +177,21 @@ def remeshed_copies(mesh, config: dict, shape_index: int) -> list[TrainingShape]
         vertices, faces = density_varied_remesh(mesh.vertices, mesh.faces, rng,
                                                 **REMESH_STYLES[config["augment_remesh_style"]])
         shapes.append(shape_from_mesh(mesh_from_arrays(vertices, faces, name=f"{mesh.name}~remesh{copy}"), config))
+    return shapes
+
+
+def deformed_copies(mesh, config: dict, shape_index: int) -> list[TrainingShape]:
+    """``config['augment_deform']`` non-isometric deformations of ``mesh`` (:func:`matcher.geometry.deform.regional_scaling`;
+    same faces, vertex order kept), named ``<name>~deform<i>``. Deterministic in ``(seed, shape_index, i)``; their
+    operators go through the disk cache like the originals'."""
+    from matcher.geometry.deform import regional_scaling
+    from matcher.geometry.mesh import mesh_from_arrays
+
+    shapes = []
+    for copy in range(int(config["augment_deform"])):
+        rng = np.random.default_rng([int(config["seed"]), shape_index, copy, 1])   # (the 1: not a remeshing's stream)
+        vertices = regional_scaling(mesh.vertices, rng, mesh.faces)
+        shapes.append(shape_from_mesh(mesh_from_arrays(vertices, mesh.faces, name=f"{mesh.name}~deform{copy}"), config))
     return shapes
 
 
@@ -342,6 +361,7 @@ def run_training(config: dict | None, out_dir: Path, data_root: Path, *, resume:
         mesh = load_mesh(path)
         shapes.setdefault(name, []).append(shape_from_mesh(mesh, config))
         shapes[name].extend(remeshed_copies(mesh, config, index))
+        shapes[name].extend(deformed_copies(mesh, config, index))
 
     trainer = Trainer(config, shapes, device)
     log_path = out_dir / "losses.jsonl"
