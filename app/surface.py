@@ -107,15 +107,39 @@ def draw_surface(plotter, geometry: pv.PolyData, style: SurfaceStyle):
     return actor
 
 
+LABEL_MERGE_FRACTION = 0.04
+"""Markers closer than this fraction of the mesh's bounding-box diagonal share one label ('1, 4'): VTK's label
+placement drops a label that overlaps another, so two near picks would otherwise show one number."""
+
+
+def merged_labels(points: np.ndarray, labels: list[str], radius: float) -> tuple[np.ndarray, list[str]]:
+    """Labels of points (k, 3) within `radius` of an earlier group's first point joined into that group's label
+    (in order, ', '-separated): (group points (g, 3), group labels (g,)), every label kept."""
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    anchors: list[np.ndarray] = []
+    groups: list[list[str]] = []
+    for point, label in zip(points, labels):
+        near = [index for index, anchor in enumerate(anchors) if np.linalg.norm(point - anchor) <= radius]
+        if near:
+            groups[near[0]].append(label)
+        else:
+            anchors.append(point)
+            groups.append([label])
+    return (np.array(anchors) if anchors else np.zeros((0, 3))), [", ".join(group) for group in groups]
+
+
 class PickMarkers:
     """The pick markers of one plotter: earlier picks as white dots with their numbers, the current pick as
     a larger colored dot; not pickable. The actors are made once and their data replaced in place
     (adding actors through pyvista costs milliseconds each). Nothing here renders."""
 
+    LABEL_ACTOR = "pick_labels"
+
     def __init__(self, plotter) -> None:
         self.plotter = plotter
         self.earlier = pv.PolyData(np.zeros((1, 3)))   # placeholder point until the first pick
-        self.earlier.point_data["label"] = np.array([" "])
+        self.labels = pv.PolyData(np.zeros((1, 3)))    # one label per group of near picks (`merged_labels`)
+        self.labels.point_data["label"] = np.array([" "])
         self.current = pv.PolyData(np.zeros((1, 3)))
         self._actors: dict[str, object] = {}
 
@@ -125,26 +149,37 @@ class PickMarkers:
         self._actors["picks"] = self.plotter.add_mesh(self.earlier, name="picks", color=EARLIER_PICK_COLOR,
                                                       point_size=EARLIER_PICK_POINT_SIZE, **options)
         self._actors["pick_labels"] = self.plotter.add_point_labels(
-            self.earlier, "label", name="pick_labels", font_size=13, point_size=1, show_points=False,
+            self.labels, "label", name="pick_labels", font_size=13, point_size=1, show_points=False,
             shape_opacity=0.6, always_visible=True, justification_horizontal="left",
             justification_vertical="bottom", pickable=False, reset_camera=False, render=False,
             text_color="black", shape_color="white")
         self._actors["current_pick"] = self.plotter.add_mesh(self.current, name="current_pick", color=PICK_COLOR,
                                                              point_size=PICK_POINT_SIZE, **options)
 
-    def update(self, points: np.ndarray, labels: list[str], current: np.ndarray | None) -> None:
-        """Earlier picks at points (k,3) labelled `labels` (k,), the current one at (3,) or None."""
+    def update(self, points: np.ndarray, labels: list[str], current: np.ndarray | None,
+               merge_radius: float = 0.0) -> None:
+        """Earlier picks at points (k,3) labelled `labels` (k,), the current one at (3,) or None; labels of picks
+        within `merge_radius` of each other are shown as one (`merged_labels`)."""
         if not self._actors:
             self._create_actors()
         if len(points):
-            replacement = pv.PolyData(np.asarray(points, dtype=np.float64))
-            replacement.point_data["label"] = np.array([f" {label}" for label in labels])
-            self.earlier.copy_from(replacement)
+            self.earlier.copy_from(pv.PolyData(np.asarray(points, dtype=np.float64)))
+            anchors, texts = merged_labels(points, list(labels), merge_radius)
+            replacement = pv.PolyData(anchors)
+            replacement.point_data["label"] = np.array([f" {text}" for text in texts])
+            self.labels.copy_from(replacement)
         if current is not None:
             self.current.copy_from(pv.PolyData(np.asarray(current, dtype=np.float64).reshape(1, 3)))
         for name in ("picks", "pick_labels"):
             self._actors[name].SetVisibility(bool(len(points)))
         self._actors["current_pick"].SetVisibility(current is not None)
+
+    def label_texts(self) -> list[str]:
+        """The label texts shown (one per group of near markers; empty when hidden)."""
+        actor = self._actors.get(self.LABEL_ACTOR)
+        if actor is None or not actor.GetVisibility():
+            return []
+        return [str(text).strip() for text in self.labels.point_data["label"]]
 
     def points(self, name: str) -> np.ndarray:
         """Shown points (k,3) of 'current_pick' or 'picks' (empty when hidden)."""
@@ -167,11 +202,14 @@ class LandmarkMarkers:
     """The landmark markers of one plotter: a dot in each landmark's colour with its label ('L3'), not pickable.
     As for `PickMarkers`, the actors are made once and their data replaced in place; nothing here renders."""
 
+    LABEL_ACTOR = "landmark_labels"
+
     def __init__(self, plotter) -> None:
         self.plotter = plotter
         self.data = pv.PolyData(np.zeros((1, 3)))
         self.data.point_data["rgb"] = np.zeros((1, 3), dtype=np.uint8)
-        self.data.point_data["label"] = np.array([" "])
+        self.labels = pv.PolyData(np.zeros((1, 3)))   # one label per group of near landmarks (`merged_labels`)
+        self.labels.point_data["label"] = np.array([" "])
         self._actors: dict[str, object] = {}
 
     def _create_actors(self) -> None:
@@ -180,13 +218,15 @@ class LandmarkMarkers:
             render_points_as_spheres=True, pickable=False, reset_camera=False, render=False, lighting=False,
             show_scalar_bar=False)
         self._actors["landmark_labels"] = self.plotter.add_point_labels(
-            self.data, "label", name="landmark_labels", font_size=13, point_size=1, show_points=False,
+            self.labels, "label", name="landmark_labels", font_size=13, point_size=1, show_points=False,
             shape_opacity=0.75, always_visible=True, justification_horizontal="right",
             justification_vertical="top", pickable=False, reset_camera=False, render=False, text_color="black",
             shape_color="white")
 
-    def update(self, points: np.ndarray, labels: list[str], colors: list[tuple[int, int, int]]) -> None:
-        """Landmarks at points (k,3) with labels (k,) and RGB colours (k,) 0-255."""
+    def update(self, points: np.ndarray, labels: list[str], colors: list[tuple[int, int, int]],
+               merge_radius: float = 0.0) -> None:
+        """Landmarks at points (k,3) with labels (k,) and RGB colours (k,) 0-255; labels of landmarks within
+        `merge_radius` of each other are shown as one (`merged_labels`)."""
         if not self._actors:
             self._create_actors()
         if len(points):
@@ -195,8 +235,19 @@ class LandmarkMarkers:
             replacement.point_data["label"] = np.array([f"{label} " for label in labels])
             self.data.copy_from(replacement)
             self.data.set_active_scalars("rgb")
+            anchors, texts = merged_labels(points, list(labels), merge_radius)
+            label_data = pv.PolyData(anchors)
+            label_data.point_data["label"] = np.array([f"{text} " for text in texts])
+            self.labels.copy_from(label_data)
         for actor in self._actors.values():
             actor.SetVisibility(bool(len(points)))
+
+    def label_texts(self) -> list[str]:
+        """The label texts shown (one per group of near markers; empty when hidden)."""
+        actor = self._actors.get(self.LABEL_ACTOR)
+        if actor is None or not actor.GetVisibility():
+            return []
+        return [str(text).strip() for text in self.labels.point_data["label"]]
 
     def points(self) -> np.ndarray:
         """Shown landmark points (k,3) (empty when hidden)."""

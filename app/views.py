@@ -203,14 +203,26 @@ class MeshView(QtWidgets.QFrame):
         keep = [i for i, vertex in enumerate(vertices) if vertex >= 0]
         points = self._geometry.points[[vertices[i] for i in keep]] if keep else np.zeros((0, 3))
         current_point = None if current is None or current < 0 else self.vertex_position(current)
-        self.markers.update(points, [labels[i] for i in keep], current_point)
+        self.markers.update(points, [labels[i] for i in keep], current_point, self.label_merge_radius)
 
     def set_landmarks(self, vertices: list[int], labels: list[str], colors: list[tuple[int, int, int]]) -> None:
         """Mark landmark vertices (user ids) with their labels and colours. Call `render()` after."""
         if self._geometry is None:
             return
         points = self._geometry.points[list(vertices)] if vertices else np.zeros((0, 3))
-        self.landmark_markers.update(points, labels, colors)
+        self.landmark_markers.update(points, labels, colors, self.label_merge_radius)
+
+    @property
+    def label_merge_radius(self) -> float:
+        """Markers closer than this (display units) share a label: `surface.LABEL_MERGE_FRACTION` of the diagonal."""
+        if self._geometry is None:
+            return 0.0
+        box = np.asarray(self._geometry.bounds).reshape(3, 2)
+        return surface.LABEL_MERGE_FRACTION * float(np.linalg.norm(box[:, 1] - box[:, 0]))
+
+    def shown_labels(self, kind: str = "picks") -> list[str]:
+        """The label texts drawn for the 'picks' or the 'landmarks' (one per group of near markers)."""
+        return (self.markers if kind == "picks" else self.landmark_markers).label_texts()
 
     def landmark_points(self) -> np.ndarray:
         """Points (k,3) of the landmark markers shown (empty when none)."""

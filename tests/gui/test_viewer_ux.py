@@ -231,3 +231,22 @@ def test_screenshot_size_choice_cancelled_writes_nothing(matched_window, tmp_pat
     monkeypatch.setattr(window.dialogs, "ask_choice", lambda *_: None)
     window.exports.screenshot_dialog()
     assert not (tmp_path / "pair.png").exists()
+
+
+def test_near_picks_share_a_label_instead_of_hiding_one(matched_window, qtbot):
+    from app.surface import merged_labels
+
+    window = matched_window
+    state, view = window.state, window.views[Side.SOURCE]
+    points = view.display_points
+    first = 0
+    near = int(np.argsort(np.linalg.norm(points - points[first], axis=1))[1])   # a neighbour of vertex 0
+    far = int(np.argmax(np.linalg.norm(points - points[first], axis=1)))
+    for vertex in (first, near, far):
+        state.add_pick(Side.SOURCE, vertex)
+    qtbot.wait(20)
+    assert view.shown_labels() == ["1, 2", "3"], "both numbers of the two near picks stay readable"
+    assert len(view.marker_points("picks")) == 3, "every pick keeps its dot"
+    anchors, texts = merged_labels(np.array([[0, 0, 0], [0.5, 0, 0], [3, 0, 0], [0.2, 0, 0]]), list("abcd"), 1.0)
+    assert texts == ["a, b, d", "c"] and anchors.tolist() == [[0, 0, 0], [3, 0, 0]]
+    assert merged_labels(np.zeros((2, 3)), ["a", "b"], 0.0)[1] == ["a, b"], "the same vertex twice"
