@@ -156,6 +156,9 @@ class MatchProcess:
         connection, process = self._connection, self._process
         sent = False
         while True:
+            if self._ready and not sent:   # (a child kept from an earlier match is ready at once)
+                connection.send((source, target, dict(options)))
+                sent = True
             if should_stop is not None and should_stop():
                 self.stop()
                 raise MatchCancelled("matching cancelled")
@@ -186,6 +189,3 @@ class MatchProcess:
                 if not self._ready:  # the child could not import the matcher and has exited
                     self.stop()
                 raise MatchFailed(message[1])
-            if self._ready and not sent:
-                connection.send((source, target, dict(options)))
-                sent = True

@@ -2,6 +2,8 @@
 in-process, progress text with the seconds and an estimate, and a "Cancelling" status that stays."""
 from __future__ import annotations
 
+import dataclasses
+import itertools
 import threading
 import time
 
@@ -33,6 +35,23 @@ def _serve_failing(connection) -> None:
     connection.recv()
 
 
+@dataclasses.dataclass
+class Answer:
+    """What `_serve_counting` returns: the request's meshes and how many requests the child has answered."""
+
+    source: object
+    target: object
+    count: int
+
+
+def _serve_counting(connection) -> None:
+    connection.send(("ready",))
+    for count in itertools.count(1):
+        source, target, _options = connection.recv()
+        connection.send(("progress", "counting", 0.5))
+        connection.send(("finished", Answer(source, target, count)))
+
+
 def _in_thread(function):
     """Run ``function()`` in a thread; (thread, outcome list) - the outcome is its result or exception."""
     outcome = []
@@ -62,6 +81,22 @@ def test_cancel_ends_a_stage_that_never_polls(torus_correspondence):
     assert not thread.is_alive(), "the cancel did not end the child"
     assert stages == [STUCK_STAGE] and isinstance(outcome[0], MatchCancelled)
     assert not process.running
+
+
+def test_one_child_serves_match_after_match(torus_correspondence):
+    process = MatchProcess(serve=_serve_counting)
+    source, target = torus_correspondence.source, torus_correspondence.target
+    try:
+        counts = []
+        for _ in range(2):   # the child kept from the first match is ready at once: the request must still go out
+            thread, outcome = _in_thread(lambda: process.match(source, target, {}))
+            thread.join(60)
+            assert not thread.is_alive(), "the match was never sent to the waiting child"
+            assert outcome[0].source is source
+            counts.append(outcome[0].count)
+        assert counts == [1, 2]
+    finally:
+        process.stop()
 
 
 def test_a_failure_in_the_child_is_one_line_and_the_child_serves_on(torus_correspondence):
