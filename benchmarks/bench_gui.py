@@ -1,9 +1,15 @@
-"""Viewer responsiveness: app start, 5k-vertex mesh open -> first render, pick -> highlight latency.
+"""Viewer responsiveness: app start, mesh open -> first draw (5k, 60k and 200k vertices), pick -> highlight latency,
+and the latency of Cancel in each stage of a match.
 
-    xvfb-run -a -s "-screen 0 1280x1024x24" .venv/bin/python benchmarks/bench_gui.py
+    xvfb-run -a -s "-screen 0 1280x1024x24" .venv/bin/python benchmarks/bench_gui.py [--skip-cancel] [--in-process]
 
-(re-runs itself under xvfb-run when there is no display). Targets: start <= 3 s, open <= 1 s, pick <= 50 ms.
-Uses the bundled creature sample (5000 vertices) when present, else a 5000-vertex torus.
+(re-runs itself under xvfb-run when there is no display). Targets: start <= 3 s, 5k open <= 1 s, pick <= 50 ms,
+cancel <= 1 s in every stage. Uses the bundled creature sample (5000 vertices) when present, else a 5000-vertex
+torus. The 60k and 200k meshes are the sample pair refined in memory (midpoint subdivision, then quadric decimation
+to the size; written to a temporary folder). Cancel: the 60k pair (matched through proxies, so every stage of the
+proxy path runs) is matched once per stage with an empty disk cache, and Cancel is pressed CANCEL_INTO_STAGE_S
+after the stage is reported; the latency is the time from Cancel to the window's "cancelled" (``--in-process``:
+the match in the window's thread pool instead of its child process, for comparison).
 """
 from __future__ import annotations
 
@@ -19,8 +25,11 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-START_TARGET_S, OPEN_TARGET_S, PICK_TARGET_S = 3.0, 1.0, 0.050
+START_TARGET_S, OPEN_TARGET_S, PICK_TARGET_S, CANCEL_TARGET_S = 3.0, 1.0, 0.050, 1.0
 PICK_REPEATS = 20
+LARGE_SIZES = (60_000, 200_000)
+CANCEL_INTO_STAGE_S = 0.3
+CANCEL_PAIR_VERTICES = 60_000
 
 
 def _ensure_display() -> None:
@@ -72,6 +81,120 @@ def _mesh_files(folder: Path) -> tuple[Path, Path]:
     for path, vertices in zip(paths, (torus.vertices, bent)):
         trimesh.Trimesh(vertices, torus.faces, process=False).export(path)
     return paths
+
+
+def refined_mesh(path: Path, folder: Path, vertices: int) -> Path:
+    """``path``'s mesh subdivided by midpoints until it has at least ``vertices`` vertices, then decimated to about
+    that many (fast-simplification); written as OFF in ``folder``."""
+    import fast_simplification
+    import numpy as np
+    import trimesh
+
+    mesh = trimesh.load(path, process=False)
+    points, faces = mesh.vertices, mesh.faces
+    while len(points) < vertices:
+        points, faces = trimesh.remesh.subdivide(points, faces)
+    if len(points) > 1.05 * vertices:
+        points, faces = fast_simplification.simplify(points.astype(np.float32), faces.astype(np.int32),
+                                                     target_reduction=1.0 - vertices / len(points))
+    out = folder / f"{path.stem}_{vertices // 1000}k.off"
+    trimesh.Trimesh(points, faces, process=False).export(out)
+    return out
+
+
+def _bench_window(folder: Path):
+    from PySide6 import QtCore
+
+    from app.main_window import MainWindow
+
+    settings = QtCore.QSettings(str(folder / f"bench{time.perf_counter_ns()}.ini"), QtCore.QSettings.Format.IniFormat)
+    window = MainWindow(settings=settings)
+    window.resize(1280, 760)
+    window.show()
+    return window
+
+
+def measure_first_draw(paths: list[Path]) -> list[tuple[int, float, float]]:
+    """For each mesh file: (vertices, seconds from File > Open to the first frame showing it with an empty disk
+    cache, the same with the cache filled by the first open), each in a fresh window."""
+    from PySide6 import QtWidgets
+
+    from app.state import Side
+
+    application = QtWidgets.QApplication.instance() or QtWidgets.QApplication([sys.argv[0]])
+    results = []
+    for path in paths:
+        timings = []
+        os.environ["CORRVIEW_CACHE"] = tempfile.mkdtemp(prefix="bench_gui_cache_")
+        for _ in range(2):
+            window = _bench_window(path.parent)
+            window.when_drawn(lambda: None)
+            deadline = time.perf_counter() + 5
+            while not window.windowHandle().isExposed() and time.perf_counter() < deadline:
+                application.processEvents()
+            view = window.views[Side.SOURCE]
+            frames = [0]
+            view.plotter.ren_win.AddObserver("EndEvent", lambda *_, count=frames: count.__setitem__(0, count[0] + 1))
+            started = time.perf_counter()
+            window.open_mesh(Side.SOURCE, path)
+            while not frames[0] and time.perf_counter() - started < 120:
+                application.processEvents()
+            timings.append(time.perf_counter() - started)
+            vertices = len(window.state.source.input_vertices)
+            window.close()
+        results.append((vertices, timings[0], timings[1]))
+    return results
+
+
+def measure_cancel(source: Path, target: Path, in_process: bool) -> list[tuple[str, float, str]]:
+    """Cancel latency per stage of a match of ``source`` -> ``target``: [(stage, seconds from Cancel to
+    'cancelled', what ended the run)], one fresh match (empty disk cache) per stage, in the order of a full match."""
+    from PySide6 import QtWidgets
+
+    from app.state import Side
+
+    application = QtWidgets.QApplication.instance() or QtWidgets.QApplication([sys.argv[0]])
+    os.environ["CORRVIEW_CACHE"] = tempfile.mkdtemp(prefix="bench_gui_cache_")
+    window = _bench_window(source.parent)
+    if in_process:
+        window.match_job.process.stop()
+        window.match_job.process = None
+    window.open_mesh(Side.SOURCE, source)
+    window.open_mesh(Side.TARGET, target)
+    ended, stages = [], []
+    window.match_ended.connect(ended.append)
+    window.match_job.progress.connect(lambda stage, _fraction: stages.append((stage, time.perf_counter())))
+
+    def run(cancel_in: str | None) -> tuple[float, str]:
+        ended.clear()
+        stages.clear()
+        window.match_job.prepare()
+        window.start_match()
+        cancelled_at = None
+        while not ended:
+            application.processEvents()
+            time.sleep(0.002)
+            now = time.perf_counter()
+            reached = [at for stage, at in stages if stage == cancel_in]
+            if cancelled_at is None and reached and now - reached[0] >= CANCEL_INTO_STAGE_S:
+                os.environ["CORRVIEW_CACHE"] = tempfile.mkdtemp(prefix="bench_gui_cache_")   # the next child's
+                window.cancel_match()
+                cancelled_at = now
+        return (time.perf_counter() - cancelled_at if cancelled_at is not None else float("nan")), ended[0]
+
+    run(None)   # a whole match: the stages in order (and a child process that has imported the matcher)
+    order = list(dict.fromkeys(stage for stage, _ in stages if stage != "done"))
+    results = []
+    for stage in order:
+        latency, outcome = run(stage)
+        results.append((stage, latency, outcome))
+    window.close()
+    return results
+
+
+def _machine_load() -> str:
+    load = os.getloadavg()
+    return f"load average {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} on {os.cpu_count()} cores"
 
 
 def measure_open_and_pick() -> tuple[float, float, list[tuple[float, int]], float, int]:
@@ -150,6 +273,7 @@ def _verdict(value: float, target: float) -> str:
 
 def main() -> int:
     _ensure_display()
+    print(f"machine: {_machine_load()}")
     start = measure_start()
     import_seconds, open_seconds, picks, frame_seconds, n_vertices = measure_open_and_pick()
     print(f"app start (import + window + first render): {start:6.2f} s   target <= {START_TARGET_S:.0f} s   "
@@ -169,6 +293,26 @@ def main() -> int:
     print(f"  = {frames:.0f} frames x {1000 * frame_seconds:.1f} ms per frame (this machine's OpenGL"
           f"{', software' if _software_gl() else ''}) + {1000 * max(work, 0.0):.1f} ms picking, bookkeeping "
           "and Qt compositing")
+
+    folder = Path(tempfile.mkdtemp(prefix="bench_gui_meshes_"))
+    source, target = _mesh_files(folder)
+    large = [refined_mesh(source, folder, size) for size in LARGE_SIZES]
+    for vertices, cold, warm in measure_first_draw(large):
+        print(f"open {vertices}-vertex mesh -> first draw: {cold:6.2f} s with an empty disk cache, {warm:6.2f} s "
+              "with the mesh cached")
+    if "--skip-cancel" in sys.argv:
+        return 0
+    in_process = "--in-process" in sys.argv
+    pair = [large[0], refined_mesh(target, folder, CANCEL_PAIR_VERTICES)]
+    where = "in the window's thread pool" if in_process else "in the child process"
+    print(f"cancel latency, {CANCEL_PAIR_VERTICES // 1000}k pair matched {where}, Cancel {CANCEL_INTO_STAGE_S} s "
+          f"into each stage ({_machine_load()}):")
+    worst = 0.0
+    for stage, latency, outcome in measure_cancel(*pair, in_process):
+        worst = max(worst, latency if latency == latency else 0.0)
+        note = "" if outcome == "cancelled" else f" (the match {outcome} first)"
+        print(f"  {stage:<45s} {latency:6.2f} s{note}")
+    print(f"worst cancel latency: {worst:.2f} s   target <= {CANCEL_TARGET_S:.0f} s   {_verdict(worst, CANCEL_TARGET_S)}")
     return 0
 
 
