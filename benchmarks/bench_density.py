@@ -9,11 +9,19 @@ isotropically to ~2k, 5k, 20k and 100k vertices, anisotropically at ~5k, with sm
 their ground truth carried by the remeshing (closest point, the corner of largest barycentric weight). A cell
 ``A:B`` matches every pair of :data:`PAIRS` from its source's variant A to its target's variant B (``orig``: the
 FAUST_r files themselves) with the default options, in this process, with one operator cache for all cells (under
-``--variants-dir``). Errors follow ../shared/data/README.md (heat-method geodesic distance on the target, divided by
-sqrt(its area), x100) on ``--points`` evenly spaced template points; for the noise variants on the noise-free surface
-with the same vertices. A pair is flipped when its error against the mirrored ground truth (``.sym.vts``) is below
-its error against the direct one. Each cell is compared with ``iso5k:iso5k``: the target is every cell within 15 %
-of its error and no flip that it lacks. Results also go to ``<variants-dir>/density_results.json``.
+``--variants-dir``; the maps are kept there too, so that a rerun only evaluates).
+
+Errors follow ../shared/data/README.md (heat-method geodesic distance on the target, divided by sqrt(its area), x100),
+measured for every cell on the ORIGINAL FAUST_r target with its exact ground truth, so that every cell shares one
+yardstick: each of ``--points`` evenly spaced template points (a vertex of the original source) is located on the
+source variant's surface (closest point, barycentric weights), its image is the weighted mean of its face corners'
+images (vertices of the target variant), and that point is snapped to the nearest vertex of the original target.
+Scoring on the variants' own carried ground truth instead adds the carrying's own error (up to half an edge on each
+side: ~0.3-0.6 at 5k, more at 2k), which differs with the density and would blur the comparison. Noise variants are
+located and scored on their noise-free surface (the same vertices). A pair is flipped when its error against the
+mirrored ground truth (the source's ``.sym.vts``) is below its error against the direct one. Each cell is compared
+with ``iso5k:iso5k``: the target is every cell within 15 % of its error and no flip that it lacks. Results also go to
+``<variants-dir>/density_results.json``.
 """
 from __future__ import annotations
 
@@ -38,8 +46,9 @@ TOLERANCE = 0.15
 
 
 class Shapes:
-    """Paths and ground truth of the variants: ``mesh(variant, name)``, ``ground_truth(variant, name, symmetric)``
-    (0-based (k,) int64) and ``surface(variant, name)`` (vertices, faces of the surface errors are measured on)."""
+    """Paths and surfaces of the variants: ``mesh(variant, name)`` (the file matched) and ``clean(variant, name)``
+    (vertices, faces of the noise-free surface with the same vertices), and of the FAUST_r originals:
+    ``original(name)`` (vertices, faces) and ``ground_truth(name, symmetric)`` (0-based (k,) int64)."""
 
     def __init__(self, variants_dir: Path, data: Path):
         self.variants_dir, self.data = variants_dir, data
@@ -49,50 +58,89 @@ class Shapes:
             return self.data / "FAUST_r" / f"{name}.off"
         return self.variants_dir / variant / f"{name}.ply"
 
-    def ground_truth(self, variant: str, name: str, symmetric: bool = False) -> np.ndarray:
-        folder = self.data / "FAUST_r" / "corres" if variant == "orig" else self.variants_dir / variant / "corres"
-        return np.loadtxt(folder / f"{name}{'.sym' if symmetric else ''}.vts", dtype=np.int64) - 1
-
-    def surface(self, variant: str, name: str) -> tuple[np.ndarray, np.ndarray]:
-        from matcher.geometry.mesh import load_mesh
-
+    def clean(self, variant: str, name: str) -> tuple[np.ndarray, np.ndarray]:
         path = self.mesh(variant, name)
         clean = path.with_suffix(".clean.ply")
-        mesh = load_mesh(clean if clean.is_file() else path)
-        return mesh.input_vertices, mesh.input_faces
+        return _arrays(clean if clean.is_file() else path)
+
+    def original(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        return _arrays(self.mesh("orig", name))
+
+    def ground_truth(self, name: str, symmetric: bool = False) -> np.ndarray:
+        return np.loadtxt(self.data / "FAUST_r" / "corres" / f"{name}{'.sym' if symmetric else ''}.vts",
+                          dtype=np.int64) - 1
 
 
-def run_cell(cell: str, shapes: Shapes, points: int, distances_of: dict) -> list[dict]:
-    """Every pair of PAIRS matched for ``cell`` ('A:B'): one dict per pair (error, sym_error, flipped, vertices,
-    seconds, kept)."""
+def _arrays(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """(vertices, faces) of a mesh file, in the file's own numbering."""
+    from matcher.geometry.mesh import load_mesh
+
+    mesh = load_mesh(path)
+    return mesh.input_vertices, mesh.input_faces
+
+
+def images_on_original(map_ST: np.ndarray, source_variant: tuple[np.ndarray, np.ndarray],
+                       target_variant_vertices: np.ndarray, target_original: np.ndarray,
+                       points: np.ndarray) -> np.ndarray:
+    """The vertex of the original target (vertices ``target_original`` (n_T0, 3)) where the map (``map_ST`` (n_S,),
+    source variant -> target variant) sends each of ``points`` (p, 3) on the source variant's surface
+    (``source_variant``: vertices, faces): the barycentric mean of its closest point's face corners' images (positions
+    ``target_variant_vertices``), snapped to the nearest original vertex; (p,) int64."""
+    from scipy.spatial import cKDTree
+
+    from matcher.pipeline.proxy import closest_points_on_surface
+
+    vertices, faces = source_variant
+    face, weights = closest_points_on_surface(vertices, faces, points)
+    images = target_variant_vertices[map_ST[faces[face]]]  # (p, 3 corners, 3)
+    landing = np.einsum("pk,pkd->pd", weights, images)
+    return cKDTree(target_original).query(landing)[1].astype(np.int64)
+
+
+def run_cell(cell: str, shapes: Shapes, points: int, distances_of: dict, maps_dir: Path) -> list[dict]:
+    """Every pair of PAIRS matched for ``cell`` ('A:B'; a map kept in ``maps_dir`` from an earlier run is reused):
+    one dict per pair (error, sym_error, flipped, vertices, seconds, kept, device)."""
     from matcher import match
-    from matcher.benchmark.evaluation import pair_error
     from matcher.geometry.geodesics import ground_truth_distances, surface_area
 
     source_variant, target_variant = cell.split(":")
     rows = []
     for source, target in PAIRS:
-        started = time.perf_counter()
-        result = match(shapes.mesh(source_variant, source), shapes.mesh(target_variant, target))
-        seconds = time.perf_counter() - started
-        source_vts = shapes.ground_truth(source_variant, source)
-        source_sym = shapes.ground_truth(source_variant, source, symmetric=True)
-        target_vts = shapes.ground_truth(target_variant, target)
+        saved = maps_dir / cell.replace(":", "__") / f"{source}__{target}.json"
+        if saved.is_file():
+            row = json.loads(saved.read_text())
+            map_ST = np.load(saved.with_suffix(".npy"))
+        else:
+            started = time.perf_counter()
+            result = match(shapes.mesh(source_variant, source), shapes.mesh(target_variant, target))
+            map_ST = result.source_to_target
+            row = {"pair": f"{source} -> {target}", "seconds": time.perf_counter() - started,
+                   "kept": result.trace.kept, "device": result.options.device,
+                   "vertices": [result.source.n_input_vertices, result.target.n_input_vertices]}
+            saved.parent.mkdir(parents=True, exist_ok=True)
+            np.save(saved.with_suffix(".npy"), map_ST)
+            saved.write_text(json.dumps(row))
+        source_vts, source_sym = shapes.ground_truth(source), shapes.ground_truth(source, symmetric=True)
+        target_vts = shapes.ground_truth(target)
         keep = np.linspace(0, len(target_vts) - 1, min(points, len(target_vts))).round().astype(np.int64)
-        key = (target_variant, target)
-        if key not in distances_of:
-            vertices, faces = shapes.surface(target_variant, target)
-            distances_of[key] = (ground_truth_distances(vertices, faces, target_vts[keep]),
-                                 surface_area(vertices, faces))
-        distances, area = distances_of[key]
-        error, _ = pair_error(result.source_to_target, source_vts[keep], target_vts[keep], distances, area)
-        sym_error, _ = pair_error(result.source_to_target, source_sym[keep], target_vts[keep], distances, area)
-        rows.append({"pair": f"{source} -> {target}", "error": 100 * error, "sym_error": 100 * sym_error,
-                     "flipped": bool(sym_error < error), "seconds": seconds, "kept": result.trace.kept,
-                     "vertices": [result.source.n_input_vertices, result.target.n_input_vertices],
-                     "device": result.options.device})
-        print(f"  {cell} {source} -> {target}: {100 * error:.2f} (sym {100 * sym_error:.2f}), "
-              f"{rows[-1]['vertices'][0]} -> {rows[-1]['vertices'][1]} vertices, {seconds:.1f} s", flush=True)
+        if target not in distances_of:
+            vertices, faces = shapes.original(target)
+            distances_of[target] = (vertices, ground_truth_distances(vertices, faces, target_vts[keep]),
+                                    surface_area(vertices, faces))
+        target_original, distances, area = distances_of[target]
+        source_original = shapes.original(source)[0]
+        source_surface = shapes.clean(source_variant, source)
+        target_positions = shapes.clean(target_variant, target)[0]
+        errors = {}
+        for name, ids in (("error", source_vts[keep]), ("sym_error", source_sym[keep])):
+            landed = images_on_original(map_ST, source_surface, target_positions, target_original,
+                                        source_original[ids])
+            rows_of = distances.rows_of(target_vts[keep])
+            errors[name] = 100 * float(np.asarray(distances.distances[rows_of, landed]).mean()) / np.sqrt(area)
+        row.update(errors, flipped=bool(errors["sym_error"] < errors["error"]))
+        rows.append(row)
+        print(f"  {cell} {source} -> {target}: {row['error']:.2f} (sym {row['sym_error']:.2f}), "
+              f"{row['vertices'][0]} -> {row['vertices'][1]} vertices, {row['seconds']:.1f} s", flush=True)
     return rows
 
 
@@ -126,14 +174,12 @@ def main(argv=None) -> int:
     os.environ.setdefault("CORRVIEW_CACHE", str(args.variants_dir / "cache"))
     shapes = Shapes(args.variants_dir, args.data)
     out = args.variants_dir / "density_results.json"
-    results = json.loads(out.read_text()) if out.is_file() else {}
+    results = {}
     distances_of = {}
     print(f"bench_density: {len(PAIRS)} FAUST_r training pairs, {args.points} template points, load average "
           f"{os.getloadavg()[0]:.2f}", flush=True)
     for cell in [cell for cell in args.cells.split(",") if cell]:
-        if cell in results:
-            continue
-        results[cell] = run_cell(cell, shapes, args.points, distances_of)
+        results[cell] = run_cell(cell, shapes, args.points, distances_of, args.variants_dir / "maps")
         out.write_text(json.dumps(results, indent=1))
     results = {cell: results[cell] for cell in CELLS if cell in results} | results
     print_table(results)
