@@ -35,9 +35,9 @@ def estimated_seconds(n_source: int, n_target: int, fast: bool = False) -> float
 
 
 class MatchJob(QtCore.QObject):
-    """``matcher.match`` in the thread pool, the match itself in a child process (:class:`MatchProcess`) that a
-    cancel ends at once; ``in_process=True`` matches in the pool thread instead (a cancel then waits for the
-    matcher's next poll).
+    """``matcher.match`` in the thread pool, the match itself in a child process (``process``, a
+    :class:`MatchProcess`) that a cancel ends at once; with ``process`` set to None it matches in the pool thread
+    instead (a cancel then waits for the matcher's next poll).
 
     Signals: ``progress(stage, fraction)``; ``finished(correspondence, seconds)``; ``failed(message)``;
     ``cancelled()``. Exactly one of the last three follows each :meth:`start`. While running, ``stage`` is the last
@@ -49,12 +49,11 @@ class MatchJob(QtCore.QObject):
     failed = QtCore.Signal(str)
     cancelled = QtCore.Signal()
 
-    def __init__(self, thread_pool: QtCore.QThreadPool, parent: QtCore.QObject | None = None, *,
-                 in_process: bool = False) -> None:
+    def __init__(self, thread_pool: QtCore.QThreadPool, parent: QtCore.QObject | None = None) -> None:
         super().__init__(parent)
         self.thread_pool = thread_pool
         self.worker: MatchWorker | None = None
-        self.process = None if in_process else MatchProcess()
+        self.process: MatchProcess | None = MatchProcess()
         self.started_at = 0.0
         self.stage = ""
         self.stage_started_at = 0.0
