@@ -1,17 +1,19 @@
 """The spectral operators of a pair (disk-cached), the two meshes computed side by side."""
 from __future__ import annotations
 
+import concurrent.futures
 import multiprocessing
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 
 from threadpoolctl import threadpool_limits
 
 from matcher.geometry.mesh import Mesh
 from matcher.geometry.operators import DEFAULT_K, DEFAULT_K_CONN, SpectralOperators, compute_operators, operators_cached
-from matcher.progress import StopCallback, check_cancelled
+from matcher.progress import MatchCancelled, StopCallback, check_cancelled
 
 POLL_SECONDS = 0.1
-"""How often the parent polls ``should_stop`` while the worker process computes the target's operators."""
+"""How often ``should_stop`` is polled while the worker process computes the target's operators."""
 
 
 def operators_for(mesh: Mesh, k: int = DEFAULT_K, k_conn: int = DEFAULT_K_CONN, *,
@@ -40,74 +42,43 @@ def operators_of_pair(source_mesh: Mesh, target_mesh: Mesh, k: int, k_conn: int,
     large = max(source_mesh.n_vertices, target_mesh.n_vertices) > process_above
     target_arguments = _operator_arguments(target_mesh, k, k_conn)
     if large and not operators_cached(**target_arguments):
-        worker = _OperatorProcess.started(target_arguments)
-        if worker is not None:
-            try:
-                ops_source = operators_for(source_mesh, k, k_conn, should_stop=should_stop)
-                ops_target = worker.result(should_stop)
-            finally:
-                worker.stop()
-            if ops_target is None:  # the worker died (killed, out of memory): the target's here
-                ops_target = operators_for(target_mesh, k, k_conn, should_stop=should_stop)
-            return ops_source, ops_target
+        try:
+            with ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn")) as pool:
+                pending = pool.submit(_operators_in_worker, target_arguments)
+                try:
+                    ops_source = operators_for(source_mesh, k, k_conn, should_stop=should_stop)
+                    return ops_source, _polled_result(pending, should_stop)
+                except MatchCancelled:
+                    _end_workers(pool)
+                    raise
+        except (OSError, BrokenProcessPool):
+            pass
     with ThreadPoolExecutor(max_workers=2) as pool:
         pending = [pool.submit(operators_for, mesh, k, k_conn, should_stop=should_stop)
                    for mesh in (source_mesh, target_mesh)]
         return tuple(job.result() for job in pending)
 
 
-class _OperatorProcess:
-    """:func:`compute_operators` of one mesh in a spawned process, its answer (the operators, or the exception it
-    raised) on a pipe."""
-
-    def __init__(self, process, connection) -> None:
-        self.process = process
-        self.connection = connection
-
-    @classmethod
-    def started(cls, arguments: dict) -> _OperatorProcess | None:
-        """The worker computing ``compute_operators(**arguments)``, or None where no process can be started."""
-        context = multiprocessing.get_context("spawn")
+def _polled_result(pending, should_stop: StopCallback | None):
+    """``pending.result()``, polling ``should_stop`` every POLL_SECONDS meanwhile (MatchCancelled when it says so)."""
+    while True:
         try:
-            parent_end, child_end = context.Pipe(duplex=False)
-            process = context.Process(target=_operators_in_worker, args=(arguments, child_end), daemon=True)
-            process.start()
-        except (OSError, AssertionError):  # no processes here (AssertionError: inside a daemonic process)
-            return None
-        child_end.close()
-        return cls(process, parent_end)
-
-    def result(self, should_stop: StopCallback | None) -> SpectralOperators | None:
-        """Wait for the operators (re-raising the worker's exception), polling ``should_stop``; None when the worker
-        ended without an answer."""
-        while not self.connection.poll(POLL_SECONDS):
+            return pending.result(timeout=POLL_SECONDS)
+        except concurrent.futures.TimeoutError:
             check_cancelled(should_stop, "spectral operators")
-            if not self.process.is_alive() and not self.connection.poll(0):
-                return None
-        try:
-            failed, value = self.connection.recv()
-        except EOFError:
-            return None
-        if failed:
-            raise value
-        return value
-
-    def stop(self) -> None:
-        """End the worker (at once when it is still computing)."""
-        if self.process.is_alive():
-            self.process.terminate()
-        self.process.join()
-        self.connection.close()
 
 
-def _operators_in_worker(arguments: dict, connection) -> None:
-    """:func:`compute_operators` in a worker process, its BLAS on one thread (the parent computes beside it); sends
-    ``(False, operators)`` or ``(True, exception)``."""
-    try:
-        with threadpool_limits(limits=1, user_api="blas"):
-            answer = (False, compute_operators(**arguments))
-    except Exception as error:  # raised again in the parent
-        answer = (True, error)
-    connection.send(answer)
-    connection.close()
+def _end_workers(pool: ProcessPoolExecutor) -> None:
+    """Terminate the pool's worker processes now (a cancelled match does not wait for the target's operators)."""
+    terminate = getattr(pool, "terminate_workers", None)   # Python 3.14
+    if terminate is not None:
+        terminate()
+        return
+    for process in list((getattr(pool, "_processes", None) or {}).values()):
+        process.terminate()
 
+
+def _operators_in_worker(arguments: dict) -> SpectralOperators:
+    """:func:`compute_operators` in a worker process, its BLAS on one thread (the parent computes beside it)."""
+    with threadpool_limits(limits=1, user_api="blas"):
+        return compute_operators(**arguments)
