@@ -6,9 +6,10 @@ The bundled sample pair resources/samples/creature_a.off (5000 vertices) -> crea
 to warm the caches (operators and learned features come from a fresh cache directory), then, in the same process,
 ``--repeats`` times (default 3) without landmarks and with each number of landmarks of ``--landmarks`` (pairs of
 the bundled ground truth creature_a.vts / creature_b.vts, spread by farthest-point sampling, seed 0). Prints the
-median wall time of each and the per-stage times of its last run. ``--fast``: the fast preset as well.
-``--profile N``: one more run of each preset with the largest landmark count under cProfile, and its N functions
-with the most cumulative time.
+median wall time of each, its median CPU time (process time: what a busy machine disturbs least; the match runs
+BLAS on one thread, the operators' two threads are cached) and the per-stage times of its last run. ``--fast``: the
+fast preset as well. ``--profile N``: one more run of each preset with the largest landmark count under cProfile
+(process time), and its N functions with the most cumulative time.
 """
 from __future__ import annotations
 
@@ -51,21 +52,23 @@ def main(argv=None) -> int:
         for preset, options in presets:
             for count in [0, *counts]:
                 landmarks = farthest_point_landmarks(source.input_vertices, truth, count, seed=0) if count else None
-                times, result = [], None
+                times, cpu_times, result = [], [], None
                 for _ in range(args.repeats):
-                    started = time.perf_counter()
+                    started, cpu_started = time.perf_counter(), time.process_time()
                     result = match(source, target, landmarks=landmarks, **options)
                     times.append(time.perf_counter() - started)
+                    cpu_times.append(time.process_time() - cpu_started)
                 stages = ", ".join(f"{name} {seconds:.2f}" for name, seconds in result.timings.items()
                                    if name not in ("total", "load"))
                 print(f"{preset:8s} {count:2d} landmarks: median {statistics.median(times):.2f} s over "
-                      f"{args.repeats} (kept {result.trace.kept}; {stages})", flush=True)
+                      f"{args.repeats}, CPU {statistics.median(cpu_times):.2f} s (kept {result.trace.kept}; {stages})",
+                      flush=True)
             if args.profile and counts:
                 import cProfile
                 import pstats
 
                 landmarks = farthest_point_landmarks(source.input_vertices, truth, max(counts), seed=0)
-                profiler = cProfile.Profile()
+                profiler = cProfile.Profile(time.process_time)
                 profiler.runcall(match, source, target, landmarks=landmarks, **options)
                 print(f"{preset}: profile of one match with {max(counts)} landmarks")
                 pstats.Stats(profiler, stream=sys.stdout).sort_stats("cumulative").print_stats(args.profile)
