@@ -157,3 +157,24 @@ def test_cancelling_status_stays_until_the_match_ends(window, torus_corresponden
     assert not child.is_alive(), "the cancelled match's child process was ended"
     assert not window.state.has_map and window.match_action.isEnabled()
     assert not window.progress_timer.isActive()
+
+
+def test_the_eigensolvers_poll_should_stop_without_changing_the_operators(torus_correspondence):
+    """What the viewer's in-process mode and library callers get: the eigensolvers look at ``should_stop`` before
+    every solve, and polling changes nothing."""
+    from matcher.geometry.operators import compute_operators
+
+    mesh = torus_correspondence.source
+    polls = []
+
+    def stop_at_the_tenth_poll() -> bool:
+        polls.append(1)
+        return len(polls) >= 10
+
+    with pytest.raises(MatchCancelled, match="spectral operators"):
+        compute_operators(mesh.vertices, mesh.faces, use_cache=False, should_stop=stop_at_the_tenth_poll)
+    assert len(polls) == 10, "stopped at the first True, inside the Laplace-Beltrami eigensolve"
+    plain = compute_operators(mesh.vertices, mesh.faces, use_cache=False)
+    polled = compute_operators(mesh.vertices, mesh.faces, use_cache=False, should_stop=lambda: False)
+    for name in ("evals", "evecs", "conn_evals", "conn_evecs"):
+        assert np.array_equal(getattr(plain, name), getattr(polled, name)), name
