@@ -24,6 +24,18 @@ def up_vector(axis: str) -> np.ndarray:
     return np.array(UP_AXES[axis])
 
 
+_UP_FRAMES = {"+Y": ((1, 0, 0), (0, 1, 0), (0, 0, 1)), "-Y": ((1, 0, 0), (0, -1, 0), (0, 0, -1)),
+              "+Z": ((1, 0, 0), (0, 0, 1), (0, -1, 0)), "-Z": ((1, 0, 0), (0, 0, -1), (0, 1, 0))}
+
+
+def up_frame(axis: str) -> np.ndarray:
+    """The rotation (3, 3) taking world coordinates to those of a frame whose second axis is the up axis `axis`
+    ('+Y', '-Y', '+Z', '-Z'): two meshes with different up axes are seen alike when a camera direction has the same
+    coordinates in their frames (``frame_B.T @ frame_A`` turns A's directions into B's)."""
+    up_vector(axis)
+    return np.array(_UP_FRAMES[axis], dtype=np.float64)
+
+
 def guess_up_axis(vertices: np.ndarray, faces: np.ndarray) -> str:
     """'+Y' or '-Y' for a surface (n,3) vertices, (m,3) triangles: see the module docstring."""
     vertices = np.asarray(vertices, dtype=np.float64)

@@ -272,11 +272,10 @@ VIEW_ELEVATION = 0.35
 VIEW_ZOOM = 1.15   # closer than VTK's bounding-sphere fit, as far as the mesh's bounding box still fits
 
 
-def three_quarter_view(plotter, up: str = "+Y", bounds=None) -> np.ndarray:
+def three_quarter_view(plotter, up: str = "+Y", bounds=None) -> None:
     """Fit the camera to the scene (or to `bounds`, (x0, x1, y0, y1, z0, z1)) with `up` ('+Y', '-Y', '+Z', '-Z',
     `app.cameras`) pointing up, looking from a three-quarter angle at the broader horizontal side (the side of a
-    quadruped, the front of a standing human). Returns the view's frame (3, 3), rows (facing, across, up): a
-    rotation whose coordinates of a camera direction mean the same for another mesh (`aim`). Draws nothing."""
+    quadruped, the front of a standing human). Draws nothing."""
     from app.cameras import up_vector
 
     up_direction = up_vector(up)
@@ -284,11 +283,14 @@ def three_quarter_view(plotter, up: str = "+Y", bounds=None) -> np.ndarray:
     box = np.asarray(plotter.bounds if bounds is None else bounds, dtype=np.float64).reshape(3, 2)
     extents = box[:, 1] - box[:, 0]
     first, second = [index for index in range(3) if index != up_index]
-    facing = np.eye(3)[first if extents[first] <= extents[second] else second]
-    frame = np.stack([facing, np.cross(up_direction, facing), up_direction])
+    if extents[first] <= extents[second]:
+        facing_index, across_index = first, second
+    else:
+        facing_index, across_index = second, first
+    facing, across = np.eye(3)[facing_index], np.eye(3)[across_index]
     angle = np.radians(VIEW_AZIMUTH_DEGREES)
-    aim(plotter, frame.T @ np.array([np.cos(angle), np.sin(angle), VIEW_ELEVATION]), up_direction, box)
-    return frame
+    direction = np.cos(angle) * facing + np.sin(angle) * across + VIEW_ELEVATION * up_direction
+    aim(plotter, direction, up_direction, box)
 
 
 def aim(plotter, direction: np.ndarray, up: np.ndarray, bounds) -> None:

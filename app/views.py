@@ -10,6 +10,7 @@ from PySide6 import QtCore, QtGui, QtWidgets
 from pyvistaqt import QtInteractor
 
 from app import surface
+from app.cameras import up_frame
 from app.modes import SurfaceStyle
 from app.state import Side, user_faces
 
@@ -68,8 +69,7 @@ class MeshView(QtWidgets.QFrame):
         layout.setSpacing(0)
         layout.addWidget(self.plotter.interactor, stretch=1)
         surface.prepare_plotter(self.plotter)
-        self.frame: np.ndarray | None = None   # (3, 3) rows facing, across, up of the last camera fit
-        self.fitted_distance = 1.0             # the camera's distance after that fit
+        self.fitted_distance = 1.0   # the camera's distance after the last fit
         self.markers = surface.PickMarkers(self.plotter)
         self.landmark_markers = surface.LandmarkMarkers(self.plotter)
         self.title = ""
@@ -133,17 +133,20 @@ class MeshView(QtWidgets.QFrame):
 
     def fit_camera(self, bounds=None) -> None:
         """Three-quarter view with this view's up axis, framing `bounds` (default: the mesh) fully; remembers the
-        view's frame and the fitted distance (what `CameraLink` relates the two views by). Draws nothing."""
-        self.frame = surface.three_quarter_view(self.plotter, self.up_axis,
-                                                bounds if bounds is not None else self.mesh_bounds)
+        fitted distance (`CameraLink` zooms the views alike relative to it). Draws nothing."""
+        surface.three_quarter_view(self.plotter, self.up_axis, bounds if bounds is not None else self.mesh_bounds)
         self.fitted_distance = self.plotter.camera.distance
 
+    @property
+    def frame(self) -> np.ndarray:
+        """(3, 3) world -> up-axis frame of this view (`app.cameras.up_frame`)."""
+        return up_frame(self.up_axis)
+
     def aim_like(self, other: "MeshView") -> None:
-        """Turn this view's camera as `other`'s is turned, relative to each view's frame (a view direction and up in
-        the other mesh's frame mean the same here: the two meshes' up axes may differ), about this mesh's own
-        centre, zoomed like `other` relative to each one's fit (a small and a large mesh both stay framed). Draws
-        nothing."""
-        if self._geometry is None or other.frame is None:
+        """Turn this view's camera as `other`'s is turned, relative to each view's up axis (the same view direction
+        and up when the axes agree; turned with the axis where they differ), about this mesh's own centre, zoomed
+        like `other` relative to each one's fit (a small and a large mesh both stay framed). Draws nothing."""
+        if self._geometry is None:
             return
         camera, theirs = self.plotter.camera, other.plotter.camera
         turn = self.frame.T @ other.frame   # other's world coordinates -> this view's world coordinates

@@ -250,3 +250,15 @@ def test_near_picks_share_a_label_instead_of_hiding_one(matched_window, qtbot):
     anchors, texts = merged_labels(np.array([[0, 0, 0], [0.5, 0, 0], [3, 0, 0], [0.2, 0, 0]]), list("abcd"), 1.0)
     assert texts == ["a, b, d", "c"] and anchors.tolist() == [[0, 0, 0], [3, 0, 0]]
     assert merged_labels(np.zeros((2, 3)), ["a", "b"], 0.0)[1] == ["a, b"], "the same vertex twice"
+
+
+def test_up_frames_are_rotations_that_put_the_up_axis_second():
+    from app.cameras import UP_AXES, up_frame, up_vector
+
+    for axis in UP_AXES:
+        frame = up_frame(axis)
+        np.testing.assert_allclose(frame @ frame.T, np.eye(3), atol=1e-12)
+        assert np.linalg.det(frame) == pytest.approx(1.0), "a turn, never a mirror image"
+        np.testing.assert_allclose(frame @ up_vector(axis), (0, 1, 0))
+    with pytest.raises(ValueError, match="unknown up axis"):
+        up_frame("+X")
