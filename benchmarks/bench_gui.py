@@ -1,7 +1,8 @@
 """Viewer responsiveness: app start, mesh open -> first draw (5k, 60k and 200k vertices), pick -> highlight latency,
 and the latency of Cancel in each stage of a match.
 
-    xvfb-run -a -s "-screen 0 1280x1024x24" .venv/bin/python benchmarks/bench_gui.py [--skip-cancel] [--in-process]
+    xvfb-run -a -s "-screen 0 1280x1024x24" .venv/bin/python benchmarks/bench_gui.py [--skip-cancel|--only-cancel]
+        [--in-process]
 
 (re-runs itself under xvfb-run when there is no display). Targets: start <= 3 s, 5k open <= 1 s, pick <= 50 ms,
 cancel <= 1 s in every stage. Uses the bundled creature sample (5000 vertices) when present, else a 5000-vertex
@@ -274,36 +275,14 @@ def _verdict(value: float, target: float) -> str:
 def main() -> int:
     _ensure_display()
     print(f"machine: {_machine_load()}")
-    start = measure_start()
-    import_seconds, open_seconds, picks, frame_seconds, n_vertices = measure_open_and_pick()
-    print(f"app start (import + window + first render): {start:6.2f} s   target <= {START_TARGET_S:.0f} s   "
-          f"{_verdict(start, START_TARGET_S)}")
-    print(f"matcher import in the background after start (window usable meanwhile): {import_seconds:6.2f} s")
-    print(f"open {n_vertices}-vertex mesh -> first render: {open_seconds:6.3f} s   target <= {OPEN_TARGET_S:.0f} s   "
-          f"{_verdict(open_seconds, OPEN_TARGET_S)}")
-    if not picks:
-        print("pick -> highlight: no click hit the mesh")
-        return 1
-    latencies = [latency for latency, _ in picks]
-    median, frames = statistics.median(latencies), statistics.median(count for _, count in picks)
-    work = median - frames * frame_seconds
-    print(f"pick -> highlight (median of {len(latencies)} clicks, both views redrawn): {1000 * median:6.1f} ms "
-          f"(max {1000 * max(latencies):.1f} ms)   target <= {1000 * PICK_TARGET_S:.0f} ms   "
-          f"{_verdict(median, PICK_TARGET_S)}")
-    print(f"  = {frames:.0f} frames x {1000 * frame_seconds:.1f} ms per frame (this machine's OpenGL"
-          f"{', software' if _software_gl() else ''}) + {1000 * max(work, 0.0):.1f} ms picking, bookkeeping "
-          "and Qt compositing")
-
     folder = Path(tempfile.mkdtemp(prefix="bench_gui_meshes_"))
     source, target = _mesh_files(folder)
-    large = [refined_mesh(source, folder, size) for size in LARGE_SIZES]
-    for vertices, cold, warm in measure_first_draw(large):
-        print(f"open {vertices}-vertex mesh -> first draw: {cold:6.2f} s with an empty disk cache, {warm:6.2f} s "
-              "with the mesh cached")
+    if "--only-cancel" not in sys.argv:
+        measure_responsiveness(source, folder)
     if "--skip-cancel" in sys.argv:
         return 0
     in_process = "--in-process" in sys.argv
-    pair = [large[0], refined_mesh(target, folder, CANCEL_PAIR_VERTICES)]
+    pair = [refined_mesh(path, folder, CANCEL_PAIR_VERTICES) for path in (source, target)]
     where = "in the window's thread pool" if in_process else "in the child process"
     print(f"cancel latency, {CANCEL_PAIR_VERTICES // 1000}k pair matched {where}, Cancel {CANCEL_INTO_STAGE_S} s "
           f"into each stage ({_machine_load()}):")
@@ -314,6 +293,32 @@ def main() -> int:
         print(f"  {stage:<45s} {latency:6.2f} s{note}")
     print(f"worst cancel latency: {worst:.2f} s   target <= {CANCEL_TARGET_S:.0f} s   {_verdict(worst, CANCEL_TARGET_S)}")
     return 0
+
+
+def measure_responsiveness(source: Path, folder: Path) -> None:
+    """Print the start, the 5k open, the pick latency and the first draw of the large meshes."""
+    start = measure_start()
+    import_seconds, open_seconds, picks, frame_seconds, n_vertices = measure_open_and_pick()
+    print(f"app start (import + window + first render): {start:6.2f} s   target <= {START_TARGET_S:.0f} s   "
+          f"{_verdict(start, START_TARGET_S)}")
+    print(f"matcher import in the background after start (window usable meanwhile): {import_seconds:6.2f} s")
+    print(f"open {n_vertices}-vertex mesh -> first render: {open_seconds:6.3f} s   target <= {OPEN_TARGET_S:.0f} s   "
+          f"{_verdict(open_seconds, OPEN_TARGET_S)}")
+    if not picks:
+        print("pick -> highlight: no click hit the mesh")
+    else:
+        latencies = [latency for latency, _ in picks]
+        median, frames = statistics.median(latencies), statistics.median(count for _, count in picks)
+        work = median - frames * frame_seconds
+        print(f"pick -> highlight (median of {len(latencies)} clicks, both views redrawn): {1000 * median:6.1f} ms "
+              f"(max {1000 * max(latencies):.1f} ms)   target <= {1000 * PICK_TARGET_S:.0f} ms   "
+              f"{_verdict(median, PICK_TARGET_S)}")
+        print(f"  = {frames:.0f} frames x {1000 * frame_seconds:.1f} ms per frame (this machine's OpenGL"
+              f"{', software' if _software_gl() else ''}) + {1000 * max(work, 0.0):.1f} ms picking, bookkeeping "
+              "and Qt compositing")
+    for vertices, cold, warm in measure_first_draw([refined_mesh(source, folder, size) for size in LARGE_SIZES]):
+        print(f"open {vertices}-vertex mesh -> first draw: {cold:6.2f} s with an empty disk cache, {warm:6.2f} s "
+              "with the mesh cached")
 
 
 def _software_gl() -> bool:
