@@ -110,6 +110,28 @@ def test_proxies_made_in_several_threads_at_once_are_those_of_one_thread():
         np.testing.assert_array_equal(proxy.corners, expected.corners)
 
 
+def test_maps_onto_a_mesh_that_is_its_own_proxy_land_in_its_frame():
+    # a large mesh against a small one whose file coordinates are far from the internal frame (centred, unit area):
+    # the images must be looked up among the small mesh's internal vertices
+    from scipy.spatial import cKDTree
+
+    from matcher.pipeline.proxy import _carry
+
+    vertices, faces = bumpy_sphere(4)
+    moved = 7.0 * vertices + [30.0, -12.0, 5.0]
+    small = mesh_from_arrays(moved, faces, name="small")
+    fine = trimesh.Trimesh(moved, faces, process=False).subdivide()
+    large = mesh_from_arrays(np.asarray(fine.vertices), np.asarray(fine.faces), name="large")
+    small_proxy, large_proxy = make_proxy(small, 5000), make_proxy(large, 800)
+    assert not small_proxy.simplified and large_proxy.simplified
+    np.testing.assert_array_equal(small_proxy.positions_in_full(), small.vertices)
+    # the proxies' map: each large-proxy vertex to the nearest small vertex (both frames agree: the same surface)
+    proxy_map = cKDTree(small.vertices).query(large_proxy.positions_in_full())[1]
+    carried = _carry(large_proxy, small_proxy, proxy_map)
+    edge = np.linalg.norm(small.vertices[faces[:, 0]] - small.vertices[faces[:, 1]], axis=1).mean()
+    assert np.median(np.linalg.norm(small.vertices[carried] - large.vertices, axis=1)) < edge
+
+
 def test_carried_map_is_finer_than_the_proxies():
     source, target, truth = _same_surface_pair()
     seen = []

@@ -81,7 +81,10 @@ class Proxy:
         return self.corners[np.arange(len(self.corners)), np.argmax(self.weights, axis=1)]
 
     def positions_in_full(self) -> np.ndarray:
-        """(n_proxy, 3) the proxy's internal vertices in the full mesh's internal coordinates."""
+        """(n_proxy, 3) the proxy's internal vertices in the full mesh's internal coordinates (the full mesh's own
+        internal vertices when it is its own proxy: its user coordinates are the user's, not internal ones)."""
+        if not self.simplified:
+            return self.full.vertices
         return self.mesh.input_vertices[self.mesh.input_ids]
 
 
