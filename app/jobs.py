@@ -93,8 +93,11 @@ class MatchJob(QtCore.QObject):
 
     def progress_text(self) -> str:
         """What the progress bar says while running: the stage, its percent (``%p%``, Qt fills it in), the seconds
-        in this stage and in all, and the expected total (:func:`estimated_seconds`)."""
+        in this stage and in all, and the expected total (:func:`estimated_seconds`); once Cancel was pressed, the
+        seconds since."""
         now = time.perf_counter()
+        if self.cancelled_at is not None:
+            return f"cancelling ({now - self.cancelled_at:.1f} s) %p%"
         in_stage, in_all = now - self.stage_started_at, now - self.started_at
         expected = self.expected_seconds
         outlook = (f"about {expected:.0f} s expected" if in_all <= expected else

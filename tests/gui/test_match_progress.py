@@ -151,6 +151,8 @@ def test_cancelling_status_stays_until_the_match_ends(window, torus_corresponden
         child = window.match_job.process._process
         window.cancel_match()
         assert window.last_message == "Cancelling the match..."
+        window._tick_progress()
+        assert window.progress_bar.format().startswith("cancelling (")
         window.match_job.progress.emit("features", 0.5)   # a late progress report does not hide it
         assert window.last_message == "Cancelling the match..." and not window.cancel_button.isEnabled()
     assert ended.args == ["cancelled"] and window.last_message == "Match cancelled"
