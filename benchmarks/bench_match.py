@@ -79,16 +79,21 @@ def _child(spec: dict) -> None:
                        **spec.get("options", {}))
         return result, time.perf_counter() - started
 
+    cpu_before = sum(resource.getrusage(who).ru_utime + resource.getrusage(who).ru_stime
+                     for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN))
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         result, wall = timed_match()
         repeat_walls = [timed_match()[1] for _ in range(int(spec.get("repeat", 0)))]
     unit = 1 if sys.platform == "darwin" else 1024  # Linux reports KiB, macOS bytes
     peak_bytes = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * unit
+    cpu_s = sum(resource.getrusage(who).ru_utime + resource.getrusage(who).ru_stime
+                for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)) - cpu_before
     # the largest finished child: the process that computes the target's operators of a large mesh (pipeline)
     worker_peak_bytes = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss * unit
     report = {
         "wall_s": wall,
+        "cpu_s": cpu_s,
         "repeat_wall_s": repeat_walls,
         "timings": result.timings,
         "feature_source": result.feature_source,
@@ -151,7 +156,8 @@ def print_result(size: str, cache_state: str, features: str, runs: list[dict]) -
     if len(runs) > 1:
         walls = ", ".join(f"{run_wall:.2f}" for run_wall in sorted(run["wall_s"] for run in runs))
         spread = f" (median of {len(runs)} processes: {walls})"
-    print(f"  match wall time: {wall:.2f} s{spread}{target_text}")
+    cpu = statistics.median(run.get("cpu_s", float("nan")) for run in runs)
+    print(f"  match wall time: {wall:.2f} s{spread}{target_text}   (CPU time {cpu:.2f} s, repeats included)")
     repeats = sorted(w for run in runs for w in run.get("repeat_wall_s", []))
     if repeats:
         median = statistics.median(repeats)
@@ -276,8 +282,9 @@ def bench_scaled(size: str, feature_kinds: list[str], threads: int | None) -> No
                 print_result(size, "cold", features, [run_case(source, target, features, Path(cache_dir), threads)])
 
 
-def _timed_process(command: list[str], env: dict) -> tuple[float, int]:
-    """(wall seconds from start to exit, peak resident bytes) of one process running ``command``."""
+def _timed_process(command: list[str], env: dict) -> tuple[float, int, float]:
+    """(wall seconds from start to exit, peak resident bytes, CPU seconds: user + system) of one process running
+    ``command``."""
     started = time.perf_counter()
     process = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     _, status, usage = os.wait4(process.pid, 0)
@@ -288,7 +295,7 @@ def _timed_process(command: list[str], env: dict) -> tuple[float, int]:
     if process.returncode != 0:
         raise RuntimeError(f"{' '.join(command[:3])} failed (exit {process.returncode}): "
                            f"{(error.splitlines() or ['(no output)'])[-1]}")
-    return wall, usage.ru_maxrss * (1 if sys.platform == "darwin" else 1024)
+    return wall, usage.ru_maxrss * (1 if sys.platform == "darwin" else 1024), usage.ru_utime + usage.ru_stime
 
 
 def bench_process(feature_kinds: list[str], threads: int | None, processes: int = 1) -> None:
@@ -303,7 +310,8 @@ def bench_process(feature_kinds: list[str], threads: int | None, processes: int 
     device = resolve_device(DEVICE or "auto")
     imports = [_timed_process([sys.executable, "-c", "import matcher.pipeline"], env) for _ in range(processes)]
     print(f"\n[process] python -c 'import matcher.pipeline' (torch, scipy and the library): "
-          f"{statistics.median(wall for wall, _ in imports):.2f} s, {max(peak for _, peak in imports) / GIB:.2f} GiB")
+          f"{statistics.median(run[0] for run in imports):.2f} s (CPU {statistics.median(run[2] for run in imports):.2f} s), "
+          f"{max(run[1] for run in imports) / GIB:.2f} GiB")
     for features in feature_kinds:
         flags = ["--features", features, "--quiet", "--force"] + (["--device", DEVICE] if DEVICE else [])
         results = {"cold": [], "warm": []}
@@ -315,11 +323,13 @@ def bench_process(feature_kinds: list[str], threads: int | None, processes: int 
                 for state in ("cold", "warm"):  # the warm run reuses the cold run's cache
                     results[state].append(_timed_process(command, dict(env, CORRVIEW_CACHE=str(cache))))
         for state, runs in results.items():
-            wall = statistics.median(run_wall for run_wall, _ in runs)
-            peak = max(run_peak for _, run_peak in runs)
+            wall = statistics.median(run[0] for run in runs)
+            peak = max(run[1] for run in runs)
+            cpu = statistics.median(run[2] for run in runs)
             target_s, memory = TARGETS_S[("process", state)], MEMORY_TARGET_BYTES["process"]
-            spread = f" (median of {len(runs)}: {', '.join(f'{w:.2f}' for w, _ in sorted(runs))})" if len(runs) > 1 else ""
-            print(f"[process {state}] main.py match, features {features}, device {device}: {wall:.2f} s{spread}   "
+            spread = f" (median of {len(runs)}: {', '.join(f'{run[0]:.2f}' for run in sorted(runs))})" if len(runs) > 1 else ""
+            print(f"[process {state}] main.py match, features {features}, device {device}: {wall:.2f} s{spread}, "
+                  f"CPU {cpu:.2f} s   "
                   f"target <= {target_s:g} s  {_verdict(wall, target_s)}; peak {peak / GIB:.2f} GiB   "
                   f"target <= {memory / GIB:g} GB  {_verdict(peak, memory)}")
 
