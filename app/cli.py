@@ -25,7 +25,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     view = subparsers.add_parser(
         "view", help="open SOURCE and TARGET (or a row of a batch summary.csv) in the viewer window",
         description="Open the pair in the CorrView window. Without --map (or --summary) it is matched on start, "
-        "unless --no-match is given; with --map it is never matched unasked.")
+        "unless --no-match is given or the viewer kept the map of an earlier match of the pair with the same "
+        "options; with --map it is never matched unasked.")
     _add_pair_arguments(view, optional_pair=True)
     view.add_argument("--no-match", action="store_true", help="open the pair without matching it")
     view.add_argument("--summary", metavar="summary.csv",
@@ -175,8 +176,8 @@ def resolve_view_arguments(args: argparse.Namespace) -> argparse.Namespace:
 
 
 def _open_from_args(window, args: argparse.Namespace) -> None:
-    """Fill the window from the ``view`` arguments; match only when no map was named and --no-match is absent (and
-    say so in the status)."""
+    """Fill the window from the ``view`` arguments; match only when no map was named, --no-match is absent and no
+    map of an earlier match with the same options was kept (`app.map_cache`), and say so in the status."""
     from app.state import Side
 
     opened = window.open_mesh(Side.SOURCE, args.source) and window.open_mesh(Side.TARGET, args.target)
@@ -192,6 +193,8 @@ def _open_from_args(window, args: argparse.Namespace) -> None:
     if note and window.state.has_map:
         window.report(f"Opened {note}")
     if args.map or args.no_match or not opened or window.state.has_map:
+        return
+    if not landmarks and window.open_cached_map():   # matched before with these options: shown, not redone
         return
     if landmarks:
         window.rematch()

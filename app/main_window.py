@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 from PySide6 import QtCore, QtGui, QtWidgets
 
-from app import export, help_menu
+from app import export, help_menu, map_cache
 from app.cameras import UP_AXES, folder_key, guess_up_axis
 from app.dialogs import (
     MESH_FILTER,
@@ -52,6 +52,7 @@ back to Euclidean when the mesh opens: its heat-method distances take minutes th
 them."""
 FIRST_DRAW_POLL_MS, FIRST_DRAW_PATIENCE_MS = 20, 3000
 """How often `MainWindow.when_drawn` looks whether the window is on screen, and how long it waits at most."""
+CACHED_MAP_LABEL = "Map of an earlier match"
 PROGRESS_TICK_MS = 500
 """How often the progress text's seconds are brought up to date while a match runs."""
 
@@ -562,6 +563,20 @@ class MainWindow(QtWidgets.QMainWindow):
         self.report("Matching...")
         return worker
 
+    @guarded
+    def open_cached_map(self, _checked: bool = False) -> bool:
+        """Show the map of an earlier match of the loaded pair with the dock's options (`app.map_cache`), if one was
+        kept; True when one was opened."""
+        if not self.state.has_pair:
+            return False
+        kept = map_cache.recall(self.state.source, self.state.target, self.match_options())
+        if kept is None:
+            return False
+        self.state.set_point_map(source_to_target=kept[0], target_to_source=kept[1], label=CACHED_MAP_LABEL)
+        self.report(f"Opened the map of an earlier match of {self.state.source.name} -> {self.state.target.name} "
+                    "with these options (Match runs it again)")
+        return True
+
     def cancel_match(self, _checked: bool = False) -> None:
         if self.match_job.cancel():
             self.cancel_button.setEnabled(False)
@@ -600,6 +615,7 @@ class MainWindow(QtWidgets.QMainWindow):
             self.state.set_correspondence(correspondence, label=label, landmarks=landmarks)
         finally:
             self._end_match("finished")
+        map_cache.remember(correspondence, self.match_job.options)
         warnings = correspondence.warnings
         notes = f"; {len(warnings)} warning{'s' * (len(warnings) > 1)} (Result panel)" if warnings else ""
         self.statusBar().setToolTip("\n".join(warnings))

@@ -117,8 +117,12 @@ def test_estimate_grows_with_the_meshes_and_proxies_bound_it():
     assert estimated_seconds(5000, 4800, fast=True) < five
 
 
-def test_window_match_in_the_child_gives_the_in_process_maps(window, torus_correspondence, qtbot):
+def test_window_match_in_the_child_gives_the_in_process_maps(window, torus_correspondence, qtbot, tmp_path,
+                                                             monkeypatch):
+    from app import map_cache
     from matcher import match
+
+    monkeypatch.setenv("CORRVIEW_CACHE", str(tmp_path))
 
     window.state.set_mesh(Side.SOURCE, torus_correspondence.source)
     window.state.set_mesh(Side.TARGET, torus_correspondence.target)
@@ -137,6 +141,8 @@ def test_window_match_in_the_child_gives_the_in_process_maps(window, torus_corre
     assert np.array_equal(here.target_to_source, correspondence.target_to_source)
     assert [record.orientation for record in correspondence.trace.candidates] == pytest.approx(
         [record.orientation for record in here.trace.candidates])
+    kept = map_cache.recall(correspondence.source, correspondence.target, window.match_job.options)
+    assert kept is not None and np.array_equal(kept[0], correspondence.source_to_target), "the map is kept"
     stage, text = texts[0]
     assert text.startswith(f"{stage} %p% - ") and " s here, " in text and " s in all (" in text and "expected" in text
 

@@ -56,7 +56,8 @@ def test_view_with_a_map_never_matches_even_when_the_map_is_refused(window, toru
     assert "short.txt" in window.last_message
 
 
-def test_view_says_that_it_matches_and_no_match_opens_only(window, torus_files, qtbot):
+def test_view_says_that_it_matches_and_no_match_opens_only(window, torus_files, qtbot, tmp_path, monkeypatch):
+    monkeypatch.setenv("CORRVIEW_CACHE", str(tmp_path))   # no map kept from other tests' matches
     cli._open_from_args(window, view_arguments(torus_files["source"], torus_files["target"], "--no-match"))
     assert window.state.has_pair and not window.is_matching
     with qtbot.waitSignal(window.match_ended, timeout=120_000):
@@ -262,3 +263,47 @@ def test_up_frames_are_rotations_that_put_the_up_axis_second():
         np.testing.assert_allclose(frame @ up_vector(axis), (0, 1, 0))
     with pytest.raises(ValueError, match="unknown up axis"):
         up_frame("+X")
+
+
+def test_view_opens_the_map_of_an_earlier_match_instead_of_matching(window, torus_files, torus_correspondence,
+                                                                    qtbot, tmp_path, monkeypatch):
+    from types import SimpleNamespace
+
+    from app import map_cache
+    from app.main_window import CACHED_MAP_LABEL
+
+    monkeypatch.setenv("CORRVIEW_CACHE", str(tmp_path))
+    pair = (torus_files["source"], torus_files["target"])
+    cli._open_from_args(window, view_arguments(*pair, "--no-match"))
+    state = window.state
+    assert map_cache.recall(state.source, state.target, window.match_options()) is None
+    shifted = np.roll(torus_correspondence.source_to_target, 3)
+    map_cache.remember(SimpleNamespace(source=state.source, target=state.target, source_to_target=shifted,
+                                       target_to_source=torus_correspondence.target_to_source),
+                       window.match_options())
+    cli._open_from_args(window, view_arguments(*pair))   # the files read again: new meshes, the same content
+    assert not window.is_matching and np.array_equal(state.source_to_target, shifted)
+    assert state.current_map_entry.label == CACHED_MAP_LABEL
+    assert window.last_message == ("Opened the map of an earlier match of torus -> bent_torus with these options "
+                                   "(Match runs it again)")
+    window.fast_box.setChecked(True)   # other options: not that map
+    with qtbot.waitSignal(window.match_ended, timeout=120_000):
+        cli._open_from_args(window, view_arguments(*pair))
+        assert window.is_matching
+        window.cancel_match()
+    assert map_cache.recall(state.source, state.target, {**window.match_options(), "landmarks": [(0, 0)]}) is None
+
+
+def test_a_kept_map_that_does_not_fit_the_meshes_is_ignored(torus_correspondence, tmp_path, monkeypatch):
+    from types import SimpleNamespace
+
+    from app import map_cache
+
+    monkeypatch.setenv("CORRVIEW_CACHE", str(tmp_path))
+    source, target = torus_correspondence.source, torus_correspondence.target
+    wrong = SimpleNamespace(source=source, target=target, source_to_target=np.arange(10),
+                            target_to_source=np.arange(1536))
+    map_cache.remember(wrong, {})
+    assert map_cache.recall(source, target, {}) is None
+    map_cache.remember(torus_correspondence, {"landmarks": np.array([[1, 2]])})
+    assert map_cache.recall(source, target, {"landmarks": np.array([[1, 2]])}) is None, "landmark maps not kept"
