@@ -59,6 +59,7 @@ class MatchJob(QtCore.QObject):
         self.stage_started_at = 0.0
         self.expected_seconds = 0.0
         self.cancelled_at: float | None = None
+        self.closed = False   # after `shutdown` no child process is started again
         self.options: dict = {}
         self.progress.connect(self._on_progress)
         self.matcher_import = ImportWorker(MATCHER_MODULE)
@@ -106,12 +107,13 @@ class MatchJob(QtCore.QObject):
 
     def prepare(self) -> None:
         """Start the child process now (it imports the matcher while the user looks), so that the first match does
-        not wait for it; a no-op in-process."""
-        if self.process is not None:
+        not wait for it; a no-op in-process or after `shutdown`."""
+        if self.process is not None and not self.closed:
             self.process.start()
 
     def shutdown(self) -> None:
-        """Ask a running match to stop and end the child process (the window closes)."""
+        """Ask a running match to stop and end the child process for good (the window closes)."""
+        self.closed = True
         self.cancel()
         if self.process is not None:
             self.process.stop()
@@ -138,8 +140,7 @@ class MatchJob(QtCore.QObject):
 
     def _on_cancelled(self) -> None:
         self.worker = None
-        if self.process is not None:
-            self.process.start()  # a fresh child for the next match (spawned now, importing meanwhile)
+        self.prepare()  # a fresh child for the next match (spawned now, importing meanwhile)
         self.cancelled.emit()
 
 

@@ -186,3 +186,20 @@ def test_the_eigensolvers_poll_should_stop_without_changing_the_operators(torus_
     polled = compute_operators(mesh.vertices, mesh.faces, use_cache=False, should_stop=lambda: False)
     for name in ("evals", "evecs", "conn_evals", "conn_evecs"):
         assert np.array_equal(getattr(plain, name), getattr(polled, name)), name
+
+
+def test_closing_the_window_during_a_match_leaves_no_child_process(qtbot, settings, torus_correspondence):
+    from app.main_window import MainWindow
+
+    window = MainWindow(settings=settings)
+    qtbot.addWidget(window)
+    window.show()
+    window.state.set_mesh(Side.SOURCE, torus_correspondence.source)
+    window.state.set_mesh(Side.TARGET, torus_correspondence.target)
+    with qtbot.waitSignal(window.match_ended, timeout=60_000) as ended:
+        window.start_match()
+        qtbot.waitUntil(lambda: window.match_job.process.running, timeout=10_000)
+        window.close()
+    assert ended.args == ["cancelled"]
+    qtbot.wait(200)
+    assert not window.match_job.process.running, "no fresh child is started for a closed window"
