@@ -24,7 +24,8 @@ class MatchWorker(QtCore.QRunnable):
     """``match(source, target, **options)`` from a pool thread; `cancel()` makes ``should_stop`` answer True.
 
     With a :class:`app.match_process.MatchProcess` the match runs in that child process and a cancel ends it
-    within a poll (every stage); without one it runs in this thread and stops where the matcher polls."""
+    within a poll (every stage); without one (or where no process can be started) it runs in this thread and stops
+    where the matcher polls."""
 
     def __init__(self, source, target, options: dict, process=None) -> None:
         super().__init__()
@@ -44,9 +45,14 @@ class MatchWorker(QtCore.QRunnable):
         return self._stop.is_set()
 
     def run(self) -> None:
-        from app.match_process import MatchFailed, typed_line
+        from app.match_process import MatchFailed, MatchProcessError, typed_line
         from matcher import MatchCancelled, match
 
+        if self.process is not None:
+            try:
+                self.process.start()
+            except MatchProcessError:   # no processes here: the match runs in this thread
+                self.process = None
         try:
             if self.process is not None:
                 correspondence = self.process.match(self.source, self.target, self.options,

@@ -203,3 +203,24 @@ def test_closing_the_window_during_a_match_leaves_no_child_process(qtbot, settin
     assert ended.args == ["cancelled"]
     qtbot.wait(200)
     assert not window.match_job.process.running, "no fresh child is started for a closed window"
+
+
+def test_where_no_process_starts_the_match_runs_in_the_worker_thread(torus_correspondence, qtbot, monkeypatch):
+    from app.match_process import MatchProcessError
+    from app.worker import MatchWorker
+
+    process = MatchProcess()
+
+    def cannot_start():
+        raise MatchProcessError("cannot start the matching process (OSError: no processes here)")
+
+    monkeypatch.setattr(process, "start", cannot_start)
+    worker = MatchWorker(torus_correspondence.source, torus_correspondence.target,
+                         dict(features="descriptors", refine=False), process)
+    finished = []
+    worker.signals.finished.connect(finished.append)
+    worker.signals.failed.connect(finished.append)
+    worker.run()
+    qtbot.waitUntil(lambda: bool(finished), timeout=60_000)
+    assert worker.process is None and finished[0].source is torus_correspondence.source
+    assert np.array_equal(finished[0].source_to_target, torus_correspondence.source_to_target)
