@@ -84,7 +84,7 @@ def _child(case: str, names, subdivisions: int, features: str, out: Path) -> Non
     peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     out.with_suffix(".json").write_text(json.dumps({
         "case": case, "vertices": [source.n_vertices, target.n_vertices], "seconds": seconds, "peak_mb": peak_mb,
-        "timings": result.timings, "feature_source": result.feature_source,
+        "timings": result.timings, "feature_source": result.feature_source, "device": result.options.device,
         "notes": [note for note in result.warnings if "proxies" in note],
     }))
 
@@ -139,12 +139,12 @@ def main(argv=None) -> int:
     area = surface_area(target.input_vertices, target.input_faces)
     print(f"\n{args.pair[0]} -> {args.pair[1]}, subdivided {args.subdivisions}x: {len(keep)} template points, "
           f"geodesics: {GEODESIC_METHOD}, on the subdivided target")
-    print(f"{'case':<6} {'vertices':>15} {'seconds':>8} {'peak MB':>8} {'error x100':>11}  features")
+    print(f"{'case':<6} {'vertices':>15} {'seconds':>8} {'peak MB':>8} {'error x100':>11}  features, device")
     for case, row in results.items():
         error, _ = pair_error(row["map"], source_vts, target_vts, distances, area)
         vertices = "{} -> {}".format(*row["vertices"])
         print(f"{case:<6} {vertices:>15} {row['seconds']:>8.1f} {row['peak_mb']:>8.0f} {100 * error:>11.3f}  "
-              f"{row['feature_source']}")
+              f"{row['feature_source']}, {row.get('device', '?')}")
     for case, row in results.items():
         stages = ", ".join(f"{name} {value:.1f}" for name, value in row["timings"].items())
         print(f"  {case} stages (s): {stages}")
