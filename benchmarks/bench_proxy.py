@@ -65,12 +65,13 @@ def _child(case: str, names, subdivisions: int, features: str, out: Path) -> Non
     from matcher.pipeline import TUNING, matching
     from matcher.pipeline.context import RunContext
     from matcher.pipeline.proxy import correspondence_through_proxy
+    from matcher.spectral.nearest import on_device, resolve_device
 
     source, target = _meshes(names, 0 if case == "5k" else subdivisions)
-    options = {"features": features}
+    options = {"features": features, "device": resolve_device("auto")}  # what match() resolves
     started = time.perf_counter()
     if case == "proxy":
-        with threadpool_limits(limits=1, user_api="blas"):
+        with threadpool_limits(limits=1, user_api="blas"), on_device(options["device"]):
             result = correspondence_through_proxy(
                 source, target, lambda s, t, inner, marks: matching._match(s, t, inner, TUNING, options, marks),
                 RunContext())
