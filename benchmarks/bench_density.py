@@ -97,22 +97,30 @@ def images_on_original(map_ST: np.ndarray, source_variant: tuple[np.ndarray, np.
     return cKDTree(target_original).query(landing)[1].astype(np.int64)
 
 
-def run_cell(cell: str, shapes: Shapes, points: int, distances_of: dict, maps_dir: Path) -> list[dict]:
+def run_cell(cell: str, shapes: Shapes, points: int, distances_of: dict, maps_dir: Path,
+             proxy_vertices: int | None = None) -> list[dict]:
     """Every pair of PAIRS matched for ``cell`` ('A:B'; a map kept in ``maps_dir`` from an earlier run is reused):
-    one dict per pair (error, sym_error, flipped, vertices, seconds, kept, device)."""
+    one dict per pair (error, sym_error, flipped, vertices, seconds, kept, device). ``proxy_vertices``: the proxies'
+    size (``Tuning.proxy_vertices``) instead of the shipped one."""
+    import dataclasses
+
     from matcher import match
     from matcher.geometry.geodesics import ground_truth_distances, surface_area
+    from matcher.pipeline.tuning import TUNING
+
+    tuning = TUNING if proxy_vertices is None else dataclasses.replace(TUNING, proxy_vertices=proxy_vertices)
 
     source_variant, target_variant = cell.split(":")
     rows = []
     for source, target in PAIRS:
-        saved = maps_dir / cell.replace(":", "__") / f"{source}__{target}.json"
+        variant_name = cell.replace(":", "__") + ("" if proxy_vertices is None else f"__proxy{proxy_vertices}")
+        saved = maps_dir / variant_name / f"{source}__{target}.json"
         if saved.is_file():
             row = json.loads(saved.read_text())
             map_ST = np.load(saved.with_suffix(".npy"))
         else:
             started = time.perf_counter()
-            result = match(shapes.mesh(source_variant, source), shapes.mesh(target_variant, target))
+            result = match(shapes.mesh(source_variant, source), shapes.mesh(target_variant, target), tuning=tuning)
             map_ST = result.source_to_target
             row = {"pair": f"{source} -> {target}", "seconds": time.perf_counter() - started,
                    "kept": result.trace.kept, "device": result.options.device,
@@ -169,6 +177,8 @@ def main(argv=None) -> int:
     parser.add_argument("--data", type=Path, default=DATA)
     parser.add_argument("--points", type=int, default=300, help="template points per pair (evenly spaced)")
     parser.add_argument("--cells", default=",".join(CELLS), help="comma-separated SOURCE:TARGET variants")
+    parser.add_argument("--proxy-vertices", type=int, default=None,
+                        help="proxies of this many vertices instead of Tuning.proxy_vertices (its maps kept apart)")
     args = parser.parse_args(argv)
     sys.path.insert(0, str(ROOT))
     os.environ.setdefault("CORRVIEW_CACHE", str(args.variants_dir / "cache"))
@@ -179,8 +189,10 @@ def main(argv=None) -> int:
     print(f"bench_density: {len(PAIRS)} FAUST_r training pairs, {args.points} template points, load average "
           f"{os.getloadavg()[0]:.2f}", flush=True)
     for cell in [cell for cell in args.cells.split(",") if cell]:
-        results[cell] = run_cell(cell, shapes, args.points, distances_of, args.variants_dir / "maps")
-        out.write_text(json.dumps(results, indent=1))
+        results[cell] = run_cell(cell, shapes, args.points, distances_of, args.variants_dir / "maps",
+                                 args.proxy_vertices)
+        if args.proxy_vertices is None:
+            out.write_text(json.dumps(results, indent=1))
     results = {cell: results[cell] for cell in CELLS if cell in results} | results
     print_table(results)
     print(f"device: {sorted({row['device'] for rows in results.values() for row in rows})}; load average "
