@@ -193,6 +193,24 @@ def test_should_stop_cancels_inside_refinement(meshes):
               should_stop=should_stop)
 
 
+def test_should_stop_cancels_inside_the_eigensolves(meshes, monkeypatch):
+    """Cancel reaches the operators' eigensolvers (not only the stage boundaries): a stop asked for after the stage
+    began ends the match there, with no operators computed for later."""
+    monkeypatch.setenv("CORRVIEW_CACHE", "off")
+    source, target = (mesh_from_arrays(mesh.vertices * 1.01, mesh.faces, name=mesh.name) for mesh in meshes)
+    seen, calls_in_stage = [], []
+
+    def should_stop():
+        if "spectral operators" in seen:
+            calls_in_stage.append(1)
+        return len(calls_in_stage) >= 2  # the stage's own check passes; the first check inside it stops
+
+    with pytest.raises(MatchCancelled, match="spectral operators"):
+        match(source, target, features="descriptors", progress=lambda stage, f: seen.append(stage),
+              should_stop=should_stop)
+    assert seen[-1] == "spectral operators" and "features" not in seen   # (both meshes poll: two threads)
+
+
 # ------------------------------------------------------------------------------------------------ options
 
 

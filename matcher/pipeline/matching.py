@@ -107,7 +107,8 @@ def _match(source, target, ctx: RunContext, tuning: Tuning, options: dict, landm
 
     started = ctx.stage("spectral operators", 0.05)
     ops_source, ops_target = operators_of_pair(source_mesh, target_mesh, opts.k, opts.k_conn,
-                                               process_above=tuning.process_operators_above)
+                                               process_above=tuning.process_operators_above,
+                                               should_stop=ctx.should_stop)
     ctx.set_time("operators", started)
 
     started = ctx.stage("features", 0.45)
