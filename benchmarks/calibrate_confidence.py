@@ -72,18 +72,23 @@ def _mirrored_map(result, pair, symmetry: np.ndarray) -> dict:
     p2p_ST = symmetry[result.source_to_target]          # S -> T, then T's mirror
     p2p_TS = result.target_to_source[symmetry]          # T -> its mirror -> S
     internal = Pair.of(source, operators_for(source), target, operators_for(target))
+    verdict = confidence.assess_maps(
+        p2p_ST, p2p_TS, faces_source=source.faces, faces_target=target.faces, areas_source=internal.ops_source.mass,
+        areas_target=internal.ops_target.mass, inconsistency=internal.score(p2p_ST, p2p_TS),
+        orientation=internal.orientation(p2p_TS))
     error, _ = proxies.pair_errors(p2p_ST, pair)
-    return dict(set=MIRRORED, pair=pair.name, error=100 * error, inconsistency=internal.score(p2p_ST, p2p_TS),
-                orientation=internal.orientation(p2p_TS),
-                coverage=min(confidence.coverage(p2p_ST, target.faces, internal.ops_target.mass),
-                             confidence.coverage(p2p_TS, source.faces, internal.ops_source.mass)),
-                seconds=0.0)
+    return dict(set=MIRRORED, pair=pair.name, error=100 * error, inconsistency=verdict.inconsistency,
+                orientation=verdict.orientation, coverage=verdict.coverage, seconds=0.0)
+
+
+def _unreliable(row: dict, limits: confidence.ConfidenceLimits) -> bool:
+    """Whether the verdict under ``limits`` calls the map of ``row`` unreliable."""
+    return not confidence.assess(row["inconsistency"], row["orientation"], row["coverage"], limits).reliable
 
 
 def flagged(rows: list[dict], limits: confidence.ConfidenceLimits) -> tuple[int, int, int, int]:
     """(bad maps flagged, bad maps, good maps flagged, good maps) under ``limits``."""
-    unreliable = [not confidence.assess(r["inconsistency"], r["orientation"], r["coverage"], limits).reliable
-                  for r in rows]
+    unreliable = [_unreliable(r, limits) for r in rows]
     bad = [r["error"] > BAD_ABOVE for r in rows]
     return (sum(u and b for u, b in zip(unreliable, bad)), sum(bad),
             sum(u and not b for u, b in zip(unreliable, bad)), len(rows) - sum(bad))
@@ -102,9 +107,9 @@ def report(rows: list[dict], fit: bool) -> None:
     hit, bad, false, good = flagged(rows, shipped)
     print(f"shipped limits {shipped.inconsistency} / {shipped.orientation} / {shipped.coverage}: bad maps flagged "
           f"{hit}/{bad} ({hit / max(bad, 1):.0%}), good maps flagged {false}/{good} ({false / max(good, 1):.0%})")
-    missed = [r for r in rows if r["error"] > BAD_ABOVE and confidence.assess(
-        r["inconsistency"], r["orientation"], r["coverage"], shipped).reliable]
-    for r in missed:
+    for r in rows:
+        if r["error"] <= BAD_ABOVE or _unreliable(r, shipped):
+            continue
         print(f"  missed: {r['set']} {r['pair']} error {r['error']:.1f}")
     if fit:
         best = max((flagged(rows, confidence.ConfidenceLimits(*values)) + (values,)
