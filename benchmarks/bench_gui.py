@@ -2,12 +2,13 @@
 and the latency of Cancel in each stage of a match.
 
     xvfb-run -a -s "-screen 0 1280x1024x24" .venv/bin/python benchmarks/bench_gui.py [--skip-cancel|--only-cancel]
-        [--in-process]
+        [--in-process] [--sizes N,N,...] [--only-open]
 
 (re-runs itself under xvfb-run when there is no display). Targets: start <= 3 s, 5k open <= 1 s, pick <= 50 ms,
 cancel <= 1 s in every stage. Uses the bundled creature sample (5000 vertices) when present, else a 5000-vertex
 torus. The 60k and 200k meshes are the sample pair refined in memory (midpoint subdivision, then quadric decimation
-to the size; written to a temporary folder). Cancel: the 60k pair (matched through proxies, so every stage of the
+to the size; written to a temporary folder; ``--sizes`` other vertex counts, e.g. 1000000 for the issue's 1M target of
+<= 5 s; ``--only-open`` measures nothing else). Cancel: the 60k pair (matched through proxies, so every stage of the
 proxy path runs) is matched once per stage with an empty disk cache, and Cancel is pressed CANCEL_INTO_STAGE_S
 after the stage is reported; the latency is the time from Cancel to the window's "cancelled" (``--in-process``:
 the match in the window's thread pool instead of its child process, for comparison).
@@ -272,11 +273,27 @@ def _verdict(value: float, target: float) -> str:
     return "ok" if value <= target else "SLOW"
 
 
+def _large_sizes() -> tuple[int, ...]:
+    """The vertex counts after ``--sizes`` (comma-separated), else LARGE_SIZES."""
+    if "--sizes" not in sys.argv:
+        return LARGE_SIZES
+    try:
+        sizes = tuple(int(size) for size in sys.argv[sys.argv.index("--sizes") + 1].split(","))
+    except (IndexError, ValueError):
+        sys.exit("bench_gui: --sizes needs comma-separated vertex counts, e.g. --sizes 200000,1000000")
+    if not sizes or min(sizes) < 100:
+        sys.exit("bench_gui: --sizes needs vertex counts of at least 100")
+    return sizes
+
+
 def main() -> int:
     _ensure_display()
     print(f"machine: {_machine_load()}")
     folder = Path(tempfile.mkdtemp(prefix="bench_gui_meshes_"))
     source, target = _mesh_files(folder)
+    if "--only-open" in sys.argv:
+        print_first_draws(source, folder)
+        return 0
     if "--only-cancel" not in sys.argv:
         measure_responsiveness(source, folder)
     if "--skip-cancel" in sys.argv:
@@ -316,7 +333,11 @@ def measure_responsiveness(source: Path, folder: Path) -> None:
         print(f"  = {frames:.0f} frames x {1000 * frame_seconds:.1f} ms per frame (this machine's OpenGL"
               f"{', software' if _software_gl() else ''}) + {1000 * max(work, 0.0):.1f} ms picking, bookkeeping "
               "and Qt compositing")
-    for vertices, cold, warm in measure_first_draw([refined_mesh(source, folder, size) for size in LARGE_SIZES]):
+    print_first_draws(source, folder)
+
+
+def print_first_draws(source: Path, folder: Path) -> None:
+    for vertices, cold, warm in measure_first_draw([refined_mesh(source, folder, size) for size in _large_sizes()]):
         print(f"open {vertices}-vertex mesh -> first draw: {cold:6.2f} s with an empty disk cache, {warm:6.2f} s "
               "with the mesh cached")
 
