@@ -123,6 +123,29 @@ def test_proxy_pairs_are_built_from_training_shapes_with_their_ground_truth(set_
         assert pair.points_target_mirrored is not None and np.mean(pair.points_target != pair.points_target_mirrored) > 0.5
 
 
+@pytest.mark.skipif(not (DATA / "SMAL_r").is_dir(), reason="benchmark data (../shared/data) not present")
+def test_the_left_out_proxy_pairs_a_training_hippo_with_another_animal_both_ways():
+    from matcher.benchmark.proxies import LEFT_OUT_FAMILY, proxy_pairs
+
+    pairs = list(proxy_pairs("SMAL_r_train_hippos_left_out", DATA, count=4))
+    for index, pair in enumerate(pairs):
+        names = (pair.source_name.lower(), pair.target_name.lower())
+        assert (LEFT_OUT_FAMILY in names[index % 2]) and (LEFT_OUT_FAMILY not in names[1 - index % 2])
+        assert (DATA / "SMAL_r" / "shapes_train" / f"{pair.source_name}.off").is_file()
+        assert len(pair.points_source) == len(pair.points_target) > 0 and pair.points_target_mirrored is None
+
+
+@pytest.mark.skipif(not (DATA / "FAUST_r").is_dir(), reason="benchmark data (../shared/data) not present")
+def test_scored_proxy_maps_report_the_error_and_the_flip_of_the_matchers_map():
+    from matcher.benchmark.proxies import scored_maps
+
+    (row,) = scored_maps("FAUST_r_train_mirrored", DATA, count=1, fast=True)
+    assert row["set"] == "FAUST_r_train_mirrored" and "~mirrored" in row["pair"]
+    # a mirrored target is matched orientation-preservingly: the mirrored truth's error is the small one
+    assert row["error"] < 10 < row["mirrored_error"] and row["flipped"] is False
+    assert isinstance(row["reliable"], bool) and row["kept"] and row["seconds"] > 0
+
+
 @pytest.mark.skipif(not (DATA / "FAUST_r").is_dir(), reason="benchmark data (../shared/data) not present")
 def test_another_seed_draws_other_proxy_pairs_and_the_target_symmetry_mirrors_the_ground_truth():
     from matcher.benchmark.proxies import SEED, pair_errors, proxy_pairs, target_symmetry

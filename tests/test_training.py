@@ -328,6 +328,23 @@ def test_training_files_use_only_training_splits():
     assert [path.stem for path in files["FAUST_r"]] == [f"tr_reg_{i:03d}" for i in range(80)]
 
 
+def test_excluded_shapes_leave_the_training_split():
+    if not (DATA / "SMAL_r").is_dir() or not (DATA / "FAUST_r").is_dir():
+        pytest.skip("benchmark data not available")
+    files = training_files(DATA, {"SMAL_r": 1.0, "FAUST_r": 1.0}, ["HIPPO"])
+    kept = [path.stem for path in files["SMAL_r"]]
+    assert len(kept) == 28 and not any("hippo" in name.lower() for name in kept) and "cougar" in kept
+    assert len(files["FAUST_r"]) == 80
+    with pytest.raises(ValueError, match="leaves no FAUST_r training mesh"):
+        training_files(DATA, {"FAUST_r": 1.0}, ["tr_reg"])
+
+
+@pytest.mark.parametrize("bad", ['exclude_shapes="hippo"', "exclude_shapes=[1]", 'exclude_shapes=[" "]'])
+def test_exclude_shapes_must_be_a_list_of_name_parts(bad):
+    with pytest.raises(ValueError, match="exclude_shapes must be a list"):
+        load_config(None, [bad])
+
+
 # ------------------------------------------------------------------------------ bundled weights, adaptation
 
 

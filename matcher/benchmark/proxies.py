@@ -17,6 +17,10 @@ proxies stand in for what users bring, without looking at any test set:
   (:func:`cut_away`), scored on the template points that survive; for the calibration of the confidence flag.
 - ``FAUST_r_train_plain`` / ``SMAL_r_train_plain``: plain pairs of training shapes (the maps the matcher gets
   right, the other half of the confidence calibration).
+- ``SMAL_r_train_hippos_left_out``: one of SMAL_r's training hippos against another training animal, both
+  directions. The leave-one-class-out proxy: scored with weights trained without the hippos (training config
+  ``exclude_shapes: ["hippo"]``) it measures a class the network has never seen; with the shipped weights, the
+  same pairs seen in training.
 
 Errors follow the protocol of the benchmark data (geodesic distance on the target / sqrt(target area)), on at
 most ``MAX_POINTS`` ground-truth points per pair (a fixed subsample, for speed). Meshes and maps made here derive
@@ -46,7 +50,8 @@ MIRROR_NAMES = {"right_front": "left_front", "left_front": "right_front", "right
 MAX_POINTS = 400
 SEED = 20261222
 PROXY_SETS = ("FAUST_r_train_stretched", "SMAL_r_train_stretched", "FAUST_r_train_mirrored", "human_animal",
-              "FAUST_r_train_partial", "FAUST_r_train_plain", "SMAL_r_train_plain")
+              "FAUST_r_train_partial", "FAUST_r_train_plain", "SMAL_r_train_plain", "SMAL_r_train_hippos_left_out")
+LEFT_OUT_FAMILY = "hippo"
 FAUST_TRAIN = tuple(f"tr_reg_{index:03d}" for index in range(80))
 
 
@@ -142,8 +147,14 @@ def proxy_pairs(set_name: str, data: os.PathLike | str, count: int = 20, *, seed
         return
     dataset = "SMAL_r" if set_name.startswith("SMAL_r") else "FAUST_r"
     names = _smal_train(data) if dataset == "SMAL_r" else list(FAUST_TRAIN)
-    for _ in range(count):
-        source_name, target_name = (str(name) for name in rng.choice(names, size=2, replace=False))
+    for index in range(count):
+        if set_name.endswith("left_out"):
+            family = [name for name in names if LEFT_OUT_FAMILY in name.lower()]
+            others = [name for name in names if LEFT_OUT_FAMILY not in name.lower()]
+            chosen = (str(rng.choice(family)), str(rng.choice(others)))
+            source_name, target_name = chosen if index % 2 == 0 else chosen[::-1]
+        else:
+            source_name, target_name = (str(name) for name in rng.choice(names, size=2, replace=False))
         source, vts_s, _ = _shape(data, dataset, source_name)
         target, vts_t, sym_t = _shape(data, dataset, target_name)
         points = _subsample(len(vts_s), rng)
@@ -218,3 +229,28 @@ def pair_errors(map_ST: np.ndarray, pair: ProxyPair) -> tuple[float, float | Non
     if pair.points_target_mirrored is None:
         return error, None
     return error, float(distances[rows, pair.points_target_mirrored].mean() / scale)
+
+
+def scored_maps(set_name: str, data: os.PathLike | str, count: int = 10, *, seed: int = SEED, **match_options):
+    """Match every pair of ``proxy_pairs(set_name, data, count, seed=seed)`` with ``matcher.match(source, target,
+    **match_options)`` and yield one dict per pair: set, pair, error and mirrored error (x100; mirrored None where
+    unknown), flipped (None where unknown), inconsistency, orientation, coverage, reliable, kept (the kept
+    candidate), seconds."""
+    import time
+    import warnings
+
+    from matcher import match
+
+    for pair in proxy_pairs(set_name, data, count, seed=seed):
+        started = time.perf_counter()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            result = match(pair.source, pair.target, **match_options)
+        seconds = time.perf_counter() - started
+        error, mirrored_error = pair_errors(result.source_to_target, pair)
+        yield dict(set=set_name, pair=pair.name, error=100 * error,
+                   mirrored_error=None if mirrored_error is None else 100 * mirrored_error,
+                   flipped=None if mirrored_error is None else mirrored_error < error,
+                   inconsistency=result.inconsistency, orientation=result.orientation,
+                   coverage=result.confidence.coverage, reliable=result.confidence.reliable,
+                   kept=result.trace.kept, seconds=seconds)

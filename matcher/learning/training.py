@@ -12,6 +12,9 @@ Training data (and nothing else, so the benchmarks stay unseen): ``SMAL_r/shapes
 N > 0 adds N copies of every training shape deformed non-isometrically (:func:`matcher.geometry.deform.regional_scaling`:
 regions scaled differently and anisotropically), so the features see builds the training set lacks. ``init_weights``
 (a weights file, as written by ``--export``) starts the run from that model instead of a random one.
+``exclude_shapes`` (a list of name parts, case-insensitive) leaves every training mesh whose file name contains one
+of them out of the run: ``["hippo"]`` trains without SMAL_r's hippos, so that pairs with them
+(:mod:`matcher.benchmark.proxies`, ``SMAL_r_train_hippos_left_out``) test a class the model has never seen.
 
 A run folder ``--out`` holds ``config.json``, ``checkpoint.pt`` (model, optimiser, scheduler, step;
 written every ``checkpoint_every`` steps and at the end) and ``losses.jsonl`` (one line per
@@ -119,6 +122,9 @@ def validate_config(config: dict) -> None:
         raise ValueError("config augment_remesh (remeshed copies per training shape) must be >= 0")
     if int(config["augment_deform"]) < 0:
         raise ValueError("config augment_deform (deformed copies per training shape) must be >= 0")
+    excluded = config["exclude_shapes"]
+    if not isinstance(excluded, list) or not all(isinstance(part, str) and part.strip() for part in excluded):
+        raise ValueError("config exclude_shapes must be a list of non-empty name parts, e.g. [\"hippo\"]")
     if config["augment_remesh_style"] not in REMESH_STYLES:
         raise ValueError(f"config augment_remesh_style must be one of {', '.join(map(repr, REMESH_STYLES))}, "
                          f"not {config['augment_remesh_style']!r}")
@@ -138,9 +144,12 @@ def _faust_train(data_root: Path) -> list[Path]:
 DATASET_LISTERS = {"SMAL_r": _smal_train, "FAUST_r": _faust_train}
 
 
-def training_files(data_root: Path, datasets: dict[str, float]) -> dict[str, list[Path]]:
-    """``{dataset: [mesh paths]}`` of the training split of every dataset with a positive weight."""
+def training_files(data_root: Path, datasets: dict[str, float], exclude: list[str] | tuple[str, ...] = ()
+                   ) -> dict[str, list[Path]]:
+    """``{dataset: [mesh paths]}`` of the training split of every dataset with a positive weight, without the meshes
+    whose file name contains one of the ``exclude`` parts (case-insensitive)."""
     files = {}
+    parts = [part.lower() for part in exclude]
     for name, weight in datasets.items():
         if float(weight) <= 0:
             continue
@@ -149,7 +158,11 @@ def training_files(data_root: Path, datasets: dict[str, float]) -> dict[str, lis
         if not paths or missing:
             shown = missing[0] if missing else Path(data_root) / name
             raise ValueError(f"{shown}: training data not found (expected the {name} training split under {data_root})")
-        files[name] = paths
+        kept = [path for path in paths if not any(part in path.stem.lower() for part in parts)]
+        if not kept:
+            raise ValueError(f"exclude_shapes {list(exclude)} leaves no {name} training mesh; give {name} weight 0 "
+                             "instead")
+        files[name] = kept
     return files
 
 
@@ -352,7 +365,7 @@ def run_training(config: dict | None, out_dir: Path, data_root: Path, *, resume:
         config["steps"] = int(steps)
     if state is not None and int(state["step"]) >= int(config["steps"]):
         return int(state["step"])
-    files = training_files(data_root, config["datasets"])
+    files = training_files(data_root, config["datasets"], config["exclude_shapes"])
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "config.json").write_text(json.dumps(config, indent=2, sort_keys=True) + "\n")
     shapes: dict[str, list[TrainingShape]] = {}
