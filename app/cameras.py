@@ -12,6 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
+from matcher.geometry.triangles import face_areas
+
 UP_AXES = {"+Y": (0.0, 1.0, 0.0), "-Y": (0.0, -1.0, 0.0), "+Z": (0.0, 0.0, 1.0), "-Z": (0.0, 0.0, -1.0)}
 DEFAULT_UP = "+Y"
 EVIDENCE = 0.01   # the centroid's offset from the box centre, as a fraction of the extent, that decides the sign
@@ -42,13 +44,12 @@ def guess_up_axis(vertices: np.ndarray, faces: np.ndarray) -> str:
     faces = np.asarray(faces, dtype=np.int64)
     if len(faces) == 0 or len(vertices) == 0:
         return DEFAULT_UP
-    corners = vertices[faces]
-    areas = 0.5 * np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1)
+    areas = face_areas(vertices, faces)
     total = float(areas.sum())
     low, high = float(vertices[:, 1].min()), float(vertices[:, 1].max())
     if not np.isfinite(total) or total <= 0 or high <= low:
         return DEFAULT_UP
-    centroid = float((areas * corners[:, :, 1].mean(axis=1)).sum() / total)
+    centroid = float((areas * vertices[faces][:, :, 1].mean(axis=1)).sum() / total)
     offset = (centroid - 0.5 * (low + high)) / (high - low)
     return "-Y" if offset < -EVIDENCE else "+Y"
 

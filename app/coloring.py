@@ -15,6 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from matcher.geometry.triangles import face_areas, face_normals
+
 FLIPPED = -1
 DEGENERATE = 0
 PRESERVED = 1
@@ -23,20 +25,9 @@ PRESERVED = 1
 # ---------------------------------------------------------------------------------------------- geometry
 
 
-def face_normals_unnormalized(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Cross products (m,3) of the edges of each triangle; length = twice the triangle area."""
-    corners = vertices[faces]
-    return np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
-
-
-def face_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Triangle areas (m,)."""
-    return 0.5 * np.linalg.norm(face_normals_unnormalized(vertices, faces), axis=1)
-
-
 def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Area-weighted unit vertex normals (n,3) following the winding of `faces`; zero for isolated vertices."""
-    weighted = face_normals_unnormalized(vertices, faces)
+    weighted = face_normals(vertices, faces)
     normals = np.zeros_like(vertices, dtype=np.float64)
     for corner in range(3):
         np.add.at(normals, faces[:, corner], weighted)
@@ -203,7 +194,7 @@ def orientation_flips(source_vertices: np.ndarray, source_faces: np.ndarray,
     """
     p2p_ST = np.asarray(p2p_ST, dtype=np.int64)
     image = p2p_ST[source_faces]
-    image_cross = face_normals_unnormalized(target_vertices, image)
+    image_cross = face_normals(target_vertices, image)
     normals_T = vertex_normals(target_vertices, target_faces)[image].sum(axis=1)
     alignment = np.einsum("ij,ij->i", normals_T, image_cross)
     scale = np.linalg.norm(image_cross, axis=1) * np.linalg.norm(normals_T, axis=1)

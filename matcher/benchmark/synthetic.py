@@ -22,6 +22,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from matcher.geometry.operators import unique_edges
+from matcher.geometry.triangles import face_areas
 
 # Cube corner c has offset (c & 1, (c >> 1) & 1, (c >> 2) & 1) from the cube origin.
 _CORNER_OFFSETS = np.array([[c & 1, (c >> 1) & 1, (c >> 2) & 1] for c in range(8)], dtype=np.int64)
@@ -599,8 +600,7 @@ def _remesh(vertices: np.ndarray, faces: np.ndarray, n_vertices: int) -> tuple[n
     """Isotropic remesh of a closed manifold mesh of the creature with exactly n_vertices vertices.
 
     vertices (n, 3), faces (m, 3) -> vertices (n_vertices, 3) on the implicit surface, faces (f, 3)."""
-    corners = vertices[faces]
-    area = 0.5 * np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1).sum()
+    area = face_areas(vertices, faces).sum()
     # A closed mesh of equilateral triangles with edge L has about 2 n faces of area sqrt(3)/4 L^2.
     edge = np.sqrt(2.0 * area / (np.sqrt(3.0) * n_vertices))
     remesher = _Remesher(vertices, faces, edge)

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from matcher.geometry.triangles import face_normals
+
 REGIONS = (4, 8)           # how many regions get their own scaling (drawn in this range, inclusive)
 SCALE_RANGE = (0.5, 2.0)   # per-region scale factors along each of three random orthogonal axes
 REGION_WIDTH = 0.12        # Gaussian width of a region, as a fraction of the bounding-box diagonal
@@ -42,16 +44,11 @@ def regional_scaling(vertices: np.ndarray, rng: np.random.Generator, faces: np.n
     displacement = np.einsum("nr,rij,nj->ni", weights, maps, centred) - centred
     if faces is not None:
         faces = np.asarray(faces, dtype=np.int64)
-        before = _face_normals(centred, faces)
+        before = face_normals(centred, faces)
         for _ in range(8):
-            if (np.einsum("ij,ij->i", before, _face_normals(centred + displacement, faces)) > 0).all():
+            if (np.einsum("ij,ij->i", before, face_normals(centred + displacement, faces)) > 0).all():
                 break
             displacement = 0.5 * displacement
         else:
             displacement = np.zeros_like(displacement)
     return centroid + centred + displacement
-
-
-def _face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Unnormalised face normals (m, 3)."""
-    return np.cross(vertices[faces[:, 1]] - vertices[faces[:, 0]], vertices[faces[:, 2]] - vertices[faces[:, 0]])

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import potpourri3d
 
+from matcher.geometry.triangles import face_areas
 from matcher.io import cache
 
 GEODESIC_METHOD = "heat method (potpourri3d MeshHeatMethodDistanceSolver, t_coef=1, robust intrinsic Laplacian)"
@@ -38,9 +39,7 @@ def geodesic_cache_dir() -> Path | None:
 def surface_area(vertices: np.ndarray, faces: np.ndarray) -> float:
     """Total area of the triangles `faces` (m,3) over `vertices` (n,3), in squared coordinate units."""
     vertices, faces = _checked_mesh(vertices, faces)
-    corners = vertices[faces]
-    normals = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
-    return float(0.5 * np.linalg.norm(normals, axis=1).sum())
+    return float(face_areas(vertices, faces).sum())
 
 
 def geodesic_distances(mesh_vertices: np.ndarray, faces: np.ndarray, sources: np.ndarray) -> np.ndarray:

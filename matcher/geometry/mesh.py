@@ -28,6 +28,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import breadth_first_order, connected_components, minimum_spanning_tree
 from scipy.spatial import cKDTree
 
+from matcher.geometry.triangles import face_areas
 from matcher.io import cache, mesh_formats
 from matcher.io.mesh_formats import (
     SUPPORTED_SUFFIXES,
@@ -748,9 +749,8 @@ def _face_outward(
 
 def _normalise(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
     """(center (3,), scale, normalised vertices (n, 3)): area-weighted centroid at 0, unit total area."""
-    corners = vertices[faces]
-    area = 0.5 * np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1)
+    area = face_areas(vertices, faces)
     total = area.sum()
-    center = (area[:, None] * corners.mean(axis=1)).sum(axis=0) / total
+    center = (area[:, None] * vertices[faces].mean(axis=1)).sum(axis=0) / total
     scale = float(1.0 / np.sqrt(total))
     return center, scale, (vertices - center) * scale

@@ -25,6 +25,7 @@ import scipy.linalg
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from matcher.geometry.triangles import face_normals
 from matcher.io import cache
 from matcher.progress import StopCallback, check_cancelled
 
@@ -333,11 +334,10 @@ def vertex_adjacency(faces: np.ndarray, n_vertices: int) -> sp.csr_matrix:
 def vertex_frames(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Tangent frames (n, 3, 3): area-weighted vertex normal as row 2, and an orthonormal tangent basis
     (rows 0 and 1, x-axis from the edge to the lowest-numbered neighbour projected on the tangent plane; right-handed)."""
-    corners = vertices[faces]
-    face_normals = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])  # length = 2 area
+    normals_of_faces = face_normals(vertices, faces)  # length = 2 area
     normals = np.zeros_like(vertices)
     for corner in range(3):
-        np.add.at(normals, faces[:, corner], face_normals)
+        np.add.at(normals, faces[:, corner], normals_of_faces)
     normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-30)
     # x-axis: the edge to the lowest-numbered neighbour, projected on the tangent plane
     edges = unique_edges(faces)

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from matcher.geometry.operators import vertex_adjacency
+from matcher.geometry.triangles import face_areas
 
 __all__ = ["ConfidenceLimits", "LIMITS", "MapConfidence", "assess", "assess_maps", "coverage", "round_trip_distances",
            "vertex_areas"]
@@ -30,9 +31,7 @@ __all__ = ["ConfidenceLimits", "LIMITS", "MapConfidence", "assess", "assess_maps
 
 def vertex_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Lumped vertex areas (n,): a third of the area of every face around each vertex."""
-    corners = vertices[faces]  # (m, 3, 3)
-    face_areas = 0.5 * np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1)
-    return np.bincount(faces.ravel(), weights=np.repeat(face_areas / 3.0, 3), minlength=len(vertices))
+    return np.bincount(faces.ravel(), weights=np.repeat(face_areas(vertices, faces) / 3.0, 3), minlength=len(vertices))
 
 
 def coverage(p2p_AB: np.ndarray, faces_B: np.ndarray, areas_B: np.ndarray, *, rings: int = 1) -> float:
