@@ -204,6 +204,28 @@ def tiny_data(tmp_path):
     return tmp_path / "data"
 
 
+def test_operators_computed_by_worker_processes_make_the_same_run(tiny_data, tmp_path, monkeypatch):
+    from matcher.learning.training import _fill_operator_cache
+
+    config = load_config(overrides=SMALL + ["datasets.FAUST_r=0", "augment_deform=1"])
+    monkeypatch.setenv("CORRVIEW_CACHE", str(tmp_path / "serial_cache"))
+    run_training(dict(config), tmp_path / "serial", tiny_data, steps=2, show_progress=False)
+    monkeypatch.setenv("CORRVIEW_CACHE", str(tmp_path / "parallel_cache"))
+    paths = sorted((tiny_data / "SMAL_r" / "shapes_train").glob("*.off"))
+    _fill_operator_cache(paths, config, 2, show_progress=False)
+
+    def cached(folder):
+        return sorted(str(path.relative_to(folder)) for path in folder.rglob("*") if path.is_file())
+
+    # the workers alone cached the operators of every mesh and of its deformed copy, as one process does
+    assert cached(tmp_path / "parallel_cache") == cached(tmp_path / "serial_cache") != []
+    run_training(dict(config), tmp_path / "parallel", tiny_data, steps=2, show_progress=False, workers=2)
+    serial = torch.load(tmp_path / "serial" / "checkpoint.pt", weights_only=False)["model"]
+    parallel = torch.load(tmp_path / "parallel" / "checkpoint.pt", weights_only=False)["model"]
+    for name in serial:
+        torch.testing.assert_close(parallel[name], serial[name], atol=0, rtol=0)
+
+
 def _arrays(mesh):
     return np.asarray(mesh.vertices), np.asarray(mesh.faces)
 

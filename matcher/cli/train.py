@@ -6,6 +6,7 @@ Declaring it imports nothing heavy; torch and the training code are imported whe
 from __future__ import annotations
 
 import argparse
+import os
 from pathlib import Path
 
 from matcher.cli.common import EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_OK, describe, error
@@ -31,6 +32,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--steps", type=int, default=None, help="total number of steps (overrides the config)")
     parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    parser.add_argument("--workers", type=int, default=None,
+                        help="processes that compute the training meshes' operators before the first step "
+                             "(into the disk cache; default: the number of cores)")
     parser.add_argument("--export", action="store_true",
                         help="after training, write the model as bundled weights (see --export-path)")
     parser.add_argument("--export-path", type=Path, default=None,
@@ -53,6 +57,9 @@ def run_train(args: argparse.Namespace) -> int:
             if args.threads < 1:
                 raise ValueError("--threads must be >= 1")
             torch.set_num_threads(args.threads)
+        workers = (os.cpu_count() or 1) if args.workers is None else args.workers
+        if workers < 1:
+            raise ValueError("--workers must be >= 1")
         if args.device == "cuda" and not torch.cuda.is_available():
             raise ValueError("--device cuda: no CUDA device available")
         if args.resume and (args.config is not None or args.overrides):
@@ -60,7 +67,7 @@ def run_train(args: argparse.Namespace) -> int:
                              "(only --steps may change)")
         config = None if args.resume else load_config(args.config, args.overrides)
         reached = run_training(config, args.out, args.data, resume=args.resume, steps=args.steps,
-                               device=args.device, show_progress=not args.no_progress)
+                               device=args.device, show_progress=not args.no_progress, workers=workers)
         print(f"run {args.out}: {reached} steps trained")
         if args.export:
             path = export_weights(args.out, args.export_path if args.export_path is not None else DEFAULT_WEIGHTS)

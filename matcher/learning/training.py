@@ -22,7 +22,7 @@ written every ``checkpoint_every`` steps and at the end) and ``losses.jsonl`` (o
 seeded from ``(seed, step)``, so a resumed run draws the same pairs as an uninterrupted one.
 
     train --data ../shared/data --out runs/NAME [--config F] [--set key=value ...] [--resume]
-          [--steps N] [--device cpu|cuda] [--threads N] [--export [--export-path P]]
+          [--steps N] [--device cpu|cuda] [--threads N] [--workers N] [--export [--export-path P]]
 """
 from __future__ import annotations
 
@@ -344,10 +344,52 @@ def _truncate_log(log_path: Path, last_step: int) -> None:
     log_path.write_text("".join(line + "\n" for line in kept))
 
 
+def training_shapes_of(mesh, config: dict, shape_index: int) -> list[TrainingShape]:
+    """The training shapes made of one training mesh (the ``shape_index``-th of the run): the mesh itself, then its
+    remeshed and its deformed copies (:func:`remeshed_copies`, :func:`deformed_copies`)."""
+    return [shape_from_mesh(mesh, config), *remeshed_copies(mesh, config, shape_index),
+            *deformed_copies(mesh, config, shape_index)]
+
+
+def _cache_training_operators(path: Path, config: dict, shape_index: int) -> None:
+    """Worker process: compute the operators of one training mesh and its copies into the disk cache."""
+    from threadpoolctl import threadpool_limits
+
+    from matcher.geometry.mesh import load_mesh
+
+    torch.set_num_threads(1)
+    with threadpool_limits(1):
+        training_shapes_of(load_mesh(path), config, shape_index)
+
+
+def _fill_operator_cache(paths: list[Path], config: dict, workers: int, show_progress: bool) -> None:
+    """Compute the operators of the training meshes ``paths`` (and of their remeshed and deformed copies) in
+    ``workers`` processes, one thread each, into the disk cache, where the run then reads them. Nothing to do
+    when caching is off."""
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from multiprocessing import get_context
+
+    from tqdm import tqdm
+
+    from matcher.io import cache
+
+    if cache.cache_root() is None:
+        return
+    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
+        jobs = [pool.submit(_cache_training_operators, path, config, index) for index, path in enumerate(paths)]
+        for job in tqdm(as_completed(jobs), total=len(jobs), desc=f"operators ({workers} processes)", unit="mesh",
+                        disable=not show_progress):
+            job.result()
+
+
 def run_training(config: dict | None, out_dir: Path, data_root: Path, *, resume: bool = False,
-                 steps: int | None = None, device: str = "cpu", show_progress: bool = True) -> int:
+                 steps: int | None = None, device: str = "cpu", show_progress: bool = True, workers: int = 1) -> int:
     """Train the run in ``out_dir`` up to ``steps`` (default ``config['steps']``) steps; returns the step
-    reached. ``resume`` continues from the run's checkpoint with its stored config (``config`` unused)."""
+    reached. ``resume`` continues from the run's checkpoint with its stored config (``config`` unused).
+    ``workers`` > 1 computes the training meshes' operators in that many processes first (into the disk cache; a
+    GPU machine's many cores make this minutes shorter). Operators are computed with BLAS on one thread in the
+    workers and here alike, so a run does not depend on the number of workers or cores."""
+    from threadpoolctl import threadpool_limits
     from tqdm import tqdm
 
     from matcher.geometry.mesh import load_mesh
@@ -370,11 +412,12 @@ def run_training(config: dict | None, out_dir: Path, data_root: Path, *, resume:
     (out_dir / "config.json").write_text(json.dumps(config, indent=2, sort_keys=True) + "\n")
     shapes: dict[str, list[TrainingShape]] = {}
     all_paths = [(name, path) for name, paths in files.items() for path in paths]
-    for index, (name, path) in enumerate(tqdm(all_paths, desc="operators", unit="mesh", disable=not show_progress)):
-        mesh = load_mesh(path)
-        shapes.setdefault(name, []).append(shape_from_mesh(mesh, config))
-        shapes[name].extend(remeshed_copies(mesh, config, index))
-        shapes[name].extend(deformed_copies(mesh, config, index))
+    if workers > 1:
+        _fill_operator_cache([path for _, path in all_paths], config, workers, show_progress)
+    with threadpool_limits(1):   # as in the workers: the same operators whatever the number of processes and cores
+        for index, (name, path) in enumerate(tqdm(all_paths, desc="operators", unit="mesh",
+                                                  disable=not show_progress)):
+            shapes.setdefault(name, []).extend(training_shapes_of(load_mesh(path), config, index))
 
     trainer = Trainer(config, shapes, device)
     log_path = out_dir / "losses.jsonl"
