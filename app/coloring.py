@@ -28,9 +28,9 @@ PRESERVED = 1
 def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Area-weighted unit vertex normals (n,3) following the winding of `faces`; zero for isolated vertices."""
     weighted = face_normals(vertices, faces)
-    normals = np.zeros_like(vertices, dtype=np.float64)
-    for corner in range(3):
-        np.add.at(normals, faces[:, corner], weighted)
+    corners = np.asarray(faces).ravel()   # face-major, as np.repeat(weighted[:, axis], 3)
+    normals = np.stack([np.bincount(corners, weights=np.repeat(weighted[:, axis], 3), minlength=len(vertices))
+                        for axis in range(3)], axis=1)
     lengths = np.linalg.norm(normals, axis=1, keepdims=True)
     return np.divide(normals, lengths, out=np.zeros_like(normals), where=lengths > 0)
 

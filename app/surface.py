@@ -11,6 +11,7 @@ import itertools
 import numpy as np
 import pyvista as pv
 
+from app.coloring import vertex_normals
 from app.modes import LEGEND_INTERVALS, NAN_RGB, NEUTRAL_RGB, SurfaceStyle, tick_format
 from app.state import user_faces
 
@@ -25,8 +26,14 @@ EARLIER_PICK_POINT_SIZE = 12
 
 def mesh_polydata(mesh) -> pv.PolyData:
     """PolyData of a matcher Mesh in its user numbering: points (n_input,3) = ``mesh.to_display()``, cells =
-    the oriented repaired triangles in user ids (`app.state.user_faces`, the faces per-face styles refer to)."""
-    return pv.PolyData.from_regular_faces(np.asarray(mesh.to_display(), dtype=np.float64), user_faces(mesh))
+    the oriented repaired triangles in user ids (`app.state.user_faces`, the faces per-face styles refer to), and
+    its area-weighted unit point normals (n_input, 3) as the active normals, computed here once per mesh: drawn
+    with them, the smooth shading skips VTK's normals filter, whose consistency pass took 4.4 s of each draw of a
+    1M-vertex mesh (the faces are consistently oriented already)."""
+    points, faces = np.asarray(mesh.to_display(), dtype=np.float64), user_faces(mesh)
+    geometry = pv.PolyData.from_regular_faces(points, faces)
+    geometry.point_data.active_normals = vertex_normals(points, faces)
+    return geometry
 
 
 def _rgb_float(rgb) -> tuple[float, float, float]:
@@ -63,6 +70,8 @@ def draw_surface(plotter, geometry: pv.PolyData, style: SurfaceStyle):
     """
     remove_scalar_bars(plotter)
     surface = pv.PolyData(geometry.points, geometry.faces)
+    if geometry.point_data.active_normals is not None:
+        surface.point_data.active_normals = geometry.point_data.active_normals
     options = dict(name=SURFACE_ACTOR, smooth_shading=True, specular=0.15, specular_power=20, ambient=0.12,
                    reset_camera=False, render=False, pickable=True, show_scalar_bar=False,
                    nan_color=_rgb_float(NAN_RGB))
