@@ -7,6 +7,10 @@ proxies stand in for what users bring, without looking at any test set:
   deformed strongly and non-isometrically (:func:`stretched`: extremities pushed out, so limbs become 1.5-2x
   longer relative to the torso, then an anisotropic scaling of the principal axes). The deformation keeps the
   vertex ids, so the ground truth is the dataset's own (``.vts``).
+- ``FAUST_r_train_apelike``: a training human against another whose arms are lengthened (1.3-1.6x) and legs
+  shortened (0.75-0.9x) by :func:`ape_like`: arm to leg length ratios of about 1.0-1.4 instead of a human's ~0.7, the
+  range of the great apes, so that the arms become the longer limbs as from a human to a primate; the ground truth is
+  the dataset's own.
 - ``FAUST_r_train_mirrored``: a training shape against the mirror image of another (:func:`mirrored`). The
   orientation-preserving ground truth is the mirrored one (``A.vts`` against ``B.sym.vts``); a map that follows
   the plain ``.vts`` is a symmetry flip.
@@ -50,7 +54,12 @@ MIRROR_NAMES = {"right_front": "left_front", "left_front": "right_front", "right
 MAX_POINTS = 400
 SEED = 20261222
 PROXY_SETS = ("FAUST_r_train_stretched", "SMAL_r_train_stretched", "FAUST_r_train_mirrored", "human_animal",
-              "FAUST_r_train_partial", "FAUST_r_train_plain", "SMAL_r_train_plain", "SMAL_r_train_hippos_left_out")
+              "FAUST_r_train_partial", "FAUST_r_train_plain", "SMAL_r_train_plain", "SMAL_r_train_hippos_left_out",
+              "FAUST_r_train_apelike")
+ARMS, LEGS = ("right_front", "left_front"), ("right_hind", "left_hind")
+ARM_SCALES, LEG_SCALES = (1.3, 1.6), (0.75, 0.9)
+# a limb's root (shoulder / hip) lies this fraction of the geodesic distance from its extremity to the head away
+LIMB_FRACTIONS = {"right_front": 0.55, "left_front": 0.55, "right_hind": 0.6, "left_hind": 0.6}
 LEFT_OUT_FAMILY = "hippo"
 FAUST_TRAIN = tuple(f"tr_reg_{index:03d}" for index in range(80))
 
@@ -87,6 +96,33 @@ def stretched(vertices: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     axes = np.linalg.svd(moved - moved.mean(axis=0), full_matrices=False)[2]  # (3, 3) rows: principal axes
     scales = rng.uniform(0.75, 1.35, size=3)
     return (moved @ axes.T) * scales @ axes
+
+
+def ape_like(vertices: np.ndarray, faces: np.ndarray, extremities: dict[str, int], rng: np.random.Generator):
+    """A human's ``vertices`` (n, 3) with its arms lengthened and its legs shortened, same vertex order.
+    ``extremities``: the vertex ids of 'head' and of the four limb ends (:data:`ARMS`, :data:`LEGS`). Along each
+    limb, a vertex at geodesic distance g from the limb's end is moved away from (or towards) the limb's root r
+    (the mean of the vertices at distance ~L, L = LIMB_FRACTIONS x the end's geodesic distance to the head) by
+    the factor ``1 + (s - 1) smoothstep(1 - g / L)``: the whole limb scaled by s (in ARM_SCALES / LEG_SCALES,
+    one draw per limb pair so left and right stay alike), blended to 1 at the root. Returns (n, 3) float64."""
+    vertices = np.asarray(vertices, dtype=np.float64)
+    ends = [*ARMS, *LEGS]
+    distances = geodesic_distances(vertices, faces, np.array([extremities[name] for name in ends]))  # (4, n)
+    to_head = distances[:, extremities["head"]]
+    arm_scale, leg_scale = rng.uniform(*ARM_SCALES), rng.uniform(*LEG_SCALES)
+    moved = vertices.copy()
+    for row, name in enumerate(ends):
+        length = LIMB_FRACTIONS[name] * to_head[row]
+        along = distances[row] / length                                   # 0 at the end, 1 at the root
+        ring = np.abs(along - 1.0) < 0.05
+        root = vertices[ring].mean(axis=0)
+        t = np.clip(1.0 - along, 0.0, 1.0)
+        blend = t * t * (3.0 - 2.0 * t)
+        scale = arm_scale if name in ARMS else leg_scale
+        factor = 1.0 + (scale - 1.0) * blend
+        limb = along < 1.0
+        moved[limb] = root + (vertices[limb] - root) * factor[limb, None]
+    return moved
 
 
 def mirrored(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -164,6 +200,11 @@ def proxy_pairs(set_name: str, data: os.PathLike | str, count: int = 20, *, seed
         if set_name.endswith("stretched"):
             vertices = stretched(vertices, rng)
             label = f"{target_name}~stretched"
+        elif set_name.endswith("apelike"):
+            template_ids = _semantic_points()["FAUST_r"]
+            ends = {name: int(vts_t[template_ids[name]]) for name in ("head", *ARMS, *LEGS)}
+            vertices = ape_like(vertices, faces, ends, rng)
+            label = f"{target_name}~apelike"
         elif set_name.endswith("mirrored"):
             vertices, faces = mirrored(vertices, faces)
             truth, mirror_truth = mirror_truth, truth
