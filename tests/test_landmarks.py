@@ -490,25 +490,6 @@ def test_one_landmark_turns_a_flipped_match_into_an_unflipped_one(sample_pair):
     assert verdict.outcome == "kept" and "landmark agreement" in verdict.reason
 
 
-def test_fast_rematch_runs_the_wks_candidate_only_when_the_learned_map_breaks_the_landmarks(sample_pair):
-    from matcher import match
-    from matcher.pipeline.trace import WKS_CHECK, WKS_CHECK_SKIPPED
-
-    kept = match(sample_pair.source, sample_pair.target, landmarks=sample_pair.true, fast=True)
-    skipped = kept.trace.decision(WKS_CHECK_SKIPPED)
-    assert skipped is not None and "keeps the landmarks" in skipped.reason
-    assert kept.trace.decision(WKS_CHECK) is None
-    assert not any(record.features == "descriptors" for record in kept.trace.candidates)
-    (source_vertex, target_vertex), = sample_pair.true
-    assert kept.source_to_target[source_vertex] == target_vertex
-
-    # a landmark on the mirrored partner: the learned maps resist it, so the WKS candidate is made and compared
-    resisted = match(sample_pair.source, sample_pair.target, landmarks=sample_pair.mirrored, fast=True)
-    assert resisted.trace.decision(WKS_CHECK_SKIPPED) is None
-    assert resisted.trace.decision(WKS_CHECK) is not None
-    assert any(record.features == "descriptors" for record in resisted.trace.candidates)
-
-
 def test_without_landmarks_the_plan_is_unchanged_and_with_them_the_wks_candidate_always_runs():
     from matcher import MatchOptions
     from matcher.pipeline.plan import plan_match
@@ -530,7 +511,6 @@ def test_without_landmarks_the_plan_is_unchanged_and_with_them_the_wks_candidate
             assert cset.landmark_weight == TUNING.landmark_column_weight
             assert cset.landmark_row_weight == TUNING.landmark_row_weight
     assert not planned(3, fast=True).fuse and planned(3).fuse
-    assert planned(3, fast=True).wks_check_if_broken and not planned(3).wks_check_if_broken
     with pytest.raises(ValueError, match="landmarks"):
         planned(-1)
 

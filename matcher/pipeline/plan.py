@@ -4,9 +4,8 @@
 features or WKS descriptors, with the options' overrides) and the large-mesh rules, and declares the candidate sets
 (:class:`matcher.pipeline.candidates.CandidateSet`): the feature source's own candidates, then, with learned features
 and ``wks_check``, the WKS check's. With landmarks every set is steered by them (``CandidateSet.landmark_weight``),
-and with learned features the WKS check always runs on large meshes too, and in the fast preset when the learned pick
-breaks them: its WKS candidate with the landmark columns is the one that follows a landmark when the learned map
-resists (docs/benchmarks.md#landmarks).
+and with learned features the WKS check always runs (also in the fast preset and on large meshes): its WKS candidate
+with the landmark columns is the one that follows a landmark when the learned map resists (docs/benchmarks.md#landmarks).
 :mod:`matcher.pipeline.selection` runs a plan.
 """
 from __future__ import annotations
@@ -40,9 +39,7 @@ class Plan:
     default settings (None: no fallback). ``landmarks``: how many landmark pairs steer the sets (0: none).
     ``second_opinion_refine_k``: when the maps' confidence verdict is unreliable, the match is made again with
     ZoomOut stopped at this size and the better verdict kept (``matcher.pipeline.matching``; None where it does not
-    apply: other features, no refinement, a ``refine_k`` of the user's, landmarks). ``wks_check_if_broken``: the
-    WKS check runs only when the primary pick breaks the landmarks (the fast preset with landmarks: a rematch whose
-    learned map already keeps them costs no WKS candidate)."""
+    apply: other features, no refinement, a ``refine_k`` of the user's, landmarks)."""
 
     options: MatchOptions
     feature_source: str
@@ -55,7 +52,6 @@ class Plan:
     wks_check_skipped: str | None = None
     second_opinion_refine_k: int | None = None
     landmarks: int = 0
-    wks_check_if_broken: bool = False
 
     @property
     def candidate_sets(self) -> tuple[CandidateSet, ...]:
@@ -132,10 +128,8 @@ def plan_match(
     large = max(n_source, n_target) > tuning.large_mesh_vertices
     check = feature_source == "learned" and opts.wks_check
     skipped = None
-    check_if_broken = False
     if landmarks and feature_source == "learned":
         check = True  # the WKS candidate with the landmark columns follows a landmark the learned map resists
-        check_if_broken = opts.fast
     elif check and large:
         skipped = (f"WKS check skipped: meshes over {tuning.large_mesh_vertices} vertices keep the learned map "
                    "(round-trip inconsistency in the result)")
@@ -171,7 +165,6 @@ def plan_match(
         zoomout_step=opts.zoomout_step or tuning.zoomout_step,
         fast_fallback_above=tuning.fast_fallback_above if opts.fast and feature_source == "learned" else None,
         wks_check_skipped=skipped, landmarks=int(landmarks), second_opinion_refine_k=second_opinion,
-        wks_check_if_broken=check_if_broken,
     )
 
 

@@ -102,15 +102,6 @@ def select(plan: Plan, maker: CandidateMaker, ctx: RunContext, *, fusion_margin:
     if not check:
         ctx.trace.kept = primary.spec.name
         return primary
-    if plan.wks_check_if_broken and maker.pair.landmark_score(primary) < maker.pair.check.tolerance:
-        ctx.trace.decisions.append(Decision(
-            WKS_CHECK_SKIPPED, primary.spec.name, f"the learned map keeps the landmarks (agreement "
-            f"{maker.pair.landmark_score(primary):.3f} below {maker.pair.check.tolerance:g}): no WKS candidate"))
-        started = ctx.stage(_last_stage(plan), planning.FINISH_BEGINS)
-        kept = _finished(primary, plan, maker, ctx)
-        ctx.add_time(_last_stage(plan), started)
-        ctx.trace.kept = kept.spec.name
-        return kept
 
     started = ctx.stage("WKS check", planning.WKS_CHECK_BEGINS)
     wks = set_pick(plan.wks_check, plan, maker, ctx.untimed(), span=(planning.WKS_CHECK_BEGINS, planning.FINISH_BEGINS),
@@ -132,8 +123,11 @@ def select(plan: Plan, maker: CandidateMaker, ctx: RunContext, *, fusion_margin:
         f"{primary.inconsistency:.3f}, WKS {wks.inconsistency:.3f}", note))
     ctx.set_time("WKS check", started)
 
-    started = ctx.stage(_last_stage(plan), planning.FINISH_BEGINS)
-    plain = _finished(kept, plan, maker, ctx)
+    last_stage = "refinement" if plan.options.refine else "point map"
+    started = ctx.stage(last_stage, planning.FINISH_BEGINS)
+    plain = maker.finished(kept, plan.all_vertex_iterations, ctx)
+    if plain is not kept:
+        maker.record(ctx, plain, kept.spec.name + ", finished")
     if maker.pair.check is not None and not maker.pair.check.tolerance > maker.pair.landmark_score(plain):
         kept, plain = _other_if_it_keeps_the_landmarks(kept, plain, wks if kept.spec.features != "descriptors"
                                                        else primary, plan, maker, ctx)
@@ -141,21 +135,9 @@ def select(plan: Plan, maker: CandidateMaker, ctx: RunContext, *, fusion_margin:
         kept = fused_if_more_consistent(kept, plain, plan, maker, ctx, margin=fusion_margin)
     else:
         kept = plain
-    ctx.add_time(_last_stage(plan), started)
+    ctx.add_time(last_stage, started)
     ctx.trace.kept = kept.spec.name + (", fused" if kept.options.fuse else "")
     return kept
-
-
-def _last_stage(plan: Plan) -> str:
-    return "refinement" if plan.options.refine else "point map"
-
-
-def _finished(maps: CandidateResult, plan: Plan, maker: CandidateMaker, ctx: RunContext) -> CandidateResult:
-    """``maps`` after the plan's all-vertex iterations, recorded in the trace when they changed."""
-    finished = maker.finished(maps, plan.all_vertex_iterations, ctx)
-    if finished is not maps:
-        maker.record(ctx, finished, maps.spec.name + ", finished")
-    return finished
 
 
 def _other_if_it_keeps_the_landmarks(kept: CandidateResult, plain: CandidateResult, other: CandidateResult,
