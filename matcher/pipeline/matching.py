@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from matcher.geometry import extremities
 from matcher.geometry.mesh import Mesh, load_mesh
 from matcher.io.landmarks import landmarks_to_internal, validate_landmarks
 from matcher.pipeline import plan as planning
@@ -30,6 +31,7 @@ from matcher.pipeline.proxy import correspondence_through_proxy
 from matcher.pipeline.result import Correspondence, to_user_numbering
 from matcher.pipeline.trace import (
     CONFIDENCE,
+    EXTREMITIES,
     FAST_FALLBACK_NOTE,
     FLIP_NOTE,
     LANDMARKS,
@@ -42,6 +44,7 @@ from matcher.pipeline.trace import (
 from matcher.pipeline.tuning import TUNING, Tuning
 from matcher.progress import ProgressCallback, StopCallback
 from matcher.spectral import confidence
+from matcher.spectral.landmarks import LandmarkCheck
 from matcher.spectral.nearest import on_device, resolve_device
 
 
@@ -120,10 +123,10 @@ def _match(source, target, ctx: RunContext, tuning: Tuning, options: dict, landm
                    landmark_tolerance=tuning.landmark_keeps_below)
     maker = CandidateMaker(pair, {feature_source: features})
 
-    def planned(chosen):
+    def planned(chosen, landmark_count=len(internal_landmarks)):
         return plan_match(chosen, feature_source=feature_source, n_source=ops_source.n_vertices,
                           n_target=ops_target.n_vertices, k_source=ops_source.k, k_target=ops_target.k,
-                          network_config=network_config, tuning=tuning, landmarks=len(internal_landmarks))
+                          network_config=network_config, tuning=tuning, landmarks=landmark_count)
 
     plan = planned(opts)
     selection_notes = len(ctx.notes)  # the notes from here on are about the maps chosen
@@ -140,6 +143,9 @@ def _match(source, target, ctx: RunContext, tuning: Tuning, options: dict, landm
         second = planned(dataclasses.replace(plan.options, refine_k=plan.second_opinion_refine_k))
         maps, orientation, verdict = _second_opinion(maps, orientation, verdict, second, maker, ctx, selection_notes,
                                                      source_mesh, target_mesh, tuning)
+        if not verdict.reliable and tuning.extremity_opinion:
+            maps, orientation, verdict = _extremity_opinion(maps, orientation, verdict, plan.options, planned, maker,
+                                                            ctx, selection_notes, source_mesh, target_mesh, tuning)
     if orientation < 0:
         note = (f"{FLIP_NOTE}, left and right swapped: its orientation agreement is "
                 f"{orientation:+.2f} (+1 keeps orientation, -1 is a mirror image)")
@@ -240,6 +246,56 @@ def _second_opinion(maps, orientation, verdict, plan, maker: CandidateMaker, ctx
         ctx.notes[selection_notes:] = inner.notes
         return other, other_orientation, other_verdict
     return maps, orientation, verdict
+
+
+def _extremity_opinion(maps, orientation, verdict, options, planned, maker: CandidateMaker, ctx: RunContext,
+                       selection_notes: int, source_mesh: Mesh, target_mesh: Mesh, tuning: Tuning):
+    """An unreliable map against the shapes' extremities (:mod:`matcher.geometry.extremities`): the two best
+    assignments of the limb-length model (usually one and its left-right mirror) are the candidates' sides. When the
+    map sends the source extremities near their partners of either side (agreement below
+    ``tuning.extremity_agrees_below``) it agrees with them and is kept. Otherwise (an arm on a leg, a head on a tail)
+    the pair is matched again with each side's extremity pairs as landmarks (``planned(options, count)`` is the plan
+    with that many landmarks), and the side whose maps keep their landmarks and have the higher orientation agreement
+    replaces the map. Returns ``(maps, orientation, verdict)`` of the maps kept."""
+    started = ctx.stage("extremities", planning.FINISH_BEGINS)
+    ranked = extremities.match_extremities(extremities.find_extremities(source_mesh.vertices, source_mesh.faces),
+                                           extremities.find_extremities(target_mesh.vertices, target_mesh.faces))
+    if len(ranked) < 2:
+        ctx.trace.decisions.append(Decision(EXTREMITIES, ctx.trace.kept, "fewer than 3 extremities on a shape"))
+        ctx.set_time("extremities", started)
+        return maps, orientation, verdict
+    sides = [dataclasses.replace(maker.pair, landmarks=side.pairs, check=LandmarkCheck(
+        side.pairs, source_mesh.vertices, source_mesh.faces, target_mesh.vertices, target_mesh.faces,
+        tolerance=tuning.landmark_keeps_below)) for side in ranked[:2]]
+    agreement = [side.check(maps.p2p_ST, maps.p2p_TS) for side in sides]
+    residuals = f"limb-length residuals {ranked[0].residual:.4f} / {ranked[1].residual:.4f}"
+    if min(agreement) < tuning.extremity_agrees_below:
+        ctx.trace.decisions.append(Decision(
+            EXTREMITIES, ctx.trace.kept, f"the map agrees with the matched extremities (agreement {agreement[0]:.3f} / "
+            f"{agreement[1]:.3f}, {residuals})"))
+        ctx.set_time("extremities", started)
+        return maps, orientation, verdict
+    first_name, features, tried = ctx.trace.kept, maker.features, []
+    for side in sides:
+        inner = RunContext(ctx.progress, ctx.should_stop, {}, [], ctx.trace)
+        side_maker = CandidateMaker(side, features)
+        side_maps = selection.select(planned(options, len(side.landmarks)), side_maker, inner,
+                                     fusion_margin=tuning.fusion_margin)
+        features = side_maker.features  # the WKS descriptors, once computed, serve the other side too
+        tried.append((side.check.keeps(side_maps.p2p_ST, side_maps.p2p_TS), maker.pair.orientation(side_maps.p2p_TS),
+                      side_maps, inner, ctx.trace.kept))
+    keeps, side_orientation, side_maps, inner, side_name = max(tried, key=lambda item: (item[0], item[1]))
+    side_verdict = _verdict(side_maps, side_orientation, source_mesh, target_mesh, maker.pair, tuning)
+    note = (f"the map's extremities contradicted the shapes' own (agreement {min(agreement):.3f}): matched again with "
+            f"{len(sides[0].landmarks)} extremity pairs as landmarks")
+    ctx.trace.kept = f"{side_name} (extremity landmarks)"
+    ctx.trace.decisions.append(Decision(
+        EXTREMITIES, ctx.trace.kept, f"{first_name} sends the extremities {agreement[0]:.3f} / {agreement[1]:.3f} from "
+        f"their partners ({residuals}); the sides' maps keep them {tried[0][0]} / {tried[1][0]}, orientation "
+        f"agreement {tried[0][1]:+.2f} / {tried[1][1]:+.2f}", note))
+    ctx.notes[selection_notes:] = [*inner.notes, note]
+    ctx.set_time("extremities", started)
+    return side_maps, side_orientation, side_verdict
 
 
 def _record_confidence(verdict: confidence.MapConfidence, ctx: RunContext) -> None:

@@ -27,6 +27,7 @@ FAST_FALLBACK = "fast fallback"  # the fast preset's map checked for self-consis
 ORIENTATION = "orientation"  # the returned maps' orientation agreement checked
 CONFIDENCE = "confidence"  # the returned maps' confidence verdict (matcher.spectral.confidence)
 SECOND_OPINION = "second opinion"  # an unreliable map against the learned maps with ZoomOut stopped early
+EXTREMITIES = "extremities"  # an unreliable map against the maps made with the matched extremities as landmarks
 LANDMARKS = "landmarks"  # a choice between candidates by the landmark pairs, or the returned maps checked against them
 
 

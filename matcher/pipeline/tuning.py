@@ -21,6 +21,7 @@ _SPEED = f"{_DOCS}#speed"
 _NOT_KEPT = f"{_DOCS}#tried-and-not-kept"
 _CONFIDENCE = f"{_DOCS}#confidence"
 _LANDMARKS = f"{_DOCS}#landmarks"
+_OUT_OF_CLASS = f"{_DOCS}#out-of-class-proxies"
 
 
 def _knob(default, reason: str, see: str):
@@ -141,6 +142,15 @@ class Tuning:
         60, "an unreliable learned map gets a second opinion with ZoomOut stopped at this size (high frequencies "
         "assume near-isometry), kept when its verdict is better: stretched-training-pair proxies 18.1 -> see docs",
         _CONFIDENCE)
+
+    extremity_opinion: bool = _knob(
+        True, "an unreliable learned map whose images of the shapes' extremities contradict the extremities' own "
+        "matching (limb-length model, matcher.geometry.extremities) is made again with those extremities as "
+        "landmarks, both sides tried: FAUST_r_train_apelike 50.1 -> see docs", _OUT_OF_CLASS)
+    extremity_agrees_below: float = _knob(
+        0.2, "a map whose extremity images land nearer than this (geodesic over the one-rings / sqrt(area)) to the "
+        "matched extremities of either side agrees with them and is kept (extremities are found to ~0.15)",
+        _OUT_OF_CLASS)
 
     @classmethod
     def reason(cls, name: str) -> str:

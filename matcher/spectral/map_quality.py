@@ -20,7 +20,7 @@ import numpy as np
 from scipy.spatial.distance import pdist
 
 from matcher.geometry.operators import SpectralOperators
-from matcher.refine.zoomout import spread_samples
+from matcher.geometry.sampling import spread_samples
 
 EMBEDDING_SIZE = 60
 N_SAMPLES = 300
