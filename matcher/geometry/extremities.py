@@ -27,7 +27,7 @@ from matcher.geometry.sampling import spread_samples
 SAMPLES = 300          # evenly spread samples whose average geodesic distance is compared
 RADIUS = 0.3           # an extremity has the largest average distance within this geodesic radius (x sqrt(area))
 MOST = 7               # at most this many extremities per shape, those of largest average distance first
-MATCHED = 5            # assignments pair this many extremities (fewer when a shape has fewer)
+MATCHED = 6           # assignments pair this many extremities (fewer when a shape has fewer): head, tail, four limbs
 
 
 @dataclass(frozen=True)
