@@ -488,3 +488,55 @@ def test_farthest_landmark_steps_rematch_with_the_first_k(tiny_tosca, tmp_path, 
                                         "--landmarks", "4", "--landmark-steps", bad])
         assert args.func(args) == 2
     assert "--landmark-steps" in capsys.readouterr().err
+
+
+def test_cli_only_reruns_the_named_or_the_unreliable_pairs_and_merge_rerun_merges(tiny_tosca, tmp_path, monkeypatch,
+                                                                                 capsys):
+    import importlib.util
+
+    data_root, mirror = tiny_tosca
+    seen = []
+
+    def recording_match(source, target, **options):
+        seen.append((Path(source.path).stem, Path(target.path).stem))
+        return fake_match(mirror)(source, target)
+
+    monkeypatch.setattr(evaluation, "match", recording_match)
+    full = tmp_path / "full"
+    args = cli_parser().parse_args(["evaluate", "--dataset", "TOSCA_r", "--data", str(data_root), "--out", str(full)])
+    assert args.func(args) == 0
+    seen.clear()
+    # ball1 -> ball0 is the fake matcher's unreliable (mirrored) map: only it runs again
+    rerun = tmp_path / "rerun"
+    args = cli_parser().parse_args(["evaluate", "--dataset", "TOSCA_r", "--data", str(data_root), "--out", str(rerun),
+                                    "--only", str(full / "per_pair.csv"), "--only-unreliable"])
+    assert args.func(args) == 0 and seen == [("ball1", "ball0")]
+    named = tmp_path / "pairs.txt"
+    named.write_text("# one pair\nball0 ball1\n")
+    seen.clear()
+    args = cli_parser().parse_args(["evaluate", "--dataset", "TOSCA_r", "--data", str(data_root), "--out",
+                                    str(tmp_path / "named"), "--only", str(named)])
+    assert args.func(args) == 0 and seen == [("ball0", "ball1")]
+    for text, message in (("ball0 ball7\n", "not TOSCA_r protocol pairs"), ("ball0\n", "expected 'source target'"),
+                          ("# nothing\n", "no pairs named")):
+        named.write_text(text)
+        capsys.readouterr()
+        args = cli_parser().parse_args(["evaluate", "--dataset", "TOSCA_r", "--data", str(data_root), "--out",
+                                        str(tmp_path / "bad"), "--only", str(named)])
+        assert args.func(args) != 0
+        assert message in capsys.readouterr().err
+    args = cli_parser().parse_args(["evaluate", "--dataset", "TOSCA_r", "--data", str(data_root), "--only", str(named),
+                                    "--only-unreliable"])
+    assert args.func(args) == 2
+
+    spec = importlib.util.spec_from_file_location(
+        "merge_rerun", Path(__file__).resolve().parents[1] / "benchmarks" / "merge_rerun.py")
+    merge_rerun = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(merge_rerun)
+    capsys.readouterr()
+    merged = tmp_path / "merged.csv"
+    assert merge_rerun.main([str(full / "per_pair.csv"), str(rerun / "per_pair.csv"), "--out", str(merged)]) == 0
+    printed = capsys.readouterr().out
+    assert "2 pairs, 1 replaced" in printed
+    rows = list(csv.DictReader(merged.open()))
+    assert [(row["source"], row["target"]) for row in rows] == [("ball0", "ball1"), ("ball1", "ball0")]

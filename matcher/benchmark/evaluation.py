@@ -358,6 +358,7 @@ def evaluate(
     landmarks: int = 0,
     placement: str = "farthest",
     steps=(),
+    only=None,
 ) -> EvaluationResult:
     """Run `matcher.pipeline.match` on the protocol pairs of `dataset` and score every map A->B.
 
@@ -369,7 +370,8 @@ def evaluate(
     landmarks: match each pair with this many ground-truth landmark pairs (0: none), placed by ``placement``
     (one of LANDMARK_PLACEMENTS: 'farthest', :func:`pair_landmarks`; 'suggested', :func:`suggested_landmarks`).
     steps: smaller landmark counts (0 <= k < landmarks) to score as well (``EvaluationResult.steps``); with
-    'suggested' every count 0..landmarks is scored anyway.
+    'suggested' every count 0..landmarks is scored anyway. only: (source, target) names; evaluate only these
+    protocol pairs, in the protocol's order (a name pair that is not a protocol pair raises ValueError).
     """
     if isinstance(landmarks, bool) or not isinstance(landmarks, (int, np.integer)) or landmarks < 0:
         raise ValueError(f"the number of landmarks must be an integer >= 0, got {landmarks!r}")
@@ -384,6 +386,13 @@ def evaluate(
         if pairs < 1:
             raise ValueError(f"the number of pairs must be at least 1, got {pairs}")
         pair_names = evenly_spaced_subset(pair_names, pairs)
+    if only is not None:
+        wanted = {(str(source), str(target)) for source, target in only}
+        unknown = sorted(wanted - set(pair_names))
+        if unknown:
+            raise ValueError(f"{len(unknown)} of the pairs asked for are not {dataset} protocol pairs (first: "
+                             f"{unknown[0][0]} -> {unknown[0][1]})")
+        pair_names = [names for names in pair_names if names in wanted]
     match_options = dict(match_options or {})
     shapes: dict[str, _Shape] = {}
     results: list[PairResult] = []

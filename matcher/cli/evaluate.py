@@ -43,6 +43,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--pairs", type=int, default=None,
                         help="evaluate only N protocol pairs, spread evenly over the protocol's list")
+    parser.add_argument("--only", type=Path, default=None, metavar="FILE",
+                        help="evaluate only the pairs named in FILE: 'source target' per line, or the source and "
+                        "target columns of an earlier run's per_pair.csv (with --only-unreliable: its rows whose "
+                        "map was judged unreliable)")
+    parser.add_argument("--only-unreliable", action="store_true",
+                        help="with --only PER_PAIR_CSV: only the rows with reliable = 0")
     parser.add_argument("--landmarks", type=int, default=0, metavar="N",
                         help="match each pair with N ground-truth landmark pairs, spread over the source by "
                         "farthest-point sampling (seed 0, the same every run; default 0: none)")
@@ -57,6 +63,39 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--out", type=Path, default=None, help="output folder (default: runs/evaluate/<dataset>)")
     add_matcher_options(parser)
     parser.set_defaults(func=run_evaluate)
+
+
+def read_pair_names(path: Path, *, unreliable: bool = False) -> list[tuple[str, str]]:
+    """The (source, target) names of a pairs file: 'source target' per line ('#' comments), or a CSV with a header
+    naming ``source`` and ``target`` columns (an earlier run's per_pair.csv; ``unreliable``: only its rows whose
+    ``reliable`` column is 0). Raises ValueError for a file that names no pair or a line without two names."""
+    import csv
+
+    text = path.read_text()
+    first = text.lstrip().splitlines()[0] if text.strip() else ""
+    if first.startswith("source,"):
+        rows = list(csv.DictReader(text.splitlines()))
+        if unreliable:
+            if "reliable" not in rows[0]:
+                raise ValueError(f"{path}: no 'reliable' column for --only-unreliable")
+            rows = [row for row in rows if row["reliable"] == "0"]
+            if not rows:
+                raise ValueError(f"{path}: no row with reliable = 0")
+        names = [(row["source"], row["target"]) for row in rows]
+    else:
+        if unreliable:
+            raise ValueError(f"{path}: --only-unreliable needs a per_pair.csv (a 'source,target,...' header)")
+        names = []
+        for number, line in enumerate(text.splitlines(), start=1):
+            fields = line.split("#", 1)[0].split()
+            if not fields:
+                continue
+            if len(fields) != 2:
+                raise ValueError(f"{path}, line {number}: expected 'source target', got {line.strip()!r}")
+            names.append((fields[0], fields[1]))
+    if not names:
+        raise ValueError(f"{path}: no pairs named")
+    return names
 
 
 @reports_errors
@@ -85,6 +124,16 @@ def run_evaluate(args: argparse.Namespace) -> int:
     if any(count < 0 or count >= args.landmarks for count in steps):
         error(f"--landmark-steps must lie in [0, {args.landmarks}) (below --landmarks), got {args.landmark_steps}")
         return EXIT_BAD_INPUT
+    only = None
+    if args.only_unreliable and args.only is None:
+        error("--only-unreliable needs --only PER_PAIR_CSV")
+        return EXIT_BAD_INPUT
+    if args.only is not None:
+        try:
+            only = read_pair_names(args.only, unreliable=args.only_unreliable)
+        except (ValueError, OSError) as exception:
+            error(describe(exception))
+            return EXIT_BAD_INPUT
     options = matcher_options(args)
     out_dir = args.out if args.out is not None else Path("runs") / "evaluate" / spec.name
 
@@ -92,7 +141,8 @@ def run_evaluate(args: argparse.Namespace) -> int:
 
     try:
         evaluation.evaluate(spec.name, args.data, pairs=args.pairs, out_dir=out_dir, match_options=options,
-                            landmarks=args.landmarks, placement=args.landmark_placement, steps=steps)
+                            landmarks=args.landmarks, placement=args.landmark_placement, steps=steps,
+                            only=only)
     except (ValueError, OSError) as exception:
         error(describe(exception))
         return EXIT_PAIRS_FAILED

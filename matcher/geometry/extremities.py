@@ -68,17 +68,18 @@ def find_extremities(vertices: np.ndarray, faces: np.ndarray, *, samples: int = 
     return Extremities(spread_ids[peaks], distances[np.ix_(peaks, peaks)], average[peaks])
 
 
-def match_extremities(source: Extremities, target: Extremities, *, matched: int = MATCHED) -> list[ExtremityMatch]:
-    """Every injective assignment of ``p = min(matched, E_S, E_T)`` source extremities to target extremities, ranked
-    by the limb-length model's residual (module docstring), best first. Fewer than 3 extremities on either side:
-    an empty list (the model has no degrees of freedom left)."""
+def match_extremities(source: Extremities, target: Extremities, *, matched: int = MATCHED,
+                      count: int | None = 8) -> list[ExtremityMatch]:
+    """The ``count`` best (None: all) injective assignments of ``p = min(matched, E_S, E_T)`` source extremities to
+    target extremities, ranked by the limb-length model's residual (module docstring), best first. Fewer than 3
+    extremities on either side: an empty list (the model has no degrees of freedom left)."""
     p = min(matched, len(source.vertices), len(target.vertices))
     if p < 3:
         return []
     rows, columns = np.triu_indices(p, 1)
-    matches = []
     target_orders = np.array(list(itertools.permutations(range(len(target.vertices)), p)))     # (P, p)
     target_distances = target.distances[target_orders[:, rows], target_orders[:, columns]]     # (P, pairs)
+    found = []  # (residual, source subset, target order, scale and offsets)
     for chosen in itertools.combinations(range(len(source.vertices)), p):
         chosen = np.array(chosen)
         design = np.zeros((len(rows), p + 1))
@@ -88,9 +89,8 @@ def match_extremities(source: Extremities, target: Extremities, *, matched: int 
         solution = np.linalg.pinv(design) @ target_distances.T                                 # (p + 1, P)
         misfit = design @ solution - target_distances.T
         residuals = np.sqrt((misfit**2).mean(axis=0)) / target_distances.mean(axis=1)
-        for order in np.argsort(residuals)[:4]:  # a source subset's best few are all that can rank first
-            matches.append(ExtremityMatch(
-                np.stack([source.vertices[chosen], target.vertices[target_orders[order]]], axis=1),
-                float(residuals[order]), float(solution[0, order]), solution[1:, order].copy()))
-    matches.sort(key=lambda match: match.residual)
-    return matches
+        best = np.argsort(residuals, kind="stable")[:count]
+        found.extend((float(residuals[order]), chosen, target_orders[order], solution[:, order]) for order in best)
+    found.sort(key=lambda item: item[0])
+    return [ExtremityMatch(np.stack([source.vertices[chosen], target.vertices[order]], axis=1), residual,
+                           float(fit[0]), fit[1:].copy()) for residual, chosen, order, fit in found[:count]]

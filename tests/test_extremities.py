@@ -1,0 +1,124 @@
+"""Extremities and their limb-length matching (matcher.geometry.extremities), and the extremity opinion of match()."""
+from __future__ import annotations
+
+import dataclasses
+import itertools
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from matcher.geometry.extremities import Extremities, find_extremities, match_extremities
+from matcher.geometry.mesh import load_mesh
+from matcher.io.correspondence_io import read_vts
+
+SAMPLES = Path(__file__).resolve().parents[1] / "resources" / "samples"
+
+
+@pytest.fixture(scope="module")
+def creatures():
+    source, target = load_mesh(SAMPLES / "creature_a.off"), load_mesh(SAMPLES / "creature_b.off")
+    return source, target
+
+
+def test_the_creatures_feet_tail_and_head_are_its_extremities(creatures):
+    source, _ = creatures
+    found = find_extremities(source.input_vertices, source.input_faces)
+    points = source.input_vertices[found.vertices]
+    assert len(points) == 6
+    feet = points[points[:, 1] < 0.15]  # the sample creature stands on y = 0, tail towards -z, head towards +z
+    assert len(feet) == 4
+    assert sorted(zip(np.sign(feet[:, 0]), np.sign(feet[:, 2]))) == [(-1, -1), (-1, 1), (1, -1), (1, 1)]
+    assert (points[:, 2] < -1.4).sum() == 1 and (points[:, 2] > 1.2).sum() == 1  # the tail tip and the head
+    assert found.distances.shape == (6, 6) and np.allclose(found.distances, found.distances.T)
+    assert np.all(np.diff(found.spread) <= 0)  # largest average distance first
+
+
+def tree_extremities(limbs: np.ndarray, torso: np.ndarray, scale: float = 1.0) -> Extremities:
+    """Extremities of a star-shaped body: limb l of length limbs[l] hangs from torso point l; torso (E, E) the
+    distances between the attachment points."""
+    distances = scale * (limbs[:, None] + limbs[None, :] + torso)
+    np.fill_diagonal(distances, 0.0)
+    return Extremities(np.arange(len(limbs)), distances, distances.mean(axis=1))
+
+
+def test_the_limb_length_model_finds_the_limbs_whatever_their_lengths():
+    # head, two arms near it, two legs far from it: a human's torso, attachment points on a line
+    attachment = np.array([0.0, 0.15, 0.15, 0.6, 0.6])
+    sideways = np.array([0.0, -0.1, 0.1, -0.08, 0.08])
+    torso = np.hypot(attachment[:, None] - attachment[None, :], sideways[:, None] - sideways[None, :])
+    human = tree_extremities(np.array([0.2, 0.5, 0.5, 0.8, 0.8]), torso)
+    ape = tree_extremities(np.array([0.2, 0.8, 0.8, 0.55, 0.55]), torso, scale=1.1)  # arms now longer than legs
+    ranked = match_extremities(human, ape, count=None)
+    assert len(ranked) == len(list(itertools.permutations(range(5))))
+    best = ranked[0]
+    assert best.residual < 1e-9 and best.scale == pytest.approx(1.1)
+    assert dict(best.pairs.tolist())[0] == 0  # head on head
+    assert {dict(best.pairs.tolist())[arm] for arm in (1, 2)} == {1, 2}  # arms on arms, not on the longer legs
+    # a map that puts the arms on the legs (the more isometric choice here) explains the distances far worse
+    swapped = next(match for match in ranked if dict(match.pairs.tolist())[1] in (3, 4))
+    assert swapped.residual > 0.05
+
+
+def test_too_few_extremities_give_no_assignment():
+    few = Extremities(np.arange(2), np.array([[0.0, 1.0], [1.0, 0.0]]), np.ones(2))
+    assert match_extremities(few, few) == []
+
+
+def test_the_sample_pairs_extremities_match_their_ground_truth_up_to_the_mirror(creatures):
+    source, target = creatures
+    vts_source, vts_target = read_vts(SAMPLES / "creature_a.vts"), read_vts(SAMPLES / "creature_b.vts")
+    sym_target = read_vts(SAMPLES / "creature_b.sym.vts")
+    ranked = match_extremities(find_extremities(source.input_vertices, source.input_faces),
+                               find_extremities(target.input_vertices, target.input_faces))
+    points = target.input_vertices
+
+    def lands_on(pairs, truth):  # every matched target extremity near the truth's partner of its source extremity
+        nearest = [int(np.argmin(np.linalg.norm(source.input_vertices[vts_source] - source.input_vertices[s], axis=1)))
+                   for s in pairs[:, 0]]
+        return bool(np.all(np.linalg.norm(points[pairs[:, 1]] - points[truth[nearest]], axis=1) < 0.3))
+
+    first, second = ranked[0].pairs, ranked[1].pairs
+    # the two best are the direct assignment and its left-right mirror (in either order)
+    assert (lands_on(first, vts_target) and lands_on(second, sym_target)) or (
+        lands_on(first, sym_target) and lands_on(second, vts_target))
+
+
+@pytest.fixture(scope="module")
+def sample_cache(tmp_path_factory):
+    import os
+
+    os.environ["CORRVIEW_CACHE"] = str(tmp_path_factory.mktemp("cache"))
+    yield
+    os.environ.pop("CORRVIEW_CACHE", None)
+
+
+def test_an_unreliable_map_that_contradicts_the_extremities_is_made_again_with_them(creatures, sample_cache):
+    from matcher import match
+    from matcher.pipeline.trace import EXTREMITIES, UNRELIABLE_NOTE
+    from matcher.pipeline.tuning import TUNING
+
+    source, target = creatures
+    vts_source, vts_target = read_vts(SAMPLES / "creature_a.vts"), read_vts(SAMPLES / "creature_b.vts")
+    # every map judged unreliable, and every map said to contradict the extremities: the opinion must run
+    forced = dataclasses.replace(TUNING, confidence_max_inconsistency=0.0, extremity_agrees_below=0.0)
+    result = match(source, target, tuning=forced)
+    decision = result.trace.decision(EXTREMITIES)
+    assert decision is not None and result.trace.kept.endswith("(extremity landmarks)")
+    assert "keep them" in decision.reason and "limb-length residuals" in decision.reason
+    assert any("extremity pairs as landmarks" in note for note in result.warnings)
+    assert any(note.startswith(UNRELIABLE_NOTE) for note in result.warnings)  # the verdict still speaks
+    points = target.input_vertices
+    error = np.linalg.norm(points[result.source_to_target[vts_source]] - points[vts_target], axis=1).mean()
+    assert error < 0.1  # the sample creature is ~3 long: the extremity landmarks keep the map right
+
+    # the same unreliable verdict, with the usual agreement limit: the map agrees with the extremities and is kept
+    unreliable = dataclasses.replace(TUNING, confidence_max_inconsistency=0.0)
+    agreeing = match(source, target, tuning=unreliable)
+    decision = agreeing.trace.decision(EXTREMITIES)
+    assert decision is not None and "agrees with the matched extremities" in decision.reason
+    assert not agreeing.trace.kept.endswith("(extremity landmarks)")
+    without = match(source, target, tuning=dataclasses.replace(unreliable, extremity_opinion=False))
+    assert without.trace.decision(EXTREMITIES) is None
+    assert np.array_equal(agreeing.source_to_target, without.source_to_target)
+    assert match(source, target).trace.decision(EXTREMITIES) is None  # a reliable map: no extremity opinion
