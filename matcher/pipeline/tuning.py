@@ -148,9 +148,10 @@ class Tuning:
         "matching (limb-length model, matcher.geometry.extremities) is made again with those extremities as "
         "landmarks, both sides tried: FAUST_r_train_apelike 50.1 -> see docs", _OUT_OF_CLASS)
     extremity_agrees_below: float = _knob(
-        0.2, "a map whose extremity images land nearer than this (geodesic over the one-rings / sqrt(area)) to the "
-        "matched extremities of either side agrees with them and is kept (extremities are found to ~0.15)",
-        _OUT_OF_CLASS)
+        0.75, "a map whose extremity images land nearer than this (geodesic over the one-rings / sqrt(area)) to the "
+        "matched extremities of either side agrees with them and is kept: unreliable maps onto ape-like humans "
+        "0.86-1.23, onto stretched humans 0.13-0.62 (errors 5-41), where making them again with the extremities "
+        "doubled the error", _OUT_OF_CLASS)
 
     @classmethod
     def reason(cls, name: str) -> str:
