@@ -123,6 +123,27 @@ def test_proxy_pairs_are_built_from_training_shapes_with_their_ground_truth(set_
         assert pair.points_target_mirrored is not None and np.mean(pair.points_target != pair.points_target_mirrored) > 0.5
 
 
+@pytest.mark.skipif(not (DATA / "FAUST_r").is_dir(), reason="benchmark data (../shared/data) not present")
+def test_the_apelike_proxy_lengthens_the_arms_and_shortens_the_legs():
+    from matcher.benchmark.proxies import ARMS, LEGS, _semantic_points, _shape, proxy_pairs
+    from matcher.geometry.geodesics import geodesic_distances
+
+    pair = next(iter(proxy_pairs("FAUST_r_train_apelike", DATA, count=1)))
+    original, vts, _ = _shape(DATA, "FAUST_r", pair.target_name.split("~")[0])
+    assert pair.target_name.endswith("~apelike")
+    np.testing.assert_array_equal(pair.target.input_faces, original.input_faces)
+    ids = {name: int(vts[index]) for name, index in _semantic_points()["FAUST_r"].items()}
+    ends = [ids[name] for name in (*ARMS, *LEGS)]
+
+    def to_head(mesh):  # geodesic distance from the head to each hand and foot (metres)
+        return geodesic_distances(mesh.input_vertices, mesh.input_faces, np.array([ids["head"]]))[0, ends]
+
+    before, after = to_head(original), to_head(pair.target)
+    hands, feet = after[:2] / before[:2], after[2:] / before[2:]
+    assert np.all(hands > 1.1) and np.all(feet < 0.97), (hands, feet)
+    assert np.all(after[:2] > 0.8 * after[2:])  # the hands now about as far from the head as the feet or farther
+
+
 @pytest.mark.skipif(not (DATA / "SMAL_r").is_dir(), reason="benchmark data (../shared/data) not present")
 def test_the_left_out_proxy_pairs_a_training_hippo_with_another_animal_both_ways():
     from matcher.benchmark.proxies import LEFT_OUT_FAMILY, proxy_pairs
