@@ -101,7 +101,8 @@ def test_an_unreliable_map_that_contradicts_the_extremities_is_made_again_with_t
     source, target = creatures
     vts_source, vts_target = read_vts(SAMPLES / "creature_a.vts"), read_vts(SAMPLES / "creature_b.vts")
     # every map judged unreliable, and every map said to contradict the extremities: the opinion must run
-    forced = dataclasses.replace(TUNING, confidence_max_inconsistency=0.0, extremity_agrees_below=0.0)
+    forced = dataclasses.replace(TUNING, confidence_max_inconsistency=0.0, extremity_agrees_below=0.0,
+                                 extremity_min_gap=1.0)
     result = match(source, target, tuning=forced)
     decision = result.trace.decision(EXTREMITIES)
     assert decision is not None and result.trace.kept.endswith("(extremity landmarks)")
@@ -113,7 +114,7 @@ def test_an_unreliable_map_that_contradicts_the_extremities_is_made_again_with_t
     assert error < 0.1  # the sample creature is ~3 long: the extremity landmarks keep the map right
 
     # the same unreliable verdict, with the usual agreement limit: the map agrees with the extremities and is kept
-    unreliable = dataclasses.replace(TUNING, confidence_max_inconsistency=0.0)
+    unreliable = dataclasses.replace(TUNING, confidence_max_inconsistency=0.0, extremity_min_gap=1.0)
     agreeing = match(source, target, tuning=unreliable)
     decision = agreeing.trace.decision(EXTREMITIES)
     assert decision is not None and "agrees with the matched extremities" in decision.reason
@@ -122,3 +123,6 @@ def test_an_unreliable_map_that_contradicts_the_extremities_is_made_again_with_t
     assert without.trace.decision(EXTREMITIES) is None
     assert np.array_equal(agreeing.source_to_target, without.source_to_target)
     assert match(source, target).trace.decision(EXTREMITIES) is None  # a reliable map: no extremity opinion
+    # the quadruped's front and hind legs are alike: with the shipped gap its extremities are not used
+    ambiguous = match(source, target, tuning=dataclasses.replace(TUNING, confidence_max_inconsistency=0.0))
+    assert "ambiguous" in ambiguous.trace.decision(EXTREMITIES).reason

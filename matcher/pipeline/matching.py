@@ -251,7 +251,9 @@ def _second_opinion(maps, orientation, verdict, plan, maker: CandidateMaker, ctx
 def _extremity_opinion(maps, orientation, verdict, options, planned, maker: CandidateMaker, ctx: RunContext,
                        selection_notes: int, source_mesh: Mesh, target_mesh: Mesh, tuning: Tuning):
     """An unreliable map against the shapes' extremities (:mod:`matcher.geometry.extremities`): the two best
-    assignments of the limb-length model (usually one and its left-right mirror) are the candidates' sides. When the
+    assignments of the limb-length model (usually one and its left-right mirror) are the candidates' sides, used only
+    when the third-best explains the distances clearly worse (``tuning.extremity_min_gap``; quadrupeds' front and
+    hind legs are often confused, a human's arms and legs not). When the
     map sends the source extremities near their partners of either side (agreement below
     ``tuning.extremity_agrees_below``) it agrees with them and is kept. Otherwise (an arm on a leg, a head on a tail)
     the pair is matched again with each side's extremity pairs as landmarks (``planned(options, count)`` is the plan
@@ -260,8 +262,16 @@ def _extremity_opinion(maps, orientation, verdict, options, planned, maker: Cand
     started = ctx.stage("extremities", planning.FINISH_BEGINS)
     ranked = extremities.match_extremities(extremities.find_extremities(source_mesh.vertices, source_mesh.faces),
                                            extremities.find_extremities(target_mesh.vertices, target_mesh.faces))
-    if len(ranked) < 2:
+    if len(ranked) < 3:
         ctx.trace.decisions.append(Decision(EXTREMITIES, ctx.trace.kept, "fewer than 3 extremities on a shape"))
+        ctx.set_time("extremities", started)
+        return maps, orientation, verdict
+    gap = ranked[2].residual / max(ranked[1].residual, 1e-12)
+    if gap < tuning.extremity_min_gap:
+        ctx.trace.decisions.append(Decision(
+            EXTREMITIES, ctx.trace.kept, f"the extremities' matching is ambiguous (limb-length residuals "
+            f"{ranked[0].residual:.4f} / {ranked[1].residual:.4f} / {ranked[2].residual:.4f}: the third is within "
+            f"{tuning.extremity_min_gap:g}x the second)"))
         ctx.set_time("extremities", started)
         return maps, orientation, verdict
     sides = [dataclasses.replace(maker.pair, landmarks=side.pairs, check=LandmarkCheck(

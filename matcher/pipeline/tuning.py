@@ -147,6 +147,11 @@ class Tuning:
         True, "an unreliable learned map whose images of the shapes' extremities contradict the extremities' own "
         "matching (limb-length model, matcher.geometry.extremities) is made again with those extremities as "
         "landmarks, both sides tried: FAUST_r_train_apelike 50.1 -> see docs", _OUT_OF_CLASS)
+    extremity_min_gap: float = _knob(
+        1.15, "the extremities are used only when their third-best assignment's residual is at least this many times "
+        "the second's (the best two: one and its mirror): human -> ape-like human 1.20-4.68, the quadrupeds of "
+        "SMAL_r_train 1.00-1.31 (hippos with others 1.00-1.12), whose front and hind legs the model confuses",
+        _OUT_OF_CLASS)
     extremity_agrees_below: float = _knob(
         0.75, "a map whose extremity images land nearer than this (geodesic over the one-rings / sqrt(area)) to the "
         "matched extremities of either side agrees with them and is kept: unreliable maps onto ape-like humans "
