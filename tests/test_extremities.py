@@ -126,3 +126,23 @@ def test_an_unreliable_map_that_contradicts_the_extremities_is_made_again_with_t
     # the quadruped's front and hind legs are alike: with the shipped gap its extremities are not used
     ambiguous = match(source, target, tuning=dataclasses.replace(TUNING, confidence_max_inconsistency=0.0))
     assert "ambiguous" in ambiguous.trace.decision(EXTREMITIES).reason
+
+
+def test_rigid_misfit_fits_a_rotated_copy_and_not_its_mirror_image(creatures):
+    from scipy.spatial import cKDTree
+    from scipy.spatial.transform import Rotation
+
+    from matcher.spectral.map_quality import rigid_misfit
+
+    source, _ = creatures
+    vertices = source.input_vertices
+    moved = 1.7 * vertices @ Rotation.from_euler("xyz", [30, -50, 110], degrees=True).as_matrix().T + [3.0, -1.0, 2.0]
+    weights = np.ones(len(vertices))
+    identity = np.arange(len(vertices))
+    # the creature is left-right symmetric (x -> -x): its mirror map sends each vertex to the one at its reflection
+    mirror = cKDTree(vertices).query(vertices * [-1.0, 1.0, 1.0])[1]
+    assert np.mean(np.linalg.norm(vertices[mirror] - vertices * [-1.0, 1.0, 1.0], axis=1)) < 0.05
+    assert rigid_misfit(identity, vertices, moved, weights) < 1e-9
+    assert rigid_misfit(mirror, vertices, moved, weights) > 0.1
+    assert rigid_misfit(identity, vertices, moved, weights) == pytest.approx(
+        rigid_misfit(identity, vertices, moved, 5.0 * weights))  # the weights' scale does not matter

@@ -43,7 +43,7 @@ from matcher.pipeline.trace import (
 )
 from matcher.pipeline.tuning import TUNING, Tuning
 from matcher.progress import ProgressCallback, StopCallback
-from matcher.spectral import confidence
+from matcher.spectral import confidence, map_quality
 from matcher.spectral.landmarks import LandmarkCheck
 from matcher.spectral.nearest import on_device, resolve_device
 
@@ -257,8 +257,8 @@ def _extremity_opinion(maps, orientation, verdict, options, planned, maker: Cand
     map sends the source extremities near their partners of either side (agreement below
     ``tuning.extremity_agrees_below``) it agrees with them and is kept. Otherwise (an arm on a leg, a head on a tail)
     the pair is matched again with each side's extremity pairs as landmarks (``planned(options, count)`` is the plan
-    with that many landmarks), and the side whose maps keep their landmarks and have the higher orientation agreement
-    replaces the map. Returns ``(maps, orientation, verdict)`` of the maps kept."""
+    with that many landmarks), and the side whose maps keep their landmarks and are nearer a proper rigid motion
+    (:func:`matcher.spectral.map_quality.rigid_misfit`: a mirror image needs a reflection) replaces the map. Returns ``(maps, orientation, verdict)`` of the maps kept."""
     started = ctx.stage("extremities", planning.FINISH_BEGINS)
     ranked = extremities.match_extremities(extremities.find_extremities(source_mesh.vertices, source_mesh.faces),
                                            extremities.find_extremities(target_mesh.vertices, target_mesh.faces))
@@ -292,17 +292,19 @@ def _extremity_opinion(maps, orientation, verdict, options, planned, maker: Cand
         side_maps = selection.select(planned(options, len(side.landmarks)), side_maker, inner,
                                      fusion_margin=tuning.fusion_margin)
         features = side_maker.features  # the WKS descriptors, once computed, serve the other side too
-        tried.append((side.check.keeps(side_maps.p2p_ST, side_maps.p2p_TS), maker.pair.orientation(side_maps.p2p_TS),
-                      side_maps, inner, ctx.trace.kept))
-    keeps, side_orientation, side_maps, inner, side_name = max(tried, key=lambda item: (item[0], item[1]))
+        misfit = map_quality.rigid_misfit(side_maps.p2p_ST, source_mesh.vertices, target_mesh.vertices,
+                                          maker.pair.ops_source.mass)
+        tried.append((side.check.keeps(side_maps.p2p_ST, side_maps.p2p_TS), misfit,
+                      maker.pair.orientation(side_maps.p2p_TS), side_maps, inner, ctx.trace.kept))
+    keeps, _, side_orientation, side_maps, inner, side_name = max(tried, key=lambda item: (item[0], -item[1]))
     side_verdict = _verdict(side_maps, side_orientation, source_mesh, target_mesh, maker.pair, tuning)
     note = (f"the map's extremities contradicted the shapes' own (agreement {min(agreement):.3f}): matched again with "
             f"{len(sides[0].landmarks)} extremity pairs as landmarks")
     ctx.trace.kept = f"{side_name} (extremity landmarks)"
     ctx.trace.decisions.append(Decision(
         EXTREMITIES, ctx.trace.kept, f"{first_name} sends the extremities {agreement[0]:.3f} / {agreement[1]:.3f} from "
-        f"their partners ({residuals}); the sides' maps keep them {tried[0][0]} / {tried[1][0]}, orientation "
-        f"agreement {tried[0][1]:+.2f} / {tried[1][1]:+.2f}", note))
+        f"their partners ({residuals}); the sides' maps keep them {tried[0][0]} / {tried[1][0]}, rigid misfit "
+        f"{tried[0][1]:.3f} / {tried[1][1]:.3f}, orientation agreement {tried[0][2]:+.2f} / {tried[1][2]:+.2f}", note))
     ctx.notes[selection_notes:] = [*inner.notes, note]
     ctx.set_time("extremities", started)
     return side_maps, side_orientation, side_verdict

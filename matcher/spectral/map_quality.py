@@ -159,3 +159,31 @@ def orientation_agreement(
     source, target = products_source[h[chosen], a[chosen], b[chosen]], products_target[h[chosen], a[chosen], b[chosen]]
     norms = np.linalg.norm(source) * np.linalg.norm(target)
     return float(source @ target / norms) if norms > 0 else 0.0
+
+
+def rigid_misfit(p2p_ST: np.ndarray, vertices_source: np.ndarray, vertices_target: np.ndarray,
+                 weights: np.ndarray) -> float:
+    """How far a source -> target map ``p2p_ST`` (n_S,) is from a rigid motion with scaling and without reflection:
+    the source vertices (n_S, 3) aligned to their images ``vertices_target[p2p_ST]`` by the best proper rotation
+    (det +1; Kabsch), translation and scale, ``weights`` (n_S,) per vertex (e.g. the source's vertex areas); returns
+    the weighted RMS misfit over the weighted RMS spread of the images (0: a rigid match, ~1: nothing rigid left).
+
+    A map and its mirror image differ here: a left-right flip can be undone only by a reflection, which the proper
+    rotation cannot take, so between two maps that differ by the shape's symmetry the orientation-preserving one
+    fits better, however non-isometric (arms stretched, legs shortened) the pair. On the 10 FAUST_r_train_apelike
+    pairs it chose the true side of the extremity landmarks every time (docs/benchmarks.md#extremities-arms-told-from-legs)."""
+    weights = np.asarray(weights, np.float64) / np.sum(weights)
+    source = np.asarray(vertices_source, np.float64)
+    images = np.asarray(vertices_target, np.float64)[np.asarray(p2p_ST)]
+    source = source - weights @ source
+    images = images - weights @ images
+    covariance = (weights[:, None] * source).T @ images  # (3, 3)
+    left, singular, right_t = np.linalg.svd(covariance)
+    reflection = np.sign(np.linalg.det(right_t.T @ left.T)) or 1.0
+    signs = np.array([1.0, 1.0, reflection])
+    rotation = right_t.T @ np.diag(signs) @ left.T
+    spread = weights @ (source**2).sum(axis=1)
+    scale = float((singular * signs).sum() / spread) if spread > 0 else 0.0
+    misfit = weights @ ((scale * source @ rotation.T - images) ** 2).sum(axis=1)
+    extent = weights @ (images**2).sum(axis=1)
+    return float(np.sqrt(misfit / extent)) if extent > 0 else 0.0
