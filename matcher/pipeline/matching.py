@@ -253,36 +253,33 @@ def _extremity_opinion(maps, orientation, verdict, options, planned, maker: Cand
     """An unreliable map against the shapes' extremities (:mod:`matcher.geometry.extremities`): the two best
     assignments of the limb-length model (usually one and its left-right mirror) are the candidates' sides, used only
     when the third-best explains the distances clearly worse (``tuning.extremity_min_gap``; quadrupeds' front and
-    hind legs are often confused, a human's arms and legs not). When the
-    map sends the source extremities near their partners of either side (agreement below
-    ``tuning.extremity_agrees_below``) it agrees with them and is kept. Otherwise (an arm on a leg, a head on a tail)
+    hind legs are often confused, a human's arms and legs not). When the map sends the source extremities near their
+    partners of either side (agreement below ``tuning.extremity_agrees_below``) it agrees with them and is kept. Otherwise (an arm on a leg, a head on a tail)
     the pair is matched again with each side's extremity pairs as landmarks (``planned(options, count)`` is the plan
     with that many landmarks), and the side whose maps keep their landmarks and are nearer a proper rigid motion
-    (:func:`matcher.spectral.map_quality.rigid_misfit`: a mirror image needs a reflection) replaces the map. Returns ``(maps, orientation, verdict)`` of the maps kept."""
+    (:func:`matcher.spectral.map_quality.rigid_misfit`: a mirror image needs a reflection) replaces the map.
+    Returns ``(maps, orientation, verdict)`` of the maps kept."""
     started = ctx.stage("extremities", planning.FINISH_BEGINS)
     ranked = extremities.match_extremities(extremities.find_extremities(source_mesh.vertices, source_mesh.faces),
                                            extremities.find_extremities(target_mesh.vertices, target_mesh.faces))
+    kept_because = None  # why the map stays, when it does
     if len(ranked) < 3:
-        ctx.trace.decisions.append(Decision(EXTREMITIES, ctx.trace.kept, "fewer than 3 extremities on a shape"))
-        ctx.set_time("extremities", started)
-        return maps, orientation, verdict
-    gap = ranked[2].residual / max(ranked[1].residual, 1e-12)
-    if gap < tuning.extremity_min_gap:
-        ctx.trace.decisions.append(Decision(
-            EXTREMITIES, ctx.trace.kept, f"the extremities' matching is ambiguous (limb-length residuals "
-            f"{ranked[0].residual:.4f} / {ranked[1].residual:.4f} / {ranked[2].residual:.4f}: the third is within "
-            f"{tuning.extremity_min_gap:g}x the second)"))
-        ctx.set_time("extremities", started)
-        return maps, orientation, verdict
-    sides = [dataclasses.replace(maker.pair, landmarks=side.pairs, check=LandmarkCheck(
-        side.pairs, source_mesh.vertices, source_mesh.faces, target_mesh.vertices, target_mesh.faces,
-        tolerance=tuning.landmark_keeps_below)) for side in ranked[:2]]
-    agreement = [side.check(maps.p2p_ST, maps.p2p_TS) for side in sides]
-    residuals = f"limb-length residuals {ranked[0].residual:.4f} / {ranked[1].residual:.4f}"
-    if min(agreement) < tuning.extremity_agrees_below:
-        ctx.trace.decisions.append(Decision(
-            EXTREMITIES, ctx.trace.kept, f"the map agrees with the matched extremities (agreement {agreement[0]:.3f} / "
-            f"{agreement[1]:.3f}, {residuals})"))
+        kept_because = "fewer than 3 extremities on a shape"
+    elif ranked[2].residual / max(ranked[1].residual, 1e-12) < tuning.extremity_min_gap:
+        kept_because = (f"the extremities' matching is ambiguous (limb-length residuals {ranked[0].residual:.4f} / "
+                        f"{ranked[1].residual:.4f} / {ranked[2].residual:.4f}: the third is within "
+                        f"{tuning.extremity_min_gap:g}x the second)")
+    else:
+        sides = [dataclasses.replace(maker.pair, landmarks=side.pairs, check=LandmarkCheck(
+            side.pairs, source_mesh.vertices, source_mesh.faces, target_mesh.vertices, target_mesh.faces,
+            tolerance=tuning.landmark_keeps_below)) for side in ranked[:2]]
+        agreement = [side.check(maps.p2p_ST, maps.p2p_TS) for side in sides]
+        residuals = f"limb-length residuals {ranked[0].residual:.4f} / {ranked[1].residual:.4f}"
+        if min(agreement) < tuning.extremity_agrees_below:
+            kept_because = (f"the map agrees with the matched extremities (agreement {agreement[0]:.3f} / "
+                            f"{agreement[1]:.3f}, {residuals})")
+    if kept_because is not None:
+        ctx.trace.decisions.append(Decision(EXTREMITIES, ctx.trace.kept, kept_because))
         ctx.set_time("extremities", started)
         return maps, orientation, verdict
     first_name, features, tried = ctx.trace.kept, maker.features, []
@@ -296,7 +293,7 @@ def _extremity_opinion(maps, orientation, verdict, options, planned, maker: Cand
                                           maker.pair.ops_source.mass)
         tried.append((side.check.keeps(side_maps.p2p_ST, side_maps.p2p_TS), misfit,
                       maker.pair.orientation(side_maps.p2p_TS), side_maps, inner, ctx.trace.kept))
-    keeps, _, side_orientation, side_maps, inner, side_name = max(tried, key=lambda item: (item[0], -item[1]))
+    _, _, side_orientation, side_maps, inner, side_name = max(tried, key=lambda item: (item[0], -item[1]))
     side_verdict = _verdict(side_maps, side_orientation, source_mesh, target_mesh, maker.pair, tuning)
     note = (f"the map's extremities contradicted the shapes' own (agreement {min(agreement):.3f}): matched again with "
             f"{len(sides[0].landmarks)} extremity pairs as landmarks")
