@@ -102,22 +102,31 @@ def test_an_unreliable_map_that_contradicts_the_extremities_is_made_again_with_t
     vts_source, vts_target = read_vts(SAMPLES / "creature_a.vts"), read_vts(SAMPLES / "creature_b.vts")
     # every map judged unreliable, and every map said to contradict the extremities: the opinion must run
     forced = dataclasses.replace(TUNING, confidence_max_inconsistency=0.0, extremity_agrees_below=0.0,
-                                 extremity_min_gap=1.0)
+                                 extremity_follows_below=0.0, extremity_min_gap=1.0)
     result = match(source, target, tuning=forced)
     decision = result.trace.decision(EXTREMITIES)
     assert decision is not None and result.trace.kept.endswith("(extremity landmarks)")
-    assert "keep them" in decision.reason and "limb-length residuals" in decision.reason
+    assert "contradicted" in decision.reason and "limb-length residuals" in decision.reason
+    assert "side 1: keeps them" in decision.reason and "side 2: keeps them" in decision.reason  # both sides tried
     assert any("extremity pairs as landmarks" in note for note in result.warnings)
     assert any(note.startswith(UNRELIABLE_NOTE) for note in result.warnings)  # the verdict still speaks
     points = target.input_vertices
     error = np.linalg.norm(points[result.source_to_target[vts_source]] - points[vts_target], axis=1).mean()
     assert error < 0.1  # the sample creature is ~3 long: the extremity landmarks keep the map right
 
-    # the same unreliable verdict, with the usual agreement limit: the map agrees with the extremities and is kept
+    # a map said to have drifted from the side it follows is held to that side only
+    drifted = match(source, target, tuning=dataclasses.replace(forced, extremity_agrees_below=100.0))
+    decision = drifted.trace.decision(EXTREMITIES)
+    assert drifted.trace.kept.endswith("(extremity landmarks)") and "drifted" in decision.reason
+    assert decision.reason.count("keeps them") == 1
+    error = np.linalg.norm(points[drifted.source_to_target[vts_source]] - points[vts_target], axis=1).mean()
+    assert error < 0.1
+
+    # the same unreliable verdict, with the usual limits: the map follows the extremities and is kept
     unreliable = dataclasses.replace(TUNING, confidence_max_inconsistency=0.0, extremity_min_gap=1.0)
     agreeing = match(source, target, tuning=unreliable)
     decision = agreeing.trace.decision(EXTREMITIES)
-    assert decision is not None and "agrees with the matched extremities" in decision.reason
+    assert decision is not None and "follows the matched extremities" in decision.reason
     assert not agreeing.trace.kept.endswith("(extremity landmarks)")
     without = match(source, target, tuning=dataclasses.replace(unreliable, extremity_opinion=False))
     assert without.trace.decision(EXTREMITIES) is None

@@ -253,16 +253,22 @@ def _extremity_opinion(maps, orientation, verdict, options, planned, maker: Cand
     """An unreliable map against the shapes' extremities (:mod:`matcher.geometry.extremities`): the two best
     assignments of the limb-length model (usually one and its left-right mirror) are the candidates' sides, used only
     when the third-best explains the distances clearly worse (``tuning.extremity_min_gap``; quadrupeds' front and
-    hind legs are often confused, a human's arms and legs not). When the map sends the source extremities near their
-    partners of either side (agreement below ``tuning.extremity_agrees_below``) it agrees with them and is kept. Otherwise (an arm on a leg, a head on a tail)
-    the pair is matched again with each side's extremity pairs as landmarks (``planned(options, count)`` is the plan
-    with that many landmarks), and the side whose maps keep their landmarks and are nearer a proper rigid motion
-    (:func:`matcher.spectral.map_quality.rigid_misfit`: a mirror image needs a reflection) replaces the map.
-    Returns ``(maps, orientation, verdict)`` of the maps kept."""
+    hind legs are often confused, a human's arms and legs not).
+
+    - The map sends the source extremities within ``tuning.extremity_follows_below`` of their partners on one side: it
+      follows them closely enough and is kept.
+    - It lands nearer than ``tuning.extremity_agrees_below`` to one side's partners (a stretched limb pulled the map
+      off, its side right): the pair is matched again with that side's extremity pairs as landmarks.
+    - It contradicts both sides (an arm on a leg, a head on a tail): the pair is matched again with each side's
+      extremity pairs as landmarks, and the side whose maps are nearer a proper rigid motion
+      (:func:`matcher.spectral.map_quality.rigid_misfit`: a mirror image needs a reflection) is taken.
+
+    Maps held to the nearer side replace the map only when they keep those landmarks; of both sides, the one whose maps
+    keep them wins first. ``planned(options, count)`` is the plan with that many landmarks. Returns ``(maps, orientation, verdict)`` of the maps kept."""
     started = ctx.stage("extremities", planning.FINISH_BEGINS)
     ranked = extremities.match_extremities(extremities.find_extremities(source_mesh.vertices, source_mesh.faces),
                                            extremities.find_extremities(target_mesh.vertices, target_mesh.faces))
-    kept_because = None  # why the map stays, when it does
+    kept_because, to_try = None, []  # why the map stays, when it does; the sides to match with
     if len(ranked) < 3:
         kept_because = "fewer than 3 extremities on a shape"
     elif ranked[2].residual / max(ranked[1].residual, 1e-12) < tuning.extremity_min_gap:
@@ -274,34 +280,40 @@ def _extremity_opinion(maps, orientation, verdict, options, planned, maker: Cand
             side.pairs, source_mesh.vertices, source_mesh.faces, target_mesh.vertices, target_mesh.faces,
             tolerance=tuning.landmark_keeps_below)) for side in ranked[:2]]
         agreement = [side.check(maps.p2p_ST, maps.p2p_TS) for side in sides]
+        nearer = int(np.argmin(agreement))
         residuals = f"limb-length residuals {ranked[0].residual:.4f} / {ranked[1].residual:.4f}"
-        if min(agreement) < tuning.extremity_agrees_below:
-            kept_because = (f"the map agrees with the matched extremities (agreement {agreement[0]:.3f} / "
-                            f"{agreement[1]:.3f}, {residuals})")
-    if kept_because is not None:
-        ctx.trace.decisions.append(Decision(EXTREMITIES, ctx.trace.kept, kept_because))
-        ctx.set_time("extremities", started)
-        return maps, orientation, verdict
+        lands = f"agreement {agreement[0]:.3f} / {agreement[1]:.3f}, {residuals}"
+        if agreement[nearer] < tuning.extremity_follows_below:
+            kept_because = f"the map follows the matched extremities (landmark {lands})"
+        elif agreement[nearer] < tuning.extremity_agrees_below:
+            to_try, why = [nearer], f"the map's extremities drifted from those of the side it follows (landmark {lands})"
+        else:
+            to_try, why = [0, 1], f"the map's extremities contradicted the shapes' own (landmark {lands})"
     first_name, features, tried = ctx.trace.kept, maker.features, []
-    for side in sides:
+    for index in to_try:
         inner = RunContext(ctx.progress, ctx.should_stop, {}, [], ctx.trace)
-        side_maker = CandidateMaker(side, features)
-        side_maps = selection.select(planned(options, len(side.landmarks)), side_maker, inner,
+        side_maker = CandidateMaker(sides[index], features)
+        side_maps = selection.select(planned(options, len(sides[index].landmarks)), side_maker, inner,
                                      fusion_margin=tuning.fusion_margin)
         features = side_maker.features  # the WKS descriptors, once computed, serve the other side too
         misfit = map_quality.rigid_misfit(side_maps.p2p_ST, source_mesh.vertices, target_mesh.vertices,
                                           maker.pair.ops_source.mass)
-        tried.append((side.check.keeps(side_maps.p2p_ST, side_maps.p2p_TS), misfit,
+        tried.append((sides[index].check.keeps(side_maps.p2p_ST, side_maps.p2p_TS), misfit,
                       maker.pair.orientation(side_maps.p2p_TS), side_maps, inner, ctx.trace.kept))
+    if len(tried) == 1 and not tried[0][0]:
+        kept_because = f"{why}; the maps made with them do not keep them"
+    if kept_because is not None:
+        ctx.trace.kept = first_name
+        ctx.trace.decisions.append(Decision(EXTREMITIES, first_name, kept_because))
+        ctx.set_time("extremities", started)
+        return maps, orientation, verdict
     _, _, side_orientation, side_maps, inner, side_name = max(tried, key=lambda item: (item[0], -item[1]))
     side_verdict = _verdict(side_maps, side_orientation, source_mesh, target_mesh, maker.pair, tuning)
-    note = (f"the map's extremities contradicted the shapes' own (agreement {min(agreement):.3f}): matched again with "
-            f"{len(sides[0].landmarks)} extremity pairs as landmarks")
+    note = f"{why}: matched again with {len(sides[0].landmarks)} extremity pairs as landmarks"
     ctx.trace.kept = f"{side_name} (extremity landmarks)"
-    ctx.trace.decisions.append(Decision(
-        EXTREMITIES, ctx.trace.kept, f"{first_name} sends the extremities {agreement[0]:.3f} / {agreement[1]:.3f} from "
-        f"their partners ({residuals}); the sides' maps keep them {tried[0][0]} / {tried[1][0]}, rigid misfit "
-        f"{tried[0][1]:.3f} / {tried[1][1]:.3f}, orientation agreement {tried[0][2]:+.2f} / {tried[1][2]:+.2f}", note))
+    outcomes = "; ".join(f"side {index + 1}: keeps them {keeps}, rigid misfit {misfit:.3f}, orientation agreement "
+                         f"{agrees:+.2f}" for index, (keeps, misfit, agrees, *_) in zip(to_try, tried))
+    ctx.trace.decisions.append(Decision(EXTREMITIES, ctx.trace.kept, f"{first_name}: {why}; {outcomes}", note))
     ctx.notes[selection_notes:] = [*inner.notes, note]
     ctx.set_time("extremities", started)
     return side_maps, side_orientation, side_verdict

@@ -152,11 +152,15 @@ class Tuning:
         "the second's (the best two: one and its mirror): human -> ape-like human 1.20-4.68, the quadrupeds of "
         "SMAL_r_train 1.00-1.31 (hippos with others 1.00-1.12), whose front and hind legs the model confuses",
         _OUT_OF_CLASS)
+    extremity_follows_below: float = _knob(
+        0.3, "a map whose extremity images land nearer than this (geodesic over the one-rings / sqrt(area)) to the "
+        "matched extremities of one side follows them and is kept: onto stretched humans, maps at 0.13 and 0.28 "
+        "(errors 4.7, 7.0) got worse when held to them (6.9, 10.5)", _OUT_OF_CLASS)
     extremity_agrees_below: float = _knob(
-        0.75, "a map whose extremity images land nearer than this (geodesic over the one-rings / sqrt(area)) to the "
-        "matched extremities of either side agrees with them and is kept: unreliable maps onto ape-like humans "
-        "0.86-1.23, onto stretched humans 0.13-0.62 (errors 5-41), where making them again with the extremities "
-        "doubled the error", _OUT_OF_CLASS)
+        0.75, "a map whose extremity images land between extremity_follows_below and this from one side's matched "
+        "extremities is matched again held to that side; farther from both sides it contradicts them, and both are "
+        "tried: unreliable maps onto ape-like humans 0.86-1.23, onto stretched humans 0.32-0.62 (errors 18-41 -> "
+        "8-15 held to the nearer side)", _OUT_OF_CLASS)
 
     @classmethod
     def reason(cls, name: str) -> str:
