@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+import re
 from pathlib import Path
 
 import numpy as np
@@ -114,11 +115,15 @@ def test_an_unreliable_map_that_contradicts_the_extremities_is_made_again_with_t
     error = np.linalg.norm(points[result.source_to_target[vts_source]] - points[vts_target], axis=1).mean()
     assert error < 0.1  # the sample creature is ~3 long: the extremity landmarks keep the map right
 
-    # a map said to have drifted from the side it follows is held to that side only
+    # a map said to have drifted from the side it follows is held to that side only, and the map held to it is
+    # kept only when it is nearer a rigid motion than the drifted one (both are compared in the reason)
     drifted = match(source, target, tuning=dataclasses.replace(forced, extremity_agrees_below=100.0))
     decision = drifted.trace.decision(EXTREMITIES)
-    assert drifted.trace.kept.endswith("(extremity landmarks)") and "drifted" in decision.reason
-    assert decision.reason.count("keeps them") == 1
+    assert "drifted" in decision.reason and decision.reason.count("keeps them") == 1
+    held, own = (float(re.search(pattern, decision.reason).group(1))
+                 for pattern in (r"keeps them \w+, rigid misfit ([0-9.]+)", r"the map's rigid misfit ([0-9.]+)"))
+    if held != own:  # (printed to 3 digits: on this clean pair the two maps can tie)
+        assert drifted.trace.kept.endswith("(extremity landmarks)") == (held < own)
     error = np.linalg.norm(points[drifted.source_to_target[vts_source]] - points[vts_target], axis=1).mean()
     assert error < 0.1
 

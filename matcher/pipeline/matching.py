@@ -263,8 +263,9 @@ def _extremity_opinion(maps, orientation, verdict, options, planned, maker: Cand
       extremity pairs as landmarks, and the side whose maps are nearer a proper rigid motion
       (:func:`matcher.spectral.map_quality.rigid_misfit`: a mirror image needs a reflection) is taken.
 
-    Maps held to the nearer side replace the map only when they keep those landmarks; of both sides, the one whose maps
-    keep them wins first. ``planned(options, count)`` is the plan with that many landmarks. Returns ``(maps, orientation, verdict)`` of the maps kept."""
+    Maps held to the nearer side replace the map only when they keep those landmarks and are nearer a rigid motion
+    than it (a quadruped's front and hind legs can fool the limb-length model; the map it makes then bends more); of
+    both sides, the one whose maps keep them wins first. ``planned(options, count)`` is the plan with that many landmarks. Returns ``(maps, orientation, verdict)`` of the maps kept."""
     started = ctx.stage("extremities", planning.FINISH_BEGINS)
     ranked = extremities.match_extremities(extremities.find_extremities(source_mesh.vertices, source_mesh.faces),
                                            extremities.find_extremities(target_mesh.vertices, target_mesh.faces))
@@ -300,8 +301,14 @@ def _extremity_opinion(maps, orientation, verdict, options, planned, maker: Cand
                                           maker.pair.ops_source.mass)
         tried.append((sides[index].check.keeps(side_maps.p2p_ST, side_maps.p2p_TS), misfit,
                       maker.pair.orientation(side_maps.p2p_TS), side_maps, inner, ctx.trace.kept))
-    if len(tried) == 1 and not tried[0][0]:
-        kept_because = f"{why}; the maps made with them do not keep them"
+    own_misfit = ""  # the drifted map's, which the map held to its side must beat
+    if len(tried) == 1:
+        misfit = map_quality.rigid_misfit(maps.p2p_ST, source_mesh.vertices, target_mesh.vertices,
+                                          maker.pair.ops_source.mass)
+        own_misfit = f"; the map's rigid misfit {misfit:.3f}"
+        if not tried[0][0] or tried[0][1] >= misfit:
+            kept_because = (f"{why}; the map made with them keeps them {tried[0][0]}, rigid misfit {tried[0][1]:.3f}"
+                            f"{own_misfit}")
     if kept_because is not None:
         ctx.trace.kept = first_name
         ctx.trace.decisions.append(Decision(EXTREMITIES, first_name, kept_because))
@@ -313,7 +320,8 @@ def _extremity_opinion(maps, orientation, verdict, options, planned, maker: Cand
     ctx.trace.kept = f"{side_name} (extremity landmarks)"
     outcomes = "; ".join(f"side {index + 1}: keeps them {keeps}, rigid misfit {misfit:.3f}, orientation agreement "
                          f"{agrees:+.2f}" for index, (keeps, misfit, agrees, *_) in zip(to_try, tried))
-    ctx.trace.decisions.append(Decision(EXTREMITIES, ctx.trace.kept, f"{first_name}: {why}; {outcomes}", note))
+    ctx.trace.decisions.append(Decision(EXTREMITIES, ctx.trace.kept, f"{first_name}: {why}; {outcomes}{own_misfit}",
+                                        note))
     ctx.notes[selection_notes:] = [*inner.notes, note]
     ctx.set_time("extremities", started)
     return side_maps, side_orientation, side_verdict

@@ -160,7 +160,7 @@ class Tuning:
         0.75, "a map whose extremity images land between extremity_follows_below and this from one side's matched "
         "extremities is matched again held to that side; farther from both sides it contradicts them, and both are "
         "tried: unreliable maps onto ape-like humans 0.86-1.23, onto stretched humans 0.32-0.62 (errors 18-41 -> "
-        "8-15 held to the nearer side)", _OUT_OF_CLASS)
+        "8-15 held to the nearer side, rigid misfit lower in all 5)", _OUT_OF_CLASS)
 
     @classmethod
     def reason(cls, name: str) -> str:
