@@ -468,7 +468,9 @@ def test_fast_preset_is_one_candidate_without_the_wks_check(meshes, monkeypatch)
                         zoomout_step=TUNING.fast_zoomout_step)
     np.testing.assert_array_equal(fast.source_to_target, spelled_out.source_to_target)
     np.testing.assert_array_equal(fast.target_to_source, spelled_out.target_to_source)
-    named = match(*meshes, fast=True, feature_weight=0.0, all_vertex_iterations=0, tuning=no_fallback)
+    # (the noise features' maps are unreliable: without the deformable refinement, which would remake them)
+    named = match(*meshes, fast=True, feature_weight=0.0, all_vertex_iterations=0,
+                  tuning=dataclasses.replace(no_fallback, deformable_opinion=False))
     assert (named.options.feature_weight, named.options.all_vertex_iterations) == (0.0, 0)
     unfinished = named.trace.candidates[0].inconsistency
     assert named.inconsistency == unfinished  # no all-vertex iteration ran

@@ -25,7 +25,7 @@ import scipy.linalg
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-from matcher.geometry.triangles import face_normals
+from matcher.geometry.triangles import vertex_normals
 from matcher.io import cache
 from matcher.progress import StopCallback, check_cancelled
 
@@ -334,11 +334,7 @@ def vertex_adjacency(faces: np.ndarray, n_vertices: int) -> sp.csr_matrix:
 def vertex_frames(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Tangent frames (n, 3, 3): area-weighted vertex normal as row 2, and an orthonormal tangent basis
     (rows 0 and 1, x-axis from the edge to the lowest-numbered neighbour projected on the tangent plane; right-handed)."""
-    normals_of_faces = face_normals(vertices, faces)  # length = 2 area
-    normals = np.zeros_like(vertices)
-    for corner in range(3):
-        np.add.at(normals, faces[:, corner], normals_of_faces)
-    normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-30)
+    normals = vertex_normals(vertices, faces)
     # x-axis: the edge to the lowest-numbered neighbour, projected on the tangent plane
     edges = unique_edges(faces)
     tails = np.concatenate([edges[:, 0], edges[:, 1]])

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["face_areas", "face_normals"]
+__all__ = ["face_areas", "face_normals", "vertex_normals"]
 
 
 def face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -20,3 +20,13 @@ def face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
 def face_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Triangle areas (m,)."""
     return 0.5 * np.linalg.norm(face_normals(vertices, faces), axis=1)
+
+
+def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Unit vertex normals (n, 3): the sum of the adjacent faces' normals weighted by their areas, normalised (a
+    vertex in no face gets a zero normal)."""
+    normals = np.zeros_like(np.asarray(vertices, dtype=np.float64))
+    normals_of_faces = face_normals(vertices, faces)  # length = 2 area
+    for corner in range(3):
+        np.add.at(normals, faces[:, corner], normals_of_faces)
+    return normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-30)

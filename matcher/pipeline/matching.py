@@ -31,6 +31,7 @@ from matcher.pipeline.proxy import correspondence_through_proxy
 from matcher.pipeline.result import Correspondence, to_user_numbering
 from matcher.pipeline.trace import (
     CONFIDENCE,
+    DEFORMABLE,
     EXTREMITIES,
     FAST_FALLBACK_NOTE,
     FLIP_NOTE,
@@ -43,9 +44,11 @@ from matcher.pipeline.trace import (
 )
 from matcher.pipeline.tuning import TUNING, Tuning
 from matcher.progress import ProgressCallback, StopCallback
+from matcher.refine.deformable import refine_deformable
 from matcher.spectral import confidence, map_quality
 from matcher.spectral.landmarks import LandmarkCheck
 from matcher.spectral.nearest import on_device, resolve_device
+from matcher.spectral.recovery import fmap_from_pointmap
 
 
 def match(
@@ -146,6 +149,9 @@ def _match(source, target, ctx: RunContext, tuning: Tuning, options: dict, landm
         if not verdict.reliable and tuning.extremity_opinion:
             maps, orientation, verdict = _extremity_opinion(maps, orientation, verdict, plan.options, planned, maker,
                                                             ctx, selection_notes, source_mesh, target_mesh, tuning)
+        if not verdict.reliable and tuning.deformable_opinion:
+            maps, orientation, verdict = _deformable_opinion(maps, orientation, verdict, maker.pair, ctx, source_mesh,
+                                                             target_mesh, tuning)
     if orientation < 0:
         note = (f"{FLIP_NOTE}, left and right swapped: its orientation agreement is "
                 f"{orientation:+.2f} (+1 keeps orientation, -1 is a mirror image)")
@@ -325,6 +331,40 @@ def _extremity_opinion(maps, orientation, verdict, options, planned, maker: Cand
     ctx.notes[selection_notes:] = [*inner.notes, note]
     ctx.set_time("extremities", started)
     return side_maps, side_orientation, side_verdict
+
+
+def _deformable_opinion(maps, orientation, verdict, pair: Pair, ctx: RunContext, source_mesh: Mesh,
+                        target_mesh: Mesh, tuning: Tuning):
+    """An unreliable map against itself refined with the shapes smoothly displaced onto each other
+    (:func:`matcher.refine.deformable.refine_deformable`; ZoomOut's spectral embedding alone assumes a near-isometry).
+    The refined maps are kept when their verdict fails fewer criteria, the lower round-trip inconsistency breaking
+    ties, as in the second opinion; their C_ST is the refined T -> S map's projection on the eigenfunctions (the size
+    of the first C), Q the first one's. Returns ``(maps, orientation, verdict)`` of the maps kept."""
+    started = ctx.stage("deformable refinement", planning.FINISH_BEGINS)
+    p2p_ST, p2p_TS = refine_deformable(
+        maps.p2p_ST, maps.p2p_TS, source_mesh.vertices, source_mesh.faces, pair.ops_source, target_mesh.vertices,
+        target_mesh.faces, pair.ops_target, sizes=tuning.deformable_sizes,
+        coordinate_weight=tuning.deformable_coordinate_weight, normal_weight=tuning.deformable_normal_weight,
+        should_stop=ctx.should_stop)
+    k_target, k_source = maps.C.shape
+    C_ST = fmap_from_pointmap(p2p_TS, pair.ops_source, pair.ops_target, k_source, k_target)
+    refined = dataclasses.replace(maps, p2p_ST=p2p_ST, p2p_TS=p2p_TS, C=C_ST, inconsistency=pair.score(p2p_ST, p2p_TS),
+                                  rivals=())
+    refined_orientation = pair.orientation(p2p_TS)
+    refined_verdict = _verdict(refined, refined_orientation, source_mesh, target_mesh, pair, tuning)
+    better = ((len(refined_verdict.reasons), refined.inconsistency) < (len(verdict.reasons), maps.inconsistency))
+    first_name = ctx.trace.kept
+    if better:
+        ctx.trace.kept = f"{first_name} (deformable refinement)"
+    ctx.trace.decisions.append(Decision(
+        DEFORMABLE, ctx.trace.kept,
+        f"criteria failed: the map {len(verdict.reasons)} ({verdict.criteria()}), round-trip inconsistency "
+        f"{maps.inconsistency:.3f}; refined {len(refined_verdict.reasons)} ({refined_verdict.criteria()}), "
+        f"{refined.inconsistency:.3f}"))
+    ctx.set_time("deformable refinement", started)
+    if better:
+        return refined, refined_orientation, refined_verdict
+    return maps, orientation, verdict
 
 
 def _record_confidence(verdict: confidence.MapConfidence, ctx: RunContext) -> None:

@@ -28,6 +28,7 @@ ORIENTATION = "orientation"  # the returned maps' orientation agreement checked
 CONFIDENCE = "confidence"  # the returned maps' confidence verdict (matcher.spectral.confidence)
 SECOND_OPINION = "second opinion"  # an unreliable map against the learned maps with ZoomOut stopped early
 EXTREMITIES = "extremities"  # an unreliable map against the maps made with the matched extremities as landmarks
+DEFORMABLE = "deformable refinement"  # an unreliable map against itself refined with the shapes displaced onto each other
 LANDMARKS = "landmarks"  # a choice between candidates by the landmark pairs, or the returned maps checked against them
 
 
@@ -56,11 +57,11 @@ class CandidateRecord:
 @dataclass(frozen=True)
 class Decision:
     """One choice of the selection: its ``step`` (FEATURE_WEIGHT, ORIENTATION_RETRY, WKS_CHECK, WKS_CHECK_SKIPPED,
-    FUSION, FAST_FALLBACK, ORIENTATION, CONFIDENCE or LANDMARKS), its ``outcome`` (the name of the candidate kept, or for FUSION
-    'kept', 'rejected' or 'unchanged', for FAST_FALLBACK 'fell back' or 'kept', for ORIENTATION 'ok' or 'flipped?', for
-    CONFIDENCE 'reliable' or 'unreliable', for LANDMARKS the candidate kept or, for the returned maps, 'kept' or
-    'broken'), why,
-    and the note it added to ``Correspondence.warnings`` (None when it added none)."""
+    FUSION, FAST_FALLBACK, SECOND_OPINION, EXTREMITIES, DEFORMABLE, ORIENTATION, CONFIDENCE or LANDMARKS), its
+    ``outcome`` (the name of the candidate kept, or for FUSION 'kept', 'rejected' or 'unchanged', for FAST_FALLBACK
+    'fell back' or 'kept', for ORIENTATION 'ok' or 'flipped?', for CONFIDENCE 'reliable' or 'unreliable', for
+    LANDMARKS the candidate kept or, for the returned maps, 'kept' or 'broken'), why, and the note it added to
+    ``Correspondence.warnings`` (None when it added none)."""
 
     step: str
     outcome: str

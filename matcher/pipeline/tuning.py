@@ -162,6 +162,22 @@ class Tuning:
         "tried: unreliable maps onto ape-like humans 0.86-1.23, onto stretched humans 0.32-0.62 (errors 18-41 -> "
         "8-15 held to the nearer side, rigid misfit lower in all 5)", _OUT_OF_CLASS)
 
+    deformable_opinion: bool = _knob(
+        True, "a map still unreliable after the second and the extremity opinions is refined with the shapes smoothly "
+        "displaced onto each other (matcher.refine.deformable) and replaced when its verdict is better: "
+        "FAUST_r_train_stretched 9.39 -> see docs", _OUT_OF_CLASS)
+    deformable_sizes: tuple[int, ...] = _knob(
+        (10, 20, 30, 40), "the eigenfunction counts of that refinement's passes (its displacement fields and its "
+        "functional maps); to 60 instead of 40: stretched FAUST_r / SMAL_r proxies 6.37 / 13.37 at 3-6x the time",
+        _OUT_OF_CLASS)
+    deformable_coordinate_weight: float = _knob(
+        30.0, "weight of the displaced positions (unit-area shapes) beside the spectral embedding in that "
+        "refinement: 10 / 30 gave 7.17 / 6.59 (FAUST_r_train_stretched), 14.58 / 13.38 (SMAL_r_train_stretched) with "
+        "normal weight 10", _OUT_OF_CLASS)
+    deformable_normal_weight: float = _knob(
+        10.0, "weight of the unit normals in that refinement (keeps touching surfaces apart): with coordinate weight "
+        "10, no normals 7.48, weight 1 6.97, weight 3 6.54 on FAUST_r_train_stretched", _OUT_OF_CLASS)
+
     @classmethod
     def reason(cls, name: str) -> str:
         """Why the field ``name`` has its value (one line)."""
