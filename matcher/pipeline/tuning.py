@@ -165,7 +165,7 @@ class Tuning:
     deformable_opinion: bool = _knob(
         True, "a map still unreliable after the second and the extremity opinions is refined with the shapes smoothly "
         "displaced onto each other (matcher.refine.deformable) and replaced when its verdict is better: "
-        "FAUST_r_train_stretched 9.39 -> see docs", _OUT_OF_CLASS)
+        "FAUST_r_train_stretched 9.39 -> 6.09, FAUST_r_train 1.852 -> 1.874, SMAL_r_train 3.489 -> 3.401", _OUT_OF_CLASS)
     deformable_sizes: tuple[int, ...] = _knob(
         (10, 20, 30, 40), "the eigenfunction counts of that refinement's passes (its displacement fields and its "
         "functional maps); to 60 instead of 40: stretched FAUST_r / SMAL_r proxies 6.37 / 13.37 at 3-6x the time",
