@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import dataclasses
+import re
 from pathlib import Path
 
 import numpy as np
@@ -73,11 +74,24 @@ def test_only_unreliable_maps_get_the_deformable_opinion_and_it_keeps_the_better
     result = match(source, target, tuning=forced)
     decision = result.trace.decision(DEFORMABLE)
     assert decision is not None and "criteria failed: the map" in decision.reason and "refined" in decision.reason
+    moved = float(re.search(r"moved the images by ([0-9.]+)", decision.reason).group(1))
     refined = result.trace.kept.endswith("(deformable refinement)")
     assert decision.outcome == result.trace.kept
     without = match(source, target, tuning=dataclasses.replace(forced, deformable_opinion=False))
     assert without.trace.decision(DEFORMABLE) is None
     assert refined == (not np.array_equal(result.source_to_target, without.source_to_target))
+    assert moved >= 0.0
     # the kept maps' verdict is never worse than the one the refinement started from
     assert ((len(result.confidence.reasons), result.inconsistency)
             <= (len(without.confidence.reasons), without.inconsistency))
+
+
+def test_the_mean_image_shift_is_the_mean_distance_between_the_images_over_sqrt_area():
+    from matcher.spectral.map_quality import mean_image_shift
+
+    vertices = np.array([[0.0, 0.0, 0.0], [3.0, 0.0, 0.0], [0.0, 4.0, 0.0]])
+    mass = np.full(3, 4.0 / 3.0)  # total area 4: sqrt(area) = 2
+    before = np.array([0, 0, 1, 2])
+    assert mean_image_shift(before, before, vertices, mass) == 0.0
+    after = np.array([1, 2, 1, 2])  # the first two images move by 3 and 4, the others stay
+    assert mean_image_shift(before, after, vertices, mass) == pytest.approx((3.0 + 4.0) / 4 / 2.0)

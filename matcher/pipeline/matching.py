@@ -353,6 +353,7 @@ def _deformable_opinion(maps, orientation, verdict, pair: Pair, ctx: RunContext,
     refined_orientation = pair.orientation(p2p_TS)
     refined_verdict = _verdict(refined, refined_orientation, source_mesh, target_mesh, pair, tuning)
     better = ((len(refined_verdict.reasons), refined.inconsistency) < (len(verdict.reasons), maps.inconsistency))
+    moved = map_quality.mean_image_shift(maps.p2p_ST, p2p_ST, target_mesh.vertices, pair.ops_target.mass)
     first_name = ctx.trace.kept
     if better:
         ctx.trace.kept = f"{first_name} (deformable refinement)"
@@ -360,7 +361,7 @@ def _deformable_opinion(maps, orientation, verdict, pair: Pair, ctx: RunContext,
         DEFORMABLE, ctx.trace.kept,
         f"criteria failed: the map {len(verdict.reasons)} ({verdict.criteria()}), round-trip inconsistency "
         f"{maps.inconsistency:.3f}; refined {len(refined_verdict.reasons)} ({refined_verdict.criteria()}), "
-        f"{refined.inconsistency:.3f}"))
+        f"{refined.inconsistency:.3f}; the refinement moved the images by {moved:.3f} on average (x sqrt(area))"))
     ctx.set_time("deformable refinement", started)
     if better:
         return refined, refined_orientation, refined_verdict

@@ -187,3 +187,11 @@ def rigid_misfit(p2p_ST: np.ndarray, vertices_source: np.ndarray, vertices_targe
     misfit = weights @ ((scale * source @ rotation.T - images) ** 2).sum(axis=1)
     extent = weights @ (images**2).sum(axis=1)
     return float(np.sqrt(misfit / extent)) if extent > 0 else 0.0
+
+
+def mean_image_shift(p2p_before: np.ndarray, p2p_after: np.ndarray, vertices_target: np.ndarray,
+                     mass_target: np.ndarray) -> float:
+    """How far a map moved: the mean Euclidean distance (n_S,) between the images of each source vertex under two
+    source -> target maps ``p2p_before`` and ``p2p_after`` (n_S,), over sqrt(target area) (``mass_target`` (n_T,))."""
+    shift = np.linalg.norm(vertices_target[p2p_after] - vertices_target[p2p_before], axis=1)
+    return float(shift.mean() / np.sqrt(mass_target.sum()))
