@@ -3,8 +3,9 @@
 Stages: load/validate meshes -> spectral operators (disk-cached) -> per-vertex features (learned DiffusionNet, or
 WKS descriptors) -> the plan (:mod:`matcher.pipeline.plan`) -> candidate maps (:mod:`matcher.pipeline.candidates`:
 functional maps C and complex functional maps Q in both directions, point maps by ZoomOut or by plain recovery)
--> the selection (:mod:`matcher.pipeline.selection`) -> maps in the user's numbering, with the trace of how they
-were chosen.
+-> the selection (:mod:`matcher.pipeline.selection`) -> the confidence verdict; a map judged unreliable faces, in
+turn, a second opinion (ZoomOut stopped early), the shapes' extremities and the deformable refinement
+(:mod:`matcher.refine.deformable`) -> maps in the user's numbering, with the trace of how they were chosen.
 """
 from __future__ import annotations
 
