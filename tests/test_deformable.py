@@ -11,10 +11,13 @@ import pytest
 from matcher.benchmark.proxies import stretched
 from matcher.geometry.mesh import load_mesh, mesh_from_arrays
 from matcher.pipeline.operators import operators_for
+from matcher.pipeline.tuning import TUNING
 from matcher.refine.deformable import refine_deformable
 from matcher.spectral.nearest import knn
 
 SAMPLES = Path(__file__).resolve().parents[1] / "resources" / "samples"
+SHIPPED = dict(sizes=TUNING.deformable_sizes, coordinate_weight=TUNING.deformable_coordinate_weight,
+               normal_weight=TUNING.deformable_normal_weight)  # the pipeline's settings
 
 
 @pytest.fixture(scope="module")
@@ -37,7 +40,7 @@ def test_the_identity_between_a_shape_and_itself_is_left_as_it_is(creature_and_s
     source, ops_source, _, _ = creature_and_stretched_copy
     identity = np.arange(source.n_vertices)
     p2p_ST, p2p_TS = refine_deformable(identity, identity, source.vertices, source.faces, ops_source,
-                                       source.vertices, source.faces, ops_source)
+                                       source.vertices, source.faces, ops_source, **SHIPPED)
     assert np.array_equal(p2p_ST, identity) and np.array_equal(p2p_TS, identity)
 
 
@@ -49,7 +52,7 @@ def test_a_map_slid_along_a_stretched_copy_is_pulled_back(creature_and_stretched
     slid_ST, slid_TS = knn(points + offset, points), knn(points - offset, points)
     before = _error(slid_ST, points)
     p2p_ST, p2p_TS = refine_deformable(slid_ST, slid_TS, source.vertices, source.faces, ops_source,
-                                       target.vertices, target.faces, ops_target)
+                                       target.vertices, target.faces, ops_target, **SHIPPED)
     assert before > 0.05
     assert _error(p2p_ST, points) < 0.5 * before and _error(p2p_TS, points) < 0.5 * before
     assert p2p_ST.shape == (source.n_vertices,) and p2p_TS.shape == (target.n_vertices,)
@@ -60,13 +63,12 @@ def test_sizes_beyond_the_eigenfunctions_are_refused(creature_and_stretched_copy
     identity = np.arange(source.n_vertices)
     with pytest.raises(ValueError, match="eigenfunctions"):
         refine_deformable(identity, identity, source.vertices, source.faces, ops_source, source.vertices,
-                          source.faces, ops_source, sizes=(10, ops_source.k + 1))
+                          source.faces, ops_source, **dict(SHIPPED, sizes=(10, ops_source.k + 1)))
 
 
 def test_only_unreliable_maps_get_the_deformable_opinion_and_it_keeps_the_better_verdict():
     from matcher import match
     from matcher.pipeline.trace import DEFORMABLE
-    from matcher.pipeline.tuning import TUNING
 
     source, target = load_mesh(SAMPLES / "creature_a.off"), load_mesh(SAMPLES / "creature_b.off")
     assert match(source, target).trace.decision(DEFORMABLE) is None  # a reliable map: no deformable opinion
@@ -74,13 +76,12 @@ def test_only_unreliable_maps_get_the_deformable_opinion_and_it_keeps_the_better
     result = match(source, target, tuning=forced)
     decision = result.trace.decision(DEFORMABLE)
     assert decision is not None and "criteria failed: the map" in decision.reason and "refined" in decision.reason
-    moved = float(re.search(r"moved the images by ([0-9.]+)", decision.reason).group(1))
+    assert re.search(r"the refinement moved the images by [0-9]+\.[0-9]{3} on average", decision.reason)
     refined = result.trace.kept.endswith("(deformable refinement)")
     assert decision.outcome == result.trace.kept
     without = match(source, target, tuning=dataclasses.replace(forced, deformable_opinion=False))
     assert without.trace.decision(DEFORMABLE) is None
     assert refined == (not np.array_equal(result.source_to_target, without.source_to_target))
-    assert moved >= 0.0
     # the kept maps' verdict is never worse than the one the refinement started from
     assert ((len(result.confidence.reasons), result.inconsistency)
             <= (len(without.confidence.reasons), without.inconsistency))

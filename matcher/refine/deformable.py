@@ -31,10 +31,6 @@ from matcher.geometry.triangles import vertex_normals
 from matcher.progress import StopCallback, check_cancelled
 from matcher.spectral.nearest import knn
 
-SIZES = (10, 20, 30, 40)
-COORDINATE_WEIGHT = 30.0
-NORMAL_WEIGHT = 10.0
-
 
 def refine_deformable(
     p2p_ST: np.ndarray,
@@ -46,14 +42,14 @@ def refine_deformable(
     faces_target: np.ndarray,
     ops_target: SpectralOperators,
     *,
-    sizes: tuple[int, ...] = SIZES,
-    coordinate_weight: float = COORDINATE_WEIGHT,
-    normal_weight: float = NORMAL_WEIGHT,
+    sizes: tuple[int, ...],
+    coordinate_weight: float,
+    normal_weight: float,
     should_stop: StopCallback | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The maps p2p_ST (n_S,) source -> target and p2p_TS (n_T,) target -> source (one numbering with the vertices
     (n, 3), faces (m, 3) and operators) refined as the module docstring says, one pass per size in ``sizes`` (each
-    at most the operators' k). Returns the refined ``(p2p_ST, p2p_TS)``. ``should_stop`` is polled between sizes."""
+    at most the operators' k; the pipeline's values are ``Tuning.deformable_*``). Returns the refined ``(p2p_ST, p2p_TS)``. ``should_stop`` is polled between sizes."""
     if max(sizes) > min(ops_source.k, ops_target.k):
         raise ValueError(f"refinement sizes up to {max(sizes)} need that many eigenfunctions "
                          f"(the operators have {ops_source.k} and {ops_target.k})")
