@@ -238,11 +238,7 @@ def _second_opinion(maps, orientation, verdict, plan, maker: CandidateMaker, ctx
     other_orientation = maker.pair.orientation(other.p2p_TS)
     other_verdict = _verdict(other, other_orientation, source_mesh, target_mesh, maker.pair, tuning)
 
-    def rank(result, judged):  # with landmarks, maps that break them rank below maps that keep them
-        breaks = maker.pair.check is not None and not maker.pair.landmark_score(result) < maker.pair.check.tolerance
-        return breaks, len(judged.reasons), result.inconsistency
-
-    better = rank(other, other_verdict) < rank(maps, verdict)
+    better = _rank(other, other_verdict, maker.pair) < _rank(maps, verdict, maker.pair)
     ctx.trace.kept = other_name if better else kept_name
     ctx.trace.decisions.append(Decision(
         SECOND_OPINION, ctx.trace.kept,
@@ -253,6 +249,14 @@ def _second_opinion(maps, orientation, verdict, plan, maker: CandidateMaker, ctx
         ctx.notes[selection_notes:] = inner.notes
         return other, other_orientation, other_verdict
     return maps, orientation, verdict
+
+
+def _rank(maps, verdict: confidence.MapConfidence, pair: Pair) -> tuple[bool, int, float]:
+    """How the unreliable path orders two candidate maps of one pair (lower is better): maps that break the
+    landmarks after maps that keep them, then by the number of criteria their verdict fails, then by round-trip
+    inconsistency."""
+    breaks = pair.check is not None and not pair.landmark_score(maps) < pair.check.tolerance
+    return breaks, len(verdict.reasons), maps.inconsistency
 
 
 def _extremity_opinion(maps, orientation, verdict, options, planned, maker: CandidateMaker, ctx: RunContext,
@@ -338,9 +342,9 @@ def _deformable_opinion(maps, orientation, verdict, pair: Pair, ctx: RunContext,
                         target_mesh: Mesh, tuning: Tuning):
     """An unreliable map against itself refined with the shapes smoothly displaced onto each other
     (:func:`matcher.refine.deformable.refine_deformable`; ZoomOut's spectral embedding alone assumes a near-isometry).
-    The refined maps are kept when their verdict fails fewer criteria, the lower round-trip inconsistency breaking
-    ties, as in the second opinion; their C_ST is the refined T -> S map's projection on the eigenfunctions (the size
-    of the first C), Q the first one's. Returns ``(maps, orientation, verdict)`` of the maps kept."""
+    The refined maps are kept when they rank better (:func:`_rank`, as in the second opinion); their C_ST is the
+    refined T -> S map's projection on the eigenfunctions (the size of the first C), Q the first one's. Returns
+    ``(maps, orientation, verdict)`` of the maps kept."""
     started = ctx.stage("deformable refinement", planning.FINISH_BEGINS)
     p2p_ST, p2p_TS = refine_deformable(
         maps.p2p_ST, maps.p2p_TS, source_mesh.vertices, source_mesh.faces, pair.ops_source, target_mesh.vertices,
@@ -353,7 +357,7 @@ def _deformable_opinion(maps, orientation, verdict, pair: Pair, ctx: RunContext,
                                   rivals=())
     refined_orientation = pair.orientation(p2p_TS)
     refined_verdict = _verdict(refined, refined_orientation, source_mesh, target_mesh, pair, tuning)
-    better = ((len(refined_verdict.reasons), refined.inconsistency) < (len(verdict.reasons), maps.inconsistency))
+    better = _rank(refined, refined_verdict, pair) < _rank(maps, verdict, pair)
     moved = map_quality.mean_image_shift(maps.p2p_ST, p2p_ST, target_mesh.vertices, pair.ops_target.mass)
     first_name = ctx.trace.kept
     if better:
