@@ -102,8 +102,9 @@ def test_an_unreliable_map_that_contradicts_the_extremities_is_made_again_with_t
     source, target = creatures
     vts_source, vts_target = read_vts(SAMPLES / "creature_a.vts"), read_vts(SAMPLES / "creature_b.vts")
     # every map judged unreliable, and every map said to contradict the extremities: the opinion must run
+    # (the deformable refinement, which would judge these maps next, is off: the extremity opinion's maps are tested)
     forced = dataclasses.replace(TUNING, confidence_max_inconsistency=0.0, extremity_agrees_below=0.0,
-                                 extremity_follows_below=0.0, extremity_min_gap=1.0)
+                                 extremity_follows_below=0.0, extremity_min_gap=1.0, deformable_opinion=False)
     result = match(source, target, tuning=forced)
     decision = result.trace.decision(EXTREMITIES)
     assert decision is not None and result.trace.kept.endswith("(extremity landmarks)")
