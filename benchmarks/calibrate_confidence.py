@@ -43,11 +43,12 @@ MAP_SETS = ("FAUST_r_train_plain", "SMAL_r_train_plain", "FAUST_r_train_partial"
             "SMAL_r_train_stretched", "human_animal")
 MIRRORED = "FAUST_r maps mirrored"
 GRID = dict(inconsistency=(0.06, 0.08, 0.10, 0.12, 0.15), orientation=(0.5, 0.7, 0.8, 0.9, 0.95),
-            coverage=(0.75, 0.8, 0.85, 0.9))
+            coverage=(0.75, 0.8, 0.85, 0.9), tear=(1.0, 1.5, 2.0, 2.5, 3.0, float("inf")))
+CRITERIA = ("inconsistency", "orientation", "coverage", "tear")
 
 
 def calibration_maps(seed: int, count: int):
-    """Yield one dict per calibration map: set, pair, error (x100), inconsistency, orientation, coverage."""
+    """Yield one dict per calibration map: set, pair, error (x100), inconsistency, orientation, coverage, tear."""
     for set_name in MAP_SETS:
         for pair in proxies.proxy_pairs(set_name, DATA, count, seed=seed):
             started = time.perf_counter()
@@ -57,7 +58,7 @@ def calibration_maps(seed: int, count: int):
             error, _ = proxies.pair_errors(result.source_to_target, pair)
             yield dict(set=set_name, pair=pair.name, error=100 * error, inconsistency=result.inconsistency,
                        orientation=result.orientation, coverage=result.confidence.coverage,
-                       seconds=time.perf_counter() - started)
+                       tear=result.confidence.tear, seconds=time.perf_counter() - started)
             symmetry = proxies.target_symmetry(pair, DATA)
             if symmetry is not None:
                 yield _mirrored_map(result, pair, symmetry)
@@ -73,17 +74,17 @@ def _mirrored_map(result, pair, symmetry: np.ndarray) -> dict:
     p2p_TS = result.target_to_source[symmetry]          # T -> its mirror -> S
     internal = Pair.of(source, operators_for(source), target, operators_for(target))
     verdict = confidence.assess_maps(
-        p2p_ST, p2p_TS, faces_source=source.faces, faces_target=target.faces, areas_source=internal.ops_source.mass,
-        areas_target=internal.ops_target.mass, inconsistency=internal.score(p2p_ST, p2p_TS),
-        orientation=internal.orientation(p2p_TS))
+        p2p_ST, p2p_TS, vertices_source=source.vertices, faces_source=source.faces, vertices_target=target.vertices,
+        faces_target=target.faces, areas_source=internal.ops_source.mass, areas_target=internal.ops_target.mass,
+        inconsistency=internal.score(p2p_ST, p2p_TS), orientation=internal.orientation(p2p_TS))
     error, _ = proxies.pair_errors(p2p_ST, pair)
     return dict(set=MIRRORED, pair=pair.name, error=100 * error, inconsistency=verdict.inconsistency,
-                orientation=verdict.orientation, coverage=verdict.coverage, seconds=0.0)
+                orientation=verdict.orientation, coverage=verdict.coverage, tear=verdict.tear, seconds=0.0)
 
 
 def _unreliable(row: dict, limits: confidence.ConfidenceLimits) -> bool:
     """Whether the verdict under ``limits`` calls the map of ``row`` unreliable."""
-    return not confidence.assess(row["inconsistency"], row["orientation"], row["coverage"], limits).reliable
+    return not confidence.assess(*(row[key] for key in CRITERIA), limits).reliable
 
 
 def flagged(rows: list[dict], limits: confidence.ConfidenceLimits) -> tuple[int, int, int, int]:
@@ -95,17 +96,19 @@ def flagged(rows: list[dict], limits: confidence.ConfidenceLimits) -> tuple[int,
 
 
 def report(rows: list[dict], fit: bool) -> None:
-    print(f"{'set':26s} {'maps':>4s} {'bad':>4s} {'inconsistency':>15s} {'orientation':>15s} {'coverage':>11s}")
+    print(f"{'set':26s} {'maps':>4s} {'bad':>4s} {'inconsistency':>15s} {'orientation':>15s} {'coverage':>11s} "
+          f"{'tear':>11s}")
     for set_name in dict.fromkeys(r["set"] for r in rows):
         mine = [r for r in rows if r["set"] == set_name]
         spans = [f"{min(r[key] for r in mine):.3f}-{max(r[key] for r in mine):.3f}"
-                 for key in ("inconsistency", "orientation", "coverage")]
+                 for key in CRITERIA]
         print(f"{set_name:26s} {len(mine):4d} {sum(r['error'] > BAD_ABOVE for r in mine):4d} "
-              f"{spans[0]:>15s} {spans[1]:>15s} {spans[2]:>11s}")
+              f"{spans[0]:>15s} {spans[1]:>15s} {spans[2]:>11s} {spans[3]:>11s}")
     shipped = confidence.ConfidenceLimits(TUNING.confidence_max_inconsistency, TUNING.confidence_min_orientation,
-                                          TUNING.confidence_min_coverage)
+                                          TUNING.confidence_min_coverage, TUNING.confidence_max_tear)
     hit, bad, false, good = flagged(rows, shipped)
-    print(f"shipped limits {shipped.inconsistency} / {shipped.orientation} / {shipped.coverage}: bad maps flagged "
+    print(f"shipped limits {shipped.inconsistency} / {shipped.orientation} / {shipped.coverage} / {shipped.tear}: "
+          f"bad maps flagged "
           f"{hit}/{bad} ({hit / max(bad, 1):.0%}), good maps flagged {false}/{good} ({false / max(good, 1):.0%})")
     for r in rows:
         if r["error"] <= BAD_ABOVE or _unreliable(r, shipped):
@@ -132,7 +135,8 @@ def main() -> None:
     for row in calibration_maps(args.seed, args.count):
         rows.append(row)
         print(f"{row['set']:26s} {row['pair']:48s} error {row['error']:6.2f}  inconsistency {row['inconsistency']:.3f}"
-              f"  orientation {row['orientation']:+.2f}  coverage {row['coverage']:.2f}", flush=True)
+              f"  orientation {row['orientation']:+.2f}  coverage {row['coverage']:.2f}  tear {row['tear']:.2f}",
+              flush=True)
         if args.out:
             with open(args.out, "w", newline="") as stream:
                 writer = csv.DictWriter(stream, fieldnames=list(rows[0]))

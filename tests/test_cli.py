@@ -287,7 +287,7 @@ def test_batch_lists_the_maps_the_confidence_verdict_calls_unreliable(meshes, tm
         correspondence, messages = real(source, target, **kwargs)
         # the second pair as if its round trips had landed far from their start, the first as a good map
         doubtful = source.name.startswith("bumpy")
-        verdict = assess(0.5, 1.0, 1.0) if doubtful else assess(0.0, 1.0, 1.0)
+        verdict = assess(0.5, 1.0, 1.0, 0.0) if doubtful else assess(0.0, 1.0, 1.0, 0.0)
         return dataclasses.replace(correspondence, confidence=verdict), messages
 
     monkeypatch.setattr(commands, "match_collecting_warnings", with_a_doubtful_second_pair)

@@ -35,6 +35,23 @@ def test_coverage_is_full_for_a_bijection_and_small_for_a_collapsed_map(creature
     assert confidence.coverage(np.arange(0, n, 2), faces, areas, rings=0) < 0.6
 
 
+def test_tear_length_is_zero_for_continuous_maps_and_the_seam_length_for_a_map_cut_in_two(creature):
+    vertices, faces = creature
+    area = confidence.vertex_areas(vertices, faces).sum()
+    identity = np.arange(len(vertices))
+    assert confidence.tear_length(identity, vertices, faces, vertices, area, area) == 0.0
+    moved = stretched(vertices, np.random.default_rng(0))  # limbs up to 2x as far out: stretched, not torn
+    moved_area = confidence.vertex_areas(moved, faces).sum()
+    assert confidence.tear_length(identity, vertices, faces, moved, area, moved_area) == 0.0
+    # the half x > median sent through the centroid (v -> 2 c - v), the other half kept: cut along x = median
+    median, centroid = np.median(vertices[:, 0]), vertices.mean(axis=0)
+    through = np.argmin(np.linalg.norm((2 * centroid - vertices)[:, None] - vertices[None], axis=2), axis=1)
+    swapped = np.where(vertices[:, 0] > median, through, identity)
+    torn = confidence.tear_length(swapped, vertices, faces, vertices, area, area)
+    crossing = np.linalg.norm(vertices[faces[:, 0]] - vertices[faces[:, 1]], axis=1).mean()
+    assert torn > 10 * crossing / np.sqrt(area)  # a seam many edges long
+
+
 def test_round_trip_distances_vanish_for_inverse_maps_and_grow_where_they_disagree(creature):
     vertices, faces = creature
     n = len(vertices)
@@ -48,14 +65,17 @@ def test_round_trip_distances_vanish_for_inverse_maps_and_grow_where_they_disagr
 
 
 def test_assess_names_each_criterion_past_its_limit():
-    limits = confidence.ConfidenceLimits(inconsistency=0.1, orientation=0.9, coverage=0.8)
-    good = confidence.assess(0.02, 0.99, 0.97, limits)
+    limits = confidence.ConfidenceLimits(inconsistency=0.1, orientation=0.9, coverage=0.8, tear=2.0)
+    good = confidence.assess(0.02, 0.99, 0.97, 0.1, limits)
     assert good.reliable and good.reasons == () and good.summary().startswith("reliable")
-    mirrored_map = confidence.assess(0.02, -0.95, 0.97, limits)
+    mirrored_map = confidence.assess(0.02, -0.95, 0.97, 0.1, limits)
     assert not mirrored_map.reliable and "mirror" in mirrored_map.reasons[0]
-    everything = confidence.assess(0.5, 0.1, 0.5, limits)
-    assert len(everything.reasons) == 3 and everything.summary().startswith("probably wrong in places")
-    assert not confidence.assess(float("nan"), 1.0, 1.0, limits).reliable  # an unknown criterion is no evidence
+    torn = confidence.assess(0.02, 0.99, 0.97, 3.0, limits)
+    assert not torn.reliable and "tears" in torn.reasons[0] and "tear length 3.00" in torn.criteria()
+    everything = confidence.assess(0.5, 0.1, 0.5, 3.0, limits)
+    assert len(everything.reasons) == 4 and everything.summary().startswith("probably wrong in places")
+    assert not confidence.assess(float("nan"), 1.0, 1.0, 0.0, limits).reliable  # an unknown criterion is no evidence
+    assert not confidence.assess(0.02, 1.0, 1.0, float("nan"), limits).reliable
 
 
 def test_proxy_deformations_keep_the_vertex_order(creature):

@@ -252,7 +252,7 @@ def fake_match(mirror):
         return SimpleNamespace(
             source_to_target=source_to_target, feature_source="learned" if flip else "descriptors", warnings=notes,
             inconsistency=0.25 if flip else 0.0, orientation=-0.9 if flip else 1.0, trace=trace,
-            confidence=assess(0.25, -0.9, 1.0) if flip else assess(0.0, 1.0, 1.0),
+            confidence=assess(0.25, -0.9, 1.0, 0.0) if flip else assess(0.0, 1.0, 1.0, 0.0),
         )
 
     return matcher

@@ -116,6 +116,14 @@ def test_an_unreliable_map_that_contradicts_the_extremities_is_made_again_with_t
     error = np.linalg.norm(points[result.source_to_target[vts_source]] - points[vts_target], axis=1).mean()
     assert error < 0.1  # the sample creature is ~3 long: the extremity landmarks keep the map right
 
+    # when the maps made with either side's extremities break them (no landmark counts as kept at tolerance 0),
+    # the extremities were no help and the map stays as it was
+    breaking = match(source, target, tuning=dataclasses.replace(forced, landmark_keeps_below=0.0))
+    decision = breaking.trace.decision(EXTREMITIES)
+    assert "break them" in decision.reason and not breaking.trace.kept.endswith("(extremity landmarks)")
+    first = match(source, target, tuning=dataclasses.replace(forced, extremity_opinion=False))
+    assert np.array_equal(breaking.source_to_target, first.source_to_target)
+
     # a map said to have drifted from the side it follows is held to that side only, and the map held to it is
     # kept only when it is nearer a rigid motion than the drifted one (both are compared in the reason)
     drifted = match(source, target, tuning=dataclasses.replace(forced, extremity_agrees_below=100.0))

@@ -216,11 +216,11 @@ def _verdict(maps, orientation: float, source_mesh: Mesh, target_mesh: Mesh, pai
     """The confidence verdict of ``maps`` (:mod:`matcher.spectral.confidence`, limits from ``tuning``)."""
     limits = confidence.ConfidenceLimits(inconsistency=tuning.confidence_max_inconsistency,
                                          orientation=tuning.confidence_min_orientation,
-                                         coverage=tuning.confidence_min_coverage)
+                                         coverage=tuning.confidence_min_coverage, tear=tuning.confidence_max_tear)
     return confidence.assess_maps(
-        maps.p2p_ST, maps.p2p_TS, faces_source=source_mesh.faces, faces_target=target_mesh.faces,
-        areas_source=pair.ops_source.mass, areas_target=pair.ops_target.mass, inconsistency=maps.inconsistency,
-        orientation=orientation, limits=limits)
+        maps.p2p_ST, maps.p2p_TS, vertices_source=source_mesh.vertices, faces_source=source_mesh.faces,
+        vertices_target=target_mesh.vertices, faces_target=target_mesh.faces, areas_source=pair.ops_source.mass,
+        areas_target=pair.ops_target.mass, inconsistency=maps.inconsistency, orientation=orientation, limits=limits)
 
 
 def _second_opinion(maps, orientation, verdict, plan, maker: CandidateMaker, ctx: RunContext, selection_notes: int,
@@ -276,7 +276,8 @@ def _extremity_opinion(maps, orientation, verdict, options, planned, maker: Cand
 
     Maps held to the nearer side replace the map only when they keep those landmarks and are nearer a rigid motion
     than it (a quadruped's front and hind legs can fool the limb-length model; the map it makes then bends more); of
-    both sides, the one whose maps keep them wins first. ``planned(options, count)`` is the plan with that many landmarks. Returns ``(maps, orientation, verdict)`` of the maps kept."""
+    both sides, the one whose maps keep them wins, and when neither side's maps keep theirs the map stays (the
+    extremities were no help: a stretched quadruped's tail taken for a leg). ``planned(options, count)`` is the plan with that many landmarks. Returns ``(maps, orientation, verdict)`` of the maps kept."""
     started = ctx.stage("extremities", planning.FINISH_BEGINS)
     ranked = extremities.match_extremities(extremities.find_extremities(source_mesh.vertices, source_mesh.faces),
                                            extremities.find_extremities(target_mesh.vertices, target_mesh.faces))
@@ -320,6 +321,9 @@ def _extremity_opinion(maps, orientation, verdict, options, planned, maker: Cand
         if not tried[0][0] or tried[0][1] >= misfit:
             kept_because = (f"{why}; the map made with them keeps them {tried[0][0]}, rigid misfit {tried[0][1]:.3f}"
                             f"{own_misfit}")
+    elif tried and not any(keeps for keeps, *_ in tried):
+        kept_because = (f"{why}; the maps made with either side's extremities break them (rigid misfit "
+                        f"{tried[0][1]:.3f} / {tried[1][1]:.3f})")
     if kept_because is not None:
         ctx.trace.kept = first_name
         ctx.trace.decisions.append(Decision(EXTREMITIES, first_name, kept_because))

@@ -7,7 +7,11 @@ The matcher cannot see the ground truth, but a wrong map leaves traces:
   keeps orientation, about -1 for a mirror image, near 0 for a map that is flipped or broken in places;
 - **coverage** (:func:`coverage`): a correct dense map reaches (nearly) all of the other surface; a map onto a
   shape with a part missing, or one that piles a region onto a few vertices, leaves a large part of one of the
-  two surfaces unreached in one direction.
+  two surfaces unreached in one direction;
+- **tear length** (:func:`tear_length`): a correct map keeps neighbours together, however non-isometric the pair;
+  a map that puts a hind leg on the tail and the tail on the hind leg (stretched quadrupeds), or an arm on a leg,
+  can be self-consistent, keep orientation and cover both surfaces, but it tears the surface apart where the
+  exchanged parts join the body.
 
 :func:`assess` turns them into a :class:`MapConfidence`: ``reliable`` is False when any criterion is past its
 limit (:data:`LIMITS`), which were chosen on calibration maps of the training shapes so that "unreliable" means
@@ -22,11 +26,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from matcher.geometry.operators import vertex_adjacency
+from matcher.geometry.operators import unique_edges, vertex_adjacency
 from matcher.geometry.triangles import face_areas
 
-__all__ = ["ConfidenceLimits", "LIMITS", "MapConfidence", "assess", "assess_maps", "coverage", "round_trip_distances",
-           "vertex_areas"]
+__all__ = ["ConfidenceLimits", "LIMITS", "MapConfidence", "TEAR_JUMP", "assess", "assess_maps", "coverage",
+           "round_trip_distances", "tear_length", "vertex_areas"]
+
+# an edge is torn when its two ends land farther apart than this (x sqrt(area) of the surface mapped onto): ten or
+# so edge lengths of a 5k mesh, beyond what stretching a limb 2x does to an edge
+TEAR_JUMP = 0.2
 
 
 def vertex_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -47,6 +55,20 @@ def coverage(p2p_AB: np.ndarray, faces_B: np.ndarray, areas_B: np.ndarray, *, ri
     return float(areas_B[reached].sum() / areas_B.sum())
 
 
+def tear_length(p2p_AB: np.ndarray, vertices_A: np.ndarray, faces_A: np.ndarray, vertices_B: np.ndarray,
+                area_A: float, area_B: float, *, jump: float = TEAR_JUMP) -> float:
+    """How much a map A -> B tears A apart: the total length of A's edges whose two ends land farther apart on B
+    (straight-line distance) than ``jump`` x sqrt(``area_B``), over sqrt(``area_A``). ``p2p_AB`` (n_A,) gives a
+    vertex of B for each vertex of A; vertices_A (n_A, 3), faces_A (m, 3), vertices_B (n_B, 3). 0 for a continuous
+    map; about the length of the seams along which a map cuts A into pieces that it sends to separate places (the
+    sum of edge lengths across a seam is the seam's length, whatever the mesh density)."""
+    edges = unique_edges(faces_A)
+    images = np.asarray(vertices_B)[np.asarray(p2p_AB)]
+    landed = np.linalg.norm(images[edges[:, 0]] - images[edges[:, 1]], axis=1)
+    lengths = np.linalg.norm(vertices_A[edges[:, 0]] - vertices_A[edges[:, 1]], axis=1)
+    return float(lengths[landed > jump * np.sqrt(area_B)].sum() / np.sqrt(area_A))
+
+
 def round_trip_distances(vertices_A: np.ndarray, faces_A: np.ndarray, p2p_AB: np.ndarray,
                          p2p_BA: np.ndarray) -> np.ndarray:
     """Per vertex of A (n_A,): the distance in space from the vertex to where the round trip A -> B -> A
@@ -60,12 +82,14 @@ def round_trip_distances(vertices_A: np.ndarray, faces_A: np.ndarray, p2p_AB: np
 @dataclass(frozen=True)
 class ConfidenceLimits:
     """The calibrated verdict (see docs/benchmarks.md#confidence). A map is unreliable when any criterion is past its
-    limit: round-trip inconsistency above ``inconsistency``, orientation agreement below ``orientation``, or
-    coverage (the smaller of the two directions) below ``coverage``."""
+    limit: round-trip inconsistency above ``inconsistency``, orientation agreement below ``orientation``,
+    coverage (the smaller of the two directions) below ``coverage``, or tear length (the larger direction) above
+    ``tear``."""
 
     inconsistency: float = 0.12
     orientation: float = 0.9
     coverage: float = 0.75
+    tear: float = 2.0
 
 
 LIMITS = ConfidenceLimits()
@@ -79,18 +103,19 @@ class MapConfidence:
     its limit (empty when reliable). inconsistency: round-trip inconsistency (0 for a bijection). orientation:
     orientation agreement (+1 keeps orientation, -1 mirror image). coverage: the smaller of the fractions of the
     target's area reached by the source -> target map and of the source's area reached by the target -> source
-    map."""
+    map. tear: the larger of the two maps' tear lengths (:func:`tear_length`; 0 for continuous maps)."""
 
     reliable: bool
     reasons: tuple[str, ...]
     inconsistency: float
     orientation: float
     coverage: float
+    tear: float
 
     def criteria(self) -> str:
-        """The three criteria in one line."""
+        """The four criteria in one line."""
         return (f"round-trip inconsistency {self.inconsistency:.3f}, orientation {self.orientation:+.2f}, "
-                f"coverage {self.coverage:.0%}")
+                f"coverage {self.coverage:.0%}, tear length {self.tear:.2f}")
 
     def summary(self) -> str:
         """One line: 'reliable (<criteria>)' or 'probably wrong in places: <reasons> (<criteria>)'."""
@@ -99,9 +124,9 @@ class MapConfidence:
         return f"probably wrong in places: {'; '.join(self.reasons)} ({self.criteria()})"
 
 
-def assess(inconsistency: float, orientation: float, coverage_fraction: float,
+def assess(inconsistency: float, orientation: float, coverage_fraction: float, tear: float,
            limits: ConfidenceLimits = LIMITS) -> MapConfidence:
-    """The :class:`MapConfidence` of a map pair from its three criteria (see the module docstring)."""
+    """The :class:`MapConfidence` of a map pair from its four criteria (see the module docstring)."""
     reasons = []
     if not inconsistency <= limits.inconsistency:
         reasons.append("the two directions disagree (round trips land far from their start)")
@@ -109,14 +134,21 @@ def assess(inconsistency: float, orientation: float, coverage_fraction: float,
         reasons.append("it may be mirror-flipped (left and right swapped) in places")
     if not coverage_fraction >= limits.coverage:
         reasons.append("part of one surface is not reached (a part missing, or regions piled up)")
+    if not tear <= limits.tear:
+        reasons.append("it tears the surface apart (neighbours sent far apart: a limb or the tail put on another)")
     return MapConfidence(not reasons, tuple(reasons), float(inconsistency), float(orientation),
-                         float(coverage_fraction))
+                         float(coverage_fraction), float(tear))
 
 
-def assess_maps(p2p_ST: np.ndarray, p2p_TS: np.ndarray, *, faces_source: np.ndarray, faces_target: np.ndarray,
-                areas_source: np.ndarray, areas_target: np.ndarray, inconsistency: float, orientation: float,
+def assess_maps(p2p_ST: np.ndarray, p2p_TS: np.ndarray, *, vertices_source: np.ndarray, faces_source: np.ndarray,
+                vertices_target: np.ndarray, faces_target: np.ndarray, areas_source: np.ndarray,
+                areas_target: np.ndarray, inconsistency: float, orientation: float,
                 limits: ConfidenceLimits = LIMITS) -> MapConfidence:
     """:func:`assess` of a map pair p2p_ST (n_S,), p2p_TS (n_T,) (one numbering for both: internal or the user's)
-    whose round-trip inconsistency and orientation agreement are known; the coverage is measured here."""
+    whose round-trip inconsistency and orientation agreement are known; the coverage and the tear length are
+    measured here (vertices (n, 3), faces (m, 3), vertex areas (n,) of each shape)."""
     reached = min(coverage(p2p_ST, faces_target, areas_target), coverage(p2p_TS, faces_source, areas_source))
-    return assess(inconsistency, orientation, reached, limits)
+    area_source, area_target = float(np.sum(areas_source)), float(np.sum(areas_target))
+    torn = max(tear_length(p2p_ST, vertices_source, faces_source, vertices_target, area_source, area_target),
+               tear_length(p2p_TS, vertices_target, faces_target, vertices_source, area_target, area_source))
+    return assess(inconsistency, orientation, reached, torn, limits)

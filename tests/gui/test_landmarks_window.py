@@ -187,11 +187,11 @@ def test_unreliable_map_shows_the_badge_and_local_confidence(matched_window, tor
     identity = np.arange(1536)
     trusted = copy.copy(torus_correspondence)   # the true map of the torus pair, judged reliable
     trusted.source_to_target = trusted.target_to_source = identity
-    trusted.confidence = assess(0.01, 0.95, 0.95)
+    trusted.confidence = assess(0.01, 0.95, 0.95, 0.0)
     window.state.set_correspondence(trusted)
     assert window.confidence_badge.isHidden()
     doubtful = copy.copy(trusted)
-    doubtful.confidence = assess(0.45, 0.9, 0.95)
+    doubtful.confidence = assess(0.45, 0.9, 0.95, 0.0)
     window.state.set_correspondence(doubtful)
     assert window.confidence_badge.isVisible() and window.confidence_badge.text() == UNRELIABLE_TEXT
     tip = window.confidence_badge.toolTip()
