@@ -22,7 +22,7 @@ from matcher.geometry.mesh import Mesh, load_mesh
 from matcher.io.landmarks import landmarks_to_internal, validate_landmarks
 from matcher.pipeline import plan as planning
 from matcher.pipeline import selection
-from matcher.pipeline.candidates import CandidateMaker, Pair
+from matcher.pipeline.candidates import CandidateMaker, CandidateResult, Pair
 from matcher.pipeline.context import RunContext
 from matcher.pipeline.features import pair_features
 from matcher.pipeline.operators import operators_of_pair
@@ -311,35 +311,53 @@ def _extremity_opinion(maps, orientation, verdict, options, planned, maker: Cand
         features = side_maker.features  # the WKS descriptors, once computed, serve the other side too
         misfit = map_quality.rigid_misfit(side_maps.p2p_ST, source_mesh.vertices, target_mesh.vertices,
                                           maker.pair.ops_source.mass)
-        tried.append((sides[index].check.keeps(side_maps.p2p_ST, side_maps.p2p_TS), misfit,
-                      maker.pair.orientation(side_maps.p2p_TS), side_maps, inner, ctx.trace.kept))
+        tried.append(_SideMatch(index, side_maps, sides[index].check.keeps(side_maps.p2p_ST, side_maps.p2p_TS),
+                                misfit, maker.pair.orientation(side_maps.p2p_TS), inner.notes, ctx.trace.kept))
     own_misfit = ""  # the drifted map's, which the map held to its side must beat
     if len(tried) == 1:
         misfit = map_quality.rigid_misfit(maps.p2p_ST, source_mesh.vertices, target_mesh.vertices,
                                           maker.pair.ops_source.mass)
         own_misfit = f"; the map's rigid misfit {misfit:.3f}"
-        if not tried[0][0] or tried[0][1] >= misfit:
-            kept_because = (f"{why}; the map made with them keeps them {tried[0][0]}, rigid misfit {tried[0][1]:.3f}"
-                            f"{own_misfit}")
-    elif tried and not any(keeps for keeps, *_ in tried):
+        if not tried[0].keeps or tried[0].misfit >= misfit:
+            kept_because = (f"{why}; the map made with them keeps them {tried[0].keeps}, rigid misfit "
+                            f"{tried[0].misfit:.3f}{own_misfit}")
+    elif tried and not any(side.keeps for side in tried):
         kept_because = (f"{why}; the maps made with either side's extremities break them (rigid misfit "
-                        f"{tried[0][1]:.3f} / {tried[1][1]:.3f})")
+                        f"{tried[0].misfit:.3f} / {tried[1].misfit:.3f})")
     if kept_because is not None:
         ctx.trace.kept = first_name
         ctx.trace.decisions.append(Decision(EXTREMITIES, first_name, kept_because))
         ctx.set_time("extremities", started)
         return maps, orientation, verdict
-    _, _, side_orientation, side_maps, inner, side_name = max(tried, key=lambda item: (item[0], -item[1]))
-    side_verdict = _verdict(side_maps, side_orientation, source_mesh, target_mesh, maker.pair, tuning)
+    best = max(tried, key=lambda side: (side.keeps, -side.misfit))
+    side_verdict = _verdict(best.maps, best.orientation, source_mesh, target_mesh, maker.pair, tuning)
     note = f"{why}: matched again with {len(sides[0].landmarks)} extremity pairs as landmarks"
-    ctx.trace.kept = f"{side_name} (extremity landmarks)"
-    outcomes = "; ".join(f"side {index + 1}: keeps them {keeps}, rigid misfit {misfit:.3f}, orientation agreement "
-                         f"{agrees:+.2f}" for index, (keeps, misfit, agrees, *_) in zip(to_try, tried))
+    ctx.trace.kept = f"{best.name} (extremity landmarks)"
+    outcomes = "; ".join(side.outcome() for side in tried)
     ctx.trace.decisions.append(Decision(EXTREMITIES, ctx.trace.kept, f"{first_name}: {why}; {outcomes}{own_misfit}",
                                         note))
-    ctx.notes[selection_notes:] = [*inner.notes, note]
+    ctx.notes[selection_notes:] = [*best.notes, note]
     ctx.set_time("extremities", started)
-    return side_maps, side_orientation, side_verdict
+    return best.maps, best.orientation, side_verdict
+
+
+@dataclasses.dataclass(frozen=True)
+class _SideMatch:
+    """The pair matched again with one side's extremity pairs as landmarks (:func:`_extremity_opinion`): ``side``
+    (0 or 1), its ``maps``, whether they ``keeps`` those landmarks, their rigid misfit and orientation agreement, the
+    notes of its selection and the name of the candidate it kept."""
+
+    side: int
+    maps: CandidateResult
+    keeps: bool
+    misfit: float
+    orientation: float
+    notes: list[str]
+    name: str
+
+    def outcome(self) -> str:
+        return (f"side {self.side + 1}: keeps them {self.keeps}, rigid misfit {self.misfit:.3f}, orientation "
+                f"agreement {self.orientation:+.2f}")
 
 
 def _deformable_opinion(maps, orientation, verdict, pair: Pair, ctx: RunContext, source_mesh: Mesh,
