@@ -126,8 +126,8 @@ class Tuning:
         "with 30 % cut away leaves 0.57-0.86 of the source reached)", _CONFIDENCE)
     confidence_max_tear: float = _knob(
         CONFIDENCE_LIMITS.tear,
-        "tear length (the larger direction, x sqrt(area)) above which a map is unreliable (good training-pair maps: "
-        "0-0.6; stretched quadrupeds with a hind leg and the tail exchanged 2.4-8.8)", _CONFIDENCE)
+        "tear length (the larger direction, x sqrt(area)) above which a map is unreliable (training-pair maps: 0-1.1; "
+        "self-consistent stretched-quadruped maps with a hind leg and the tail exchanged 2.4-8.8)", _CONFIDENCE)
 
     # landmark pairs (match(..., landmarks=...); matcher.spectral.landmarks)
     landmark_column_weight: float = _knob(
