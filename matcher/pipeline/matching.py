@@ -277,7 +277,8 @@ def _extremity_opinion(maps, orientation, verdict, options, planned, maker: Cand
     Maps held to the nearer side replace the map only when they keep those landmarks and are nearer a rigid motion
     than it (a quadruped's front and hind legs can fool the limb-length model; the map it makes then bends more); of
     both sides, the one whose maps keep them wins, and when neither side's maps keep theirs the map stays (the
-    extremities were no help: a stretched quadruped's tail taken for a leg). ``planned(options, count)`` is the plan with that many landmarks. Returns ``(maps, orientation, verdict)`` of the maps kept."""
+    extremities were no help: a stretched quadruped's tail taken for a leg). ``planned(options, count)`` is the plan
+    with that many landmarks. Returns ``(maps, orientation, verdict)`` of the maps kept."""
     started = ctx.stage("extremities", planning.FINISH_BEGINS)
     ranked = extremities.match_extremities(extremities.find_extremities(source_mesh.vertices, source_mesh.faces),
                                            extremities.find_extremities(target_mesh.vertices, target_mesh.faces))
