@@ -406,7 +406,8 @@ def test_a_map_with_negative_orientation_agreement_gets_a_note(meshes, monkeypat
     assert not any(note.startswith(FLIP_NOTE) for note in plain.warnings)
     assert plain.trace.decision(trace.ORIENTATION).outcome == "ok"
     kept = plain.trace.candidate(plain.trace.kept)  # without refinement the kept candidate's maps are returned
-    assert not kept.finished and kept.orientation == plain.orientation  # measured when read
+    # measured when read (outside match()'s one-thread BLAS limit, so equal up to the order of summation)
+    assert not kept.finished and kept.orientation == pytest.approx(plain.orientation, rel=1e-9)
     monkeypatch.setattr(map_quality, "orientation_agreement", lambda *args, **kwargs: -0.6)
     result = match(*meshes, **FAST)
     assert result.orientation == -0.6
