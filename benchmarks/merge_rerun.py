@@ -47,7 +47,9 @@ def main(argv=None) -> int:
           f"{sum(row['flipped'] == '1' for row in flipped) if flipped else 'n/a'}, unreliable {unreliable}")
     if args.out:
         with args.out.open("w", newline="") as handle:
-            writer = csv.DictWriter(handle, fieldnames=list(earlier[0]))
+            # the columns of both runs (a re-run by a newer version may write more), missing cells left empty
+            columns = list(dict.fromkeys([*earlier[0], *rerun[0]]))
+            writer = csv.DictWriter(handle, fieldnames=columns, restval="")
             writer.writeheader()
             writer.writerows(merged)
     return 0

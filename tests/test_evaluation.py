@@ -277,7 +277,7 @@ def test_evaluate_scores_pairs_and_writes_outputs(tiny_tosca, tmp_path, monkeypa
     assert [row["flipped"] for row in rows] == ["0", "1"]
     assert set(rows[0]) == {"source", "target", "error_x100", "sym_error_x100", "flipped", "seconds", "features",
                             "inconsistency", "orientation", "fused", "floor_x100", "fell_back", "landmarks",
-                            "reliable"}
+                            "reliable", "coverage", "tear"}
     assert [row["floor_x100"] for row in rows] == ["0.0000", "0.0000"]   # one template point per vertex
     assert [(row["features"], row["inconsistency"], row["orientation"], row["fused"]) for row in rows] == [
         ("descriptors", "0.0000", "1.0000", "1"), ("learned", "0.2500", "-0.9000", "0")]
@@ -286,6 +286,7 @@ def test_evaluate_scores_pairs_and_writes_outputs(tiny_tosca, tmp_path, monkeypa
     assert summary["pairs"] == 2 and summary["flipped_pairs"] == 1 and summary["fell_back_pairs"] == 1
     assert summary["landmarks"] == 0 and [row["landmarks"] for row in rows] == ["0", "0"]
     assert [row["reliable"] for row in rows] == ["1", "0"]  # the flipped map's verdict says so
+    assert [(row["coverage"], row["tear"]) for row in rows] == [("1.0000", "0.0000"), ("1.0000", "0.0000")]
     assert summary["unreliable_pairs"] == 1 and summary["unreliable_pairs_with_error_above_10"] == 1
     assert summary["pairs_with_error_above_10"] == 1
     assert summary["mean_error_x100"] == pytest.approx(100 * result.mean_error)
@@ -540,3 +541,17 @@ def test_cli_only_reruns_the_named_or_the_unreliable_pairs_and_merge_rerun_merge
     assert "2 pairs, 1 replaced" in printed
     rows = list(csv.DictReader(merged.open()))
     assert [(row["source"], row["target"]) for row in rows] == [("ball0", "ball1"), ("ball1", "ball0")]
+    assert [row["tear"] for row in rows] == ["0.0000", "0.0000"]
+
+    # an earlier run written before the coverage and tear columns existed: the merged file has both runs' columns
+    older = tmp_path / "older.csv"
+    earlier_rows = list(csv.DictReader((full / "per_pair.csv").open()))
+    with older.open("w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=[name for name in earlier_rows[0] if name not in ("coverage", "tear")],
+                                extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(earlier_rows)
+    assert merge_rerun.main([str(older), str(rerun / "per_pair.csv"), "--out", str(merged)]) == 0
+    rows = list(csv.DictReader(merged.open()))
+    assert [row["tear"] for row in rows] == ["", "0.0000"]   # ball0 -> ball1 from the older run, ball1 -> ball0 re-run
+

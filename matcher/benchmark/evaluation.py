@@ -123,6 +123,13 @@ def _reliable(correspondence) -> bool | None:
     return None if verdict is None else bool(verdict.reliable)
 
 
+def _verdict_measure(correspondence, name: str) -> float:
+    """One criterion of a result's confidence verdict (``Correspondence.confidence.<name>``, e.g. coverage or tear);
+    NaN for results without a verdict."""
+    verdict = getattr(correspondence, "confidence", None)
+    return float("nan") if verdict is None else float(getattr(verdict, name))
+
+
 @dataclass(frozen=True)
 class PairResult:
     """Scores of one pair; errors are protocol values (not x100)."""
@@ -141,6 +148,8 @@ class PairResult:
     fell_back: bool = False   # the fast preset's map was made again with the default settings
     landmarks: int = 0   # ground-truth landmark pairs the pair was matched with
     reliable: bool | None = None   # the confidence verdict of the map (Correspondence.confidence), None if none
+    coverage: float = float("nan")   # the verdict's coverage (smaller direction), NaN without a verdict
+    tear: float = float("nan")   # the verdict's tear length (larger direction), NaN without a verdict
 
 
 @dataclass(frozen=True)
@@ -277,7 +286,7 @@ class EvaluationResult:
             writer = csv.writer(stream)
             writer.writerow(
                 ["source", "target", "error_x100", "sym_error_x100", "flipped", "seconds", "features", "inconsistency",
-                 "orientation", "fused", "floor_x100", "fell_back", "landmarks", "reliable"]
+                 "orientation", "fused", "floor_x100", "fell_back", "landmarks", "reliable", "coverage", "tear"]
             )
             for pair in self.pairs:
                 writer.writerow(
@@ -296,6 +305,8 @@ class EvaluationResult:
                         int(pair.fell_back),
                         pair.landmarks,
                         "" if pair.reliable is None else int(pair.reliable),
+                        "" if np.isnan(pair.coverage) else f"{pair.coverage:.4f}",
+                        "" if np.isnan(pair.tear) else f"{pair.tear:.4f}",
                     ]
                 )
         if self.steps:
@@ -442,7 +453,8 @@ def evaluate(
                        correspondence.feature_source, correspondence.inconsistency, correspondence.orientation,
                        trace.fused, vertex_map_floor(source.vts, target.vts, target.geodesics, target.area),
                        trace.fell_back, int(landmarks),
-                       _reliable(correspondence))
+                       _reliable(correspondence), _verdict_measure(correspondence, "coverage"),
+                       _verdict_measure(correspondence, "tear"))
         )
         if progress:
             symmetric = ""
