@@ -322,7 +322,7 @@ def _extremity_opinion(maps, orientation, verdict, options, planned, maker: Cand
         if not tried[0].keeps or tried[0].misfit >= misfit:
             kept_because = (f"{why}; the map made with them keeps them {tried[0].keeps}, rigid misfit "
                             f"{tried[0].misfit:.3f}{own_misfit}")
-    elif tried and not any(side.keeps for side in tried):
+    elif len(tried) == 2 and not any(side.keeps for side in tried):
         kept_because = (f"{why}; the maps made with either side's extremities break them (rigid misfit "
                         f"{tried[0].misfit:.3f} / {tried[1].misfit:.3f})")
     if kept_because is not None:
