@@ -44,7 +44,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     _add_pair_arguments(render)
     render.add_argument("--mode", choices=RENDER_MODES, default="color",
                         help="what to paint: color/texture transfer, error vs --gt, orientation flips, "
-                        "mirrored gt (--sym), C vs C+Q disagreement, local confidence (round-trip distance; "
+                        "mirrored gt (--sym), C vs C+Q disagreement, local confidence (round-trip or seam distance; "
                         "default: color)")
     render.add_argument("--size", type=_window_size, default=(1600, 800), metavar="WxH",
                         help="image size in pixels (default 1600x800)")

@@ -22,7 +22,8 @@ MODE_HELP = {
     ViewMode.FLIPS: "source triangles whose image is orientation-reversed (a mirrored map is mostly red)",
     ViewMode.MIRROR: "source vertices whose match is closer to the mirrored ground truth than to the direct one",
     ViewMode.DISAGREEMENT: "how far the C-only map and the C+Q map put each source vertex (x100)",
-    ViewMode.CONFIDENCE: "how far the round trip source -> target -> source lands from each source vertex (x100); "
+    ViewMode.CONFIDENCE: "how far the round trip source -> target -> source lands from each source vertex, or, "
+                         "along a seam where the map tears the surface, how far apart it sends neighbours (x100); "
                          "bright: the map is unsure there",
 }
 

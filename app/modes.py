@@ -20,8 +20,8 @@ ERROR_CLIM = (0.0, 25.0)
 ERROR_CMAP = "YlOrRd"
 DISAGREEMENT_CMAP = "viridis"
 CONFIDENCE_CMAP = "inferno_r"
-CONFIDENCE_MIN_HIGH = 10.0   # x100: the colour scale of the round-trip distances reaches at least this
-CONFIDENCE_TITLE = f"Round trip distance, {UNIT}"
+CONFIDENCE_MIN_HIGH = 10.0   # x100: the colour scale of the local confidence reaches at least this
+CONFIDENCE_TITLE = f"Round trip or seam distance, {UNIT}"
 NO_GROUND_TRUTH = "no ground truth"   # the legend entry of the grey vertices of the error and mirrored views
 HEAT_METHOD = "heat-method approximation"   # the geodesic error's distances (they underestimate short ones)
 LEGEND_INTERVALS = 5   # a colorbar's ticks: its range cut into this many equal steps
@@ -173,7 +173,7 @@ def pair_style(state: PairState, mode: ViewMode | None = None) -> PairStyle:
         style = PairStyle(SurfaceStyle(scalars=per_vertex, categories=MIRROR_CATEGORIES, title="Closer to",
                                        nan_label=NO_GROUND_TRUTH if np.isnan(per_vertex).any() else ""), neutral)
     elif mode is ViewMode.CONFIDENCE:
-        distance = 100.0 * state.round_trip()
+        distance = 100.0 * state.local_doubt()
         high = max(CONFIDENCE_MIN_HIGH, float(np.percentile(distance, 98))) if distance.size else CONFIDENCE_MIN_HIGH
         high = nice_upper(high)
         style = PairStyle(SurfaceStyle(scalars=distance, cmap=CONFIDENCE_CMAP, clim=(0.0, high),
@@ -268,6 +268,6 @@ def confidence_badge(state: PairState) -> Badge | None:
         return Badge(MIRRORED_TEXT, "\n".join(lines), True)
     if confidence is not None and not confidence.reliable:
         lines.append("Place landmark pairs where the map is wrong (Show: Local confidence marks where the round "
-                     "trip lands far), then Rematch (Ctrl+Shift+M).")
+                     "trip lands far and where the map tears the surface), then Rematch (Ctrl+Shift+M).")
         return Badge(UNRELIABLE_TEXT, "\n".join(lines), False)
     return None

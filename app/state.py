@@ -47,7 +47,7 @@ class ViewMode(str, Enum):
     FLIPS = "flips"                # source triangles whose image is orientation-reversed
     MIRROR = "mirror"              # source vertices closer to the mirrored ground truth
     DISAGREEMENT = "disagreement"  # distance between the C-only and the C+Q maps
-    CONFIDENCE = "confidence"      # per source vertex, how far the round trip source -> target -> source lands
+    CONFIDENCE = "confidence"      # per source vertex, how far the round trip lands, or how far apart a seam sends neighbours
 
     @property
     def label(self) -> str:
@@ -61,7 +61,7 @@ _MODE_LABELS = {
     ViewMode.FLIPS: "Orientation flips",
     ViewMode.MIRROR: "Mirrored ground truth",
     ViewMode.DISAGREEMENT: "C vs C+Q disagreement",
-    ViewMode.CONFIDENCE: "Local confidence (round trip)",
+    ViewMode.CONFIDENCE: "Local confidence (round trip, seams)",
 }
 
 MAX_MAP_HISTORY = 20
@@ -574,19 +574,21 @@ class PairState:
         return self._cached("measure:mirror", lambda: coloring.mirror_comparison(
             self.source_to_target, gt.source_ids, gt.target_ids, gt.sym_source_ids, self.target_points))
 
-    def round_trip(self) -> np.ndarray | None:
-        """Local confidence (n_S,): how far the round trip source -> target -> source lands from each source vertex,
-        divided by sqrt(source area) (`matcher.spectral.confidence.round_trip_distances`; 0 = consistent)."""
+    def local_doubt(self) -> np.ndarray | None:
+        """Local confidence (n_S,), x sqrt(area): how far the round trip source -> target -> source lands from each
+        source vertex, or, beside a seam the map tears open, how far apart it sends neighbours, whichever is larger
+        (`matcher.spectral.confidence.local_doubt`; 0 = consistent and continuous)."""
         if not self.has_map:
             return None
 
         def compute() -> np.ndarray:
-            from matcher.spectral.confidence import round_trip_distances
+            from matcher.spectral.confidence import local_doubt
 
-            return round_trip_distances(np.asarray(self.source.input_vertices, dtype=np.float64),
-                                        self.faces(Side.SOURCE), self.source_to_target, self.target_to_source)
+            return local_doubt(np.asarray(self.source.input_vertices, dtype=np.float64), self.faces(Side.SOURCE),
+                               self.source_to_target, self.target_to_source,
+                               np.asarray(self.target.input_vertices, dtype=np.float64), self.faces(Side.TARGET))
 
-        return self._cached("measure:round_trip", compute)
+        return self._cached("measure:local_doubt", compute)
 
     def suggest_landmark(self, rings: int = SUGGESTION_RINGS, keep_away: float = SUGGESTION_KEEP_AWAY) -> int | None:
         """Where a landmark would help most (`matcher.spectral.landmarks.suggest_landmark`): the source vertex whose

@@ -7,6 +7,7 @@ import pytest
 
 from matcher.benchmark.proxies import cut_away, mirrored, stretched
 from matcher.benchmark.synthetic import make_creature_mesh
+from matcher.geometry.operators import unique_edges
 from matcher.spectral import confidence
 
 SAMPLES = Path(__file__).resolve().parents[1] / "resources" / "samples"
@@ -50,6 +51,35 @@ def test_tear_length_is_zero_for_continuous_maps_and_the_seam_length_for_a_map_c
     torn = confidence.tear_length(swapped, vertices, faces, vertices, area, area)
     crossing = np.linalg.norm(vertices[faces[:, 0]] - vertices[faces[:, 1]], axis=1).mean()
     assert torn > 10 * crossing / np.sqrt(area)  # a seam many edges long
+
+
+def test_seam_distances_mark_both_sides_of_a_cut_and_local_doubt_takes_the_larger_measure(creature):
+    vertices, faces = creature
+    area = confidence.vertex_areas(vertices, faces).sum()
+    identity = np.arange(len(vertices))
+    assert np.all(confidence.seam_distances(identity, faces, vertices, area) == 0)
+    moved = stretched(vertices, np.random.default_rng(0))   # stretched, not torn: no seam
+    assert np.all(confidence.seam_distances(identity, faces, moved, confidence.vertex_areas(moved, faces).sum()) == 0)
+    # the half x > median sent through the centroid, the other half kept (as above): torn along x = median
+    median, centroid = np.median(vertices[:, 0]), vertices.mean(axis=0)
+    through = np.argmin(np.linalg.norm((2 * centroid - vertices)[:, None] - vertices[None], axis=2), axis=1)
+    swapped = np.where(vertices[:, 0] > median, through, identity)
+    seam = confidence.seam_distances(swapped, faces, vertices, area, rings=0)
+    edges = unique_edges(faces)
+    landed = np.linalg.norm(vertices[swapped[edges[:, 0]]] - vertices[swapped[edges[:, 1]]], axis=1) / np.sqrt(area)
+    torn = edges[landed > confidence.TEAR_JUMP]
+    crossing = (vertices[torn[:, 0], 0] > median) != (vertices[torn[:, 1], 0] > median)
+    assert np.count_nonzero(crossing) > 10 and np.all(seam[torn.ravel()] > confidence.TEAR_JUMP)
+    marked = np.flatnonzero(seam > 0)
+    assert set(marked) == set(torn.ravel()), "without rings only the ends of the torn edges are marked"
+    wider = confidence.seam_distances(swapped, faces, vertices, area, rings=2)
+    assert np.count_nonzero(wider) > len(marked) and np.all(wider >= seam)
+    # round trips through an involution come back everywhere; the local doubt still sees the seam
+    assert np.all(confidence.round_trip_distances(vertices, faces, identity, identity) == 0)
+    doubt = confidence.local_doubt(vertices, faces, swapped, np.where(vertices[:, 0] > median, through, identity),
+                                   vertices, faces)
+    round_trip = confidence.round_trip_distances(vertices, faces, swapped, swapped)
+    assert np.allclose(doubt, np.maximum(round_trip, wider))
 
 
 def test_round_trip_distances_vanish_for_inverse_maps_and_grow_where_they_disagree(creature):

@@ -17,7 +17,9 @@ The matcher cannot see the ground truth, but a wrong map leaves traces:
 limit (:data:`LIMITS`), which were chosen on calibration maps of the training shapes so that "unreliable" means
 the mean error is likely above 10 (x100 of sqrt(area)): see docs/benchmarks.md#confidence.
 
-Local confidence for the viewer: :func:`round_trip_distances`, per vertex, how far the round trip lands.
+Local confidence for the viewer: :func:`local_doubt`, per vertex, how far the round trip lands
+(:func:`round_trip_distances`) or, beside a seam the map tears open, how far apart it sends neighbours
+(:func:`seam_distances`).
 """
 
 from __future__ import annotations
@@ -25,16 +27,18 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.sparse as sp
 
 from matcher.geometry.operators import unique_edges, vertex_adjacency
 from matcher.geometry.triangles import face_areas
 
-__all__ = ["ConfidenceLimits", "LIMITS", "MapConfidence", "TEAR_JUMP", "assess", "assess_maps", "coverage",
-           "round_trip_distances", "tear_length", "vertex_areas"]
+__all__ = ["ConfidenceLimits", "LIMITS", "MapConfidence", "SEAM_RINGS", "TEAR_JUMP", "assess", "assess_maps",
+           "coverage", "local_doubt", "round_trip_distances", "seam_distances", "tear_length", "vertex_areas"]
 
 # an edge is torn when its two ends land farther apart than this (x sqrt(area) of the surface mapped onto): ten or
 # so edge lengths of a 5k mesh, beyond what stretching a limb 2x does to an edge
 TEAR_JUMP = 0.2
+SEAM_RINGS = 2   # the viewer marks a seam this many edge rings wide on each side
 
 
 def vertex_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -62,11 +66,46 @@ def tear_length(p2p_AB: np.ndarray, vertices_A: np.ndarray, faces_A: np.ndarray,
     vertex of B for each vertex of A; vertices_A (n_A, 3), faces_A (m, 3), vertices_B (n_B, 3). 0 for a continuous
     map; about the length of the seams along which a map cuts A into pieces that it sends to separate places (the
     sum of edge lengths across a seam is the seam's length, whatever the mesh density)."""
-    edges = unique_edges(faces_A)
-    images = np.asarray(vertices_B)[np.asarray(p2p_AB)]
-    landed = np.linalg.norm(images[edges[:, 0]] - images[edges[:, 1]], axis=1)
+    edges, landed = _edge_landings(p2p_AB, faces_A, vertices_B)
     lengths = np.linalg.norm(vertices_A[edges[:, 0]] - vertices_A[edges[:, 1]], axis=1)
     return float(lengths[landed > jump * np.sqrt(area_B)].sum() / np.sqrt(area_A))
+
+
+def seam_distances(p2p_AB: np.ndarray, faces_A: np.ndarray, vertices_B: np.ndarray, area_B: float, *,
+                   jump: float = TEAR_JUMP, rings: int = SEAM_RINGS) -> np.ndarray:
+    """Where a map A -> B tears A open, per vertex of A (n_A,): the largest distance apart (straight-line on B, over
+    sqrt(``area_B``)) at which the map sets down the two ends of a torn edge (one whose ends land more than ``jump``
+    x sqrt(area_B) apart, as in :func:`tear_length`) within ``rings`` edge rings of the vertex; 0 away from the
+    seams. ``p2p_AB`` (n_A,), faces_A (m, 3), vertices_B (n_B, 3)."""
+    n_A = len(p2p_AB)
+    edges, landed = _edge_landings(p2p_AB, faces_A, vertices_B)
+    landed = np.where(landed > jump * np.sqrt(area_B), landed / np.sqrt(area_B), 0.0)
+    seam = np.zeros(n_A)
+    np.maximum.at(seam, edges[:, 0], landed)
+    np.maximum.at(seam, edges[:, 1], landed)
+    neighbourhood = (vertex_adjacency(faces_A, n_A) + sp.identity(n_A, format="csr")).tocsr()
+    for _ in range(int(rings)):
+        seam = neighbourhood.multiply(seam[None, :]).max(axis=1).toarray().ravel()
+    return seam
+
+
+def _edge_landings(p2p_AB: np.ndarray, faces_A: np.ndarray, vertices_B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A's unique edges (E, 2) and how far apart on B (straight-line) the map A -> B sets down their two ends (E,)."""
+    edges = unique_edges(faces_A)
+    images = np.asarray(vertices_B)[np.asarray(p2p_AB)]
+    return edges, np.linalg.norm(images[edges[:, 0]] - images[edges[:, 1]], axis=1)
+
+
+def local_doubt(vertices_A: np.ndarray, faces_A: np.ndarray, p2p_AB: np.ndarray, p2p_BA: np.ndarray,
+                vertices_B: np.ndarray, faces_B: np.ndarray) -> np.ndarray:
+    """The viewer's local confidence, per vertex of A (n_A,), in units of sqrt(area): the larger of the round-trip
+    distance (:func:`round_trip_distances`, over sqrt(area of A)) and the seam distance (:func:`seam_distances`,
+    over sqrt(area of B)). 0 where the maps are mutually inverse and continuous. A map that exchanges two parts
+    can come back from every round trip; the seams where it tears the surface still show. vertices (n, 3) and
+    faces (m, 3) of each shape; p2p_AB (n_A,), p2p_BA (n_B,)."""
+    area_B = float(vertex_areas(vertices_B, faces_B).sum())
+    return np.maximum(round_trip_distances(vertices_A, faces_A, p2p_AB, p2p_BA),
+                      seam_distances(p2p_AB, faces_A, vertices_B, area_B))
 
 
 def round_trip_distances(vertices_A: np.ndarray, faces_A: np.ndarray, p2p_AB: np.ndarray,

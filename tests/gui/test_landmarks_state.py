@@ -12,6 +12,7 @@ from app.state import MAX_MAP_HISTORY, Pick, Side, ViewMode
 from matcher.geometry.mesh import mesh_from_arrays
 from matcher.io.correspondence_io import read_correspondence
 from matcher.io.landmarks import LandmarkFileError, read_landmarks
+from matcher.spectral import confidence
 
 
 @pytest.fixture(scope="module")
@@ -147,20 +148,30 @@ def test_map_history_undo_redo_and_landmark_header(state, mesh, tmp_path):
 
 def test_local_confidence_colouring(state, mesh):
     n = len(mesh.input_vertices)
+    identity = np.arange(n)
     assert ViewMode.CONFIDENCE not in state.available_modes()
-    shuffled = np.random.default_rng(0).permutation(n)
-    inverse = np.argsort(shuffled)
-    state.set_point_map(source_to_target=shuffled, target_to_source=inverse)
-    assert np.allclose(state.round_trip(), 0.0), "mutually inverse maps come back exactly"
-    broken = inverse.copy()
-    broken[shuffled[:10]] = 0        # ten source vertices come back to vertex 0
-    state.set_point_map(source_to_target=shuffled, target_to_source=broken)
-    distances = state.round_trip()
+    state.set_point_map(source_to_target=identity, target_to_source=identity)
+    assert np.allclose(state.local_doubt(), 0.0), "mutually inverse continuous maps: no doubt anywhere"
+    broken = identity.copy()
+    broken[:10] = 0        # ten source vertices come back to vertex 0
+    state.set_point_map(source_to_target=identity, target_to_source=broken)
+    distances = state.local_doubt()
     assert (distances[1:10] > 0).all() and np.allclose(distances[10:], 0.0)
     state.set_view_mode(ViewMode.CONFIDENCE)
     style = pair_style(state)
     assert style.source.title == CONFIDENCE_TITLE and np.allclose(style.source.scalars, 100 * distances)
     assert style.source.clim[1] >= 10.0
+
+    # the two ends of the ellipsoid exchanged (|x| > 0.5): every round trip comes back, the seams still show
+    vertices = mesh.input_vertices
+    mirror = np.array([np.argmin(np.linalg.norm(vertices - vertex * [-1.0, 1.0, 1.0], axis=1)) for vertex in vertices])
+    exchange = np.where(np.abs(vertices[:, 0]) > 0.5, mirror, identity)
+    state.set_point_map(source_to_target=exchange, target_to_source=exchange)
+    doubt = state.local_doubt()
+    assert np.allclose(confidence.round_trip_distances(vertices, mesh.input_faces, exchange, exchange), 0.0)
+    assert (doubt[np.abs(np.abs(vertices[:, 0]) - 0.5) < 0.1] > confidence.TEAR_JUMP).all(), "the seams are marked"
+    assert np.allclose(doubt, confidence.local_doubt(vertices, mesh.input_faces, exchange, exchange, vertices,
+                                                     mesh.input_faces))
 
 
 def test_landmark_set_without_meshes():

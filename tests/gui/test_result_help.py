@@ -67,7 +67,7 @@ def test_help_shortcuts_and_about(window, qtbot):
     QTest.keyRelease(window.windowHandle(), QtCore.Qt.Key.Key_F1)
     qtbot.waitUntil(lambda: window.help_window is not None and window.help_window.isVisible(), timeout=3000)
     text = window.help_window.browser.toPlainText()
-    assert "Match (Ctrl+M)" in text and "Local confidence (round trip)" in text and "no ground truth" in text
+    assert "Match (Ctrl+M)" in text and "Local confidence (round trip, seams)" in text and "no ground truth" in text
     assert [action.text() for action in window.help_menu.actions()] == ["CorrView &Help", "&Keyboard Shortcuts",
                                                                        "&About CorrView"]
 
