@@ -331,6 +331,12 @@ def vertex_adjacency(faces: np.ndarray, n_vertices: int) -> sp.csr_matrix:
     return (graph + graph.T).tocsr()
 
 
+def closed_neighbourhood(faces: np.ndarray, n_vertices: int) -> sp.csr_matrix:
+    """:func:`vertex_adjacency` plus the identity (n, n): 1 between a vertex and itself or an edge neighbour; one
+    product with it spreads per-vertex values one edge ring."""
+    return (vertex_adjacency(faces, n_vertices) + sp.identity(n_vertices, format="csr")).tocsr()
+
+
 def vertex_frames(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Tangent frames (n, 3, 3): area-weighted vertex normal as row 2, and an orthonormal tangent basis
     (rows 0 and 1, x-axis from the edge to the lowest-numbered neighbour projected on the tangent plane; right-handed)."""

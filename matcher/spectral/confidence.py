@@ -27,9 +27,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.sparse as sp
 
-from matcher.geometry.operators import unique_edges, vertex_adjacency
+from matcher.geometry.operators import closed_neighbourhood, unique_edges, vertex_adjacency
 from matcher.geometry.triangles import face_areas
 
 __all__ = ["ConfidenceLimits", "LIMITS", "MapConfidence", "SEAM_RINGS", "TEAR_JUMP", "assess", "assess_maps",
@@ -83,7 +82,7 @@ def seam_distances(p2p_AB: np.ndarray, faces_A: np.ndarray, vertices_B: np.ndarr
     seam = np.zeros(n_A)
     np.maximum.at(seam, edges[:, 0], landed)
     np.maximum.at(seam, edges[:, 1], landed)
-    neighbourhood = (vertex_adjacency(faces_A, n_A) + sp.identity(n_A, format="csr")).tocsr()
+    neighbourhood = closed_neighbourhood(faces_A, n_A)
     for _ in range(int(rings)):
         seam = neighbourhood.multiply(seam[None, :]).max(axis=1).toarray().ravel()
     return seam

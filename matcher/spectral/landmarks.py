@@ -39,10 +39,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.sparse as sp
 
 from matcher.geometry.geodesics import geodesic_distances, surface_area
-from matcher.geometry.operators import SpectralOperators, vertex_adjacency
+from matcher.geometry.operators import SpectralOperators, closed_neighbourhood
 from matcher.spectral.confidence import round_trip_distances, vertex_areas
 
 __all__ = [
@@ -536,7 +535,7 @@ def suggestion_scores(vertices_source: np.ndarray, faces_source: np.ndarray, p2p
     faces_source = np.asarray(faces_source, dtype=np.int64)
     distances = round_trip_distances(vertices_source, faces_source, p2p_ST, p2p_TS)
     n = len(distances)
-    neighbourhood = (vertex_adjacency(faces_source, n) + sp.identity(n, format="csr")).tocsr()
+    neighbourhood = closed_neighbourhood(faces_source, n)
     smoothed, weights = distances.copy(), np.ones(n)
     for _ in range(int(rings)):
         smoothed, weights = neighbourhood @ smoothed, neighbourhood @ weights
